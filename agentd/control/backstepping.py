@@ -1,0 +1,115 @@
+"""Second-order backstepping (paper eq. 5-13, corrected in control.md section 2) and the
+position-to-attitude mapping (eq. 14-16, section 3).
+
+For eta1' = eta2, eta2' = f + h u tracking eta_d(t):
+
+    e1 = eta_d - eta1,   v = eta_d' + a1 e1   (eq. 7, keeping eta_d'),   e2 = eta2 - v
+    u  = (eta_d'' - a1 (e2 + a1 e1) - f + e1 - a2 e2) / h                 (eq. 10)
+    V  = (e1^2 + e2^2) / 2,   V' = -a1 e1^2 - a2 e2^2 <= 0                  (eq. 11)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+
+import msgspec
+
+from simd.model import VehicleParams
+
+
+class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
+    """Every gain of the agent's controller. Defaults converge (control.md section 2).
+
+    The paper prints alpha_i = 5 everywhere with no desired-angle rate; that diverges
+    (tests/agentd/test_paper_gains.py documents it). Attitude loops need to be faster than
+    the position loop they serve.
+    """
+
+    alt_a1: float = 5.0  # altitude, eq. 12
+    alt_a2: float = 5.0
+    att_a1: float = 20.0  # roll and pitch, eq. 13
+    att_a2: float = 20.0
+    yaw_a1: float = 20.0
+    yaw_a2: float = 20.0
+    pos_a1: float = 5.0  # consensus backstepping, eq. 31 and 38
+    pos_a2: float = 5.0
+    rate_feedforward: bool = True  # eta_d' in the attitude loop (finite-differenced)
+    tilt_max: float = math.radians(35.0)
+    thrust_max_g: float = 2.0  # U1 <= thrust_max_g * m * g
+    law: str = "backstepping"  # or "tanh" (paper eq. 20-21, first order)
+    tanh_k: float = 1.0  # tanh protocol: max speed, m/s
+    tanh_kv: float = 3.0  # tanh protocol: velocity-loop gain, 1/s
+    neighbour_acc: bool = True  # the S_a term of eq. 38
+    stale_after: float = 0.5  # s: older neighbour data leaves the sums
+
+    def check(self) -> Gains:
+        for name in self.__struct_fields__:
+            v = getattr(self, name)
+            if isinstance(v, float) and not (math.isfinite(v) and v > 0):
+                raise ValueError(f"gain {name} must be a positive finite number, got {v}")
+        if self.law not in ("backstepping", "tanh"):
+            raise ValueError(f"gain law must be 'backstepping' or 'tanh', got {self.law!r}")
+        if not self.tilt_max < math.pi / 2:
+            raise ValueError("tilt_max must be below pi/2")
+        return self
+
+
+def backstepping_input(eta_d: float, eta_d_dot: float, eta_d_ddot: float, eta1: float,
+                       eta2: float, f: float, h: float, a1: float, a2: float
+                       ) -> tuple[float, float, float]:
+    """u of eq. 10 (with the eta_d', eta_d'' feed-forward) and the errors (e1, e2)."""
+    e1 = eta_d - eta1
+    e2 = eta2 - (eta_d_dot + a1 * e1)
+    u = (eta_d_ddot - a1 * (e2 + a1 * e1) - f + e1 - a2 * e2) / h
+    return u, e1, e2
+
+
+def lyapunov_rate(e1: float, e2: float, a1: float, a2: float) -> float:
+    """V' of eq. 11 in closed loop."""
+    return -a1 * e1 * e1 - a2 * e2 * e2
+
+
+def altitude_thrust(z_d: float, z_d_dot: float, z_d_ddot: float, z: float, vz: float,
+                    ph: float, th: float, gains: Gains, params: VehicleParams) -> float:
+    """U1 of eq. 12 with the mass the paper drops: h = cos(th)cos(ph)/m, f = -g.
+
+    cos(th)cos(ph) is kept above 0.5 (tilt is limited well below 60 deg anyway), and U1 is
+    clamped to [0, thrust_max_g m g] (rotors cannot pull)."""
+    c = max(math.cos(th) * math.cos(ph), 0.5)
+    u, _, _ = backstepping_input(z_d, z_d_dot, z_d_ddot, z, vz, -params.g, c / params.m,
+                                 gains.alt_a1, gains.alt_a2)
+    return min(max(u, 0.0), gains.thrust_max_g * params.m * params.g)
+
+
+def attitude_torques(ang_d: Sequence[float], ang_d_dot: Sequence[float],
+                     ang: Sequence[float], rate: Sequence[float], gains: Gains,
+                     params: VehicleParams) -> tuple[float, float, float]:
+    """U2, U3, U4 of eq. 13 (roll, pitch, yaw), f and h from eq. 3."""
+    p, q, r = rate
+    om = params.omega
+    f_ph = q * r * params.a_ph - params.b_x * q * om
+    f_th = p * r * params.a_th - params.b_y * p * om
+    f_ps = q * p * params.a_ps
+    u2, _, _ = backstepping_input(ang_d[0], ang_d_dot[0], 0.0, ang[0], p, f_ph, params.l_ix,
+                                  gains.att_a1, gains.att_a2)
+    u3, _, _ = backstepping_input(ang_d[1], ang_d_dot[1], 0.0, ang[1], q, f_th, params.l_iy,
+                                  gains.att_a1, gains.att_a2)
+    u4, _, _ = backstepping_input(ang_d[2], ang_d_dot[2], 0.0, ang[2], r, f_ps, params.l_iz,
+                                  gains.yaw_a1, gains.yaw_a2)
+    return u2, u3, u4
+
+
+def desired_attitude(ax: float, ay: float, u1: float, gains: Gains,
+                     params: VehicleParams) -> tuple[float, float]:
+    """(ph_d, th_d) of eq. 15-16 for a desired horizontal acceleration.
+
+    Ux = ax m / U1, Uy = ay m / U1, th_d = asin(-Ux), ph_d = asin(Uy / cos th_d), with both
+    asin arguments clamped to sin(tilt_max) so the result is always finite."""
+    thrust = max(u1, 0.5 * params.m * params.g)  # on the ground U1 ~ 0: map with hover thrust
+    lim = math.sin(gains.tilt_max)
+    ux = ax * params.m / thrust
+    uy = ay * params.m / thrust
+    th_d = math.asin(min(max(-ux, -lim), lim))
+    ph_d = math.asin(min(max(uy / math.cos(th_d), -lim), lim))
+    return ph_d, th_d

@@ -1,0 +1,78 @@
+"""Reference trajectories r(t) for the pinned agents, evaluated at sim time.
+
+Each returns (r, r', r'') as 2-vectors. Kinds and their parameters (all floats):
+
+- ``hold``: x, y
+- ``goto``: x0, y0 -> x, y, starting at t0, over ``duration`` s (minimum-jerk, smooth)
+- ``circle``: cx, cy, radius, period, t0, phase (rad); before t0 it holds the start point
+- ``figure8``: cx, cy, size, period, t0 (lemniscate of Gerono through the centre)
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+
+import numpy as np
+
+DEFAULTS: dict[str, dict[str, float]] = {
+    "hold": {"x": 0.0, "y": 0.0},
+    "goto": {"x0": 0.0, "y0": 0.0, "x": 0.0, "y": 0.0, "t0": 0.0, "duration": 5.0},
+    "circle": {"cx": 0.0, "cy": 0.0, "radius": 2.0, "period": 20.0, "t0": 0.0, "phase": 0.0},
+    "figure8": {"cx": 0.0, "cy": 0.0, "size": 2.0, "period": 20.0, "t0": 0.0},
+}
+
+
+class ReferenceError(ValueError):
+    """A reference that cannot be evaluated; one-line reason."""
+
+
+def check_reference(kind: str, params: Mapping[str, float]) -> dict[str, float]:
+    """Complete ``params`` with defaults; reject unknown kinds, unknown or bad parameters."""
+    if kind not in DEFAULTS:
+        raise ReferenceError(f"unknown reference {kind!r} (known: {', '.join(DEFAULTS)})")
+    extra = set(params) - set(DEFAULTS[kind])
+    if extra:
+        raise ReferenceError(f"reference {kind} has no parameter {sorted(extra)[0]!r} "
+                             f"(it takes {', '.join(DEFAULTS[kind])})")
+    full = {**DEFAULTS[kind], **{k: float(v) for k, v in params.items()}}
+    for name in ("period", "duration"):
+        if name in full and not full[name] > 0:
+            raise ReferenceError(f"reference {kind}: {name} must be > 0")
+    return full
+
+
+def evaluate(kind: str, params: Mapping[str, float], t: float
+             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    p = {**DEFAULTS[kind], **params}
+    zero = np.zeros(2)
+    if kind == "hold":
+        return np.array([p["x"], p["y"]]), zero, zero.copy()
+    if kind == "goto":
+        a, b = np.array([p["x0"], p["y0"]]), np.array([p["x"], p["y"]])
+        T = p["duration"]
+        s = min(max((t - p["t0"]) / T, 0.0), 1.0)
+        pos = 10 * s**3 - 15 * s**4 + 6 * s**5
+        vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / T if 0.0 < s < 1.0 else 0.0
+        acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 if 0.0 < s < 1.0 else 0.0
+        return a + (b - a) * pos, (b - a) * vel, (b - a) * acc
+    w = 2 * math.pi / p["period"]
+    tau = max(t - p["t0"], 0.0)
+    moving = t >= p["t0"]
+    if kind == "circle":
+        R, th = p["radius"], p["phase"] + w * tau
+        c = np.array([p["cx"], p["cy"]])
+        pos = c + R * np.array([math.cos(th), math.sin(th)])
+        if not moving:
+            return pos, zero, zero.copy()
+        return (pos, R * w * np.array([-math.sin(th), math.cos(th)]),
+                -R * w * w * np.array([math.cos(th), math.sin(th)]))
+    # figure8: x = a sin(th), y = a sin(th) cos(th) = a/2 sin(2 th)
+    a, th = p["size"], w * tau
+    c = np.array([p["cx"], p["cy"]])
+    pos = c + np.array([a * math.sin(th), 0.5 * a * math.sin(2 * th)])
+    if not moving:
+        return pos, zero, zero.copy()
+    vel = np.array([a * w * math.cos(th), a * w * math.cos(2 * th)])
+    acc = np.array([-a * w * w * math.sin(th), -2 * a * w * w * math.sin(2 * th)])
+    return pos, vel, acc

@@ -1,0 +1,238 @@
+"""One agent's per-tick logic, without I/O: configuration book, neighbour selection and the
+control step (altitude, consensus, position-to-attitude, attitude).
+
+The daemon (agentd/daemon.py) and the in-process fleet (tools/offline.py) both call
+``AgentCore.step``; the daemon only decides which neighbour states it hands in.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from agentd.control.backstepping import (
+    Gains,
+    altitude_thrust,
+    attitude_torques,
+    backstepping_input,
+    desired_attitude,
+)
+from agentd.control.consensus import consensus_acceleration, tanh_velocity
+from agentd.control.reference import ReferenceError, check_reference, evaluate
+from bus.messages import (
+    Command,
+    ConfigMessage,
+    Faults,
+    Formation,
+    NeighbourUse,
+    Reference,
+    Sensor,
+    State,
+    Topology,
+)
+from simd.model import VehicleParams
+from topology.graph import Graph, TopologyError
+
+KIND_OF = {Topology: "topology", Formation: "formation", Reference: "reference",
+           Faults: "faults"}
+KEEP_PER_KIND = 32  # configuration messages remembered per kind (current + pending + a few)
+
+
+class ConfigBook:
+    """Every configuration message this agent knows, by kind.
+
+    The active one at sim time t is the highest version whose ``t_apply <= t``, so a
+    timeline published in advance applies on the same tick in every agent, and a late
+    joiner handed the same messages reaches the same state.
+    """
+
+    def __init__(self) -> None:
+        self.messages: dict[str, list[ConfigMessage]] = {k: [] for k in KIND_OF.values()}
+        self.graphs: dict[int, Graph] = {}
+
+    def add(self, msg: ConfigMessage) -> str | None:
+        """Store ``msg``; None if accepted (or already known), else the one-line reason."""
+        kind = KIND_OF[type(msg)]
+        known = self.messages[kind]
+        if any(m.version == msg.version for m in known):
+            return None
+        try:
+            if isinstance(msg, Topology):
+                self.graphs[msg.version] = Graph.build(msg.n, msg.edges, msg.pinned)
+            elif isinstance(msg, Reference):
+                check_reference(msg.kind, msg.params)
+        except (TopologyError, ReferenceError) as exc:
+            return str(exc)
+        known.append(msg)
+        known.sort(key=lambda m: m.version)
+        if len(known) > KEEP_PER_KIND:
+            dropped = known.pop(0)
+            self.graphs.pop(dropped.version, None)
+        return None
+
+    def active(self, kind: str, t: float) -> ConfigMessage | None:
+        best = None
+        for m in self.messages[kind]:
+            if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
+                best = m
+        return best
+
+    def latest_version(self, kind: str) -> int:
+        known = self.messages[kind]
+        return known[-1].version if known else 0
+
+    def wanted_neighbours(self, agent_id: int, t: float) -> set[int]:
+        """In-neighbours of the active topology and of every pending one (subscribe early,
+        so a switch does not miss a tick)."""
+        out: set[int] = set()
+        active = self.active("topology", t)
+        for m in self.messages["topology"]:
+            if m is active or m.t_apply > t:
+                out.update(self.graphs[m.version].in_neighbours(agent_id))
+        return out
+
+
+@dataclass
+class StepInfo:
+    """What one control step decided, for status and tests."""
+
+    mode: str = "waiting"
+    acc_d: tuple[float, float] = (0.0, 0.0)
+    e1: tuple[float, float] = (0.0, 0.0)
+    e2: tuple[float, float] = (0.0, 0.0)
+    used: dict[int, NeighbourUse] = field(default_factory=dict)
+    nonfinite: bool = False
+
+
+class AgentCore:
+    """Agent ``agent_id``'s controller state and per-tick step (pure: no I/O, no clock)."""
+
+    def __init__(self, agent_id: int, gains: Gains | None = None,
+                 params: VehicleParams | None = None, control_hz: float = 100.0) -> None:
+        self.id = agent_id
+        self.gains = (gains or Gains()).check()
+        self.params = params or VehicleParams()
+        self.control_hz = control_hz
+        self.book = ConfigBook()
+        self._prev_ang_d: tuple[float, float] | None = None
+        self._hold: np.ndarray | None = None  # xy held while nobody is heard
+        self._cmd_seq = 0
+        self._state_seq = 0
+        self.nonfinite_count = 0
+        self.info = StepInfo()
+
+    # -- horizontal laws ---------------------------------------------------------------
+    def _hold_acceleration(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+        if self._hold is None:
+            self._hold = x.copy()
+        g = self.gains
+        return np.array([backstepping_input(self._hold[k], 0.0, 0.0, x[k], v[k], 0.0, 1.0,
+                                            g.pos_a1, g.pos_a2)[0] for k in range(2)])
+
+    def _horizontal(self, sensor: Sensor, topo: Topology | None, form: Formation | None,
+                    ref: Reference | None, neighbours: Mapping[int, State], info: StepInfo
+                    ) -> tuple[np.ndarray, tuple[float, float]]:
+        x = np.array(sensor.pos[:2])
+        v = np.array(sensor.vel[:2])
+        t = sensor.t
+        if ref is not None:
+            r, r_dot, r_ddot = evaluate(ref.kind, ref.params, t)
+        else:
+            r = r_dot = r_ddot = np.zeros(2)
+        delta_i = form.offsets.get(self.id) if form is not None else None
+        target = (float(r[0] + delta_i[0]), float(r[1] + delta_i[1])) if delta_i else (0.0, 0.0)
+        if topo is None or delta_i is None:
+            info.mode = "holding"
+            return self._hold_acceleration(x, v), target
+        graph = self.book.graphs[topo.version]
+        b_i = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
+        rows = []
+        for j in graph.in_neighbours(self.id):
+            st = neighbours.get(j)
+            if st is None or j not in form.offsets:
+                continue
+            age = max(t - st.t, 0.0)
+            if age > self.gains.stale_after:
+                continue
+            info.used[j] = NeighbourUse(seq=st.seq, age=age)
+            rows.append((st.pos[:2], st.vel[:2], st.acc[:2], form.offsets[j]))
+        if not rows and b_i == 0.0:
+            info.mode = "holding"  # hears nobody and does not see the reference
+            return self._hold_acceleration(x, v), target
+        self._hold = None
+        info.mode = "flying"
+        if rows:
+            xj, vj, aj, dj = (np.array(c, float) for c in zip(*rows, strict=True))
+        else:
+            xj = vj = aj = dj = np.zeros((0, 2))
+        a_ij = np.ones(len(rows))
+        delta = np.array(delta_i)
+        g = self.gains
+        if g.law == "tanh":
+            v_d = tanh_velocity(x, delta, xj, dj, a_ij, b_i, r, g.tanh_k)
+            return g.tanh_kv * (v_d - v), target
+        acc, e1, e2 = consensus_acceleration(x, v, delta, xj, vj, aj, dj, a_ij, b_i, r, r_dot,
+                                             r_ddot, g.pos_a1, g.pos_a2, g.neighbour_acc)
+        info.e1 = (float(e1[0]), float(e1[1]))
+        info.e2 = (float(e2[0]), float(e2[1]))
+        return acc, target
+
+    # -- the step ------------------------------------------------------------------------
+    def step(self, sensor: Sensor, neighbours: Mapping[int, State], stamp: int = 0
+             ) -> tuple[Command, State]:
+        """Compute tick ``sensor.tick``: the command for the vehicle and the state to publish.
+
+        ``neighbours`` maps in-neighbour ids to the state to use (the daemon picks it:
+        previous tick in lockstep, latest in realtime)."""
+        info = StepInfo()
+        t = sensor.t
+        topo = self.book.active("topology", t)
+        form = self.book.active("formation", t)
+        ref = self.book.active("reference", t)
+        g, prm = self.gains, self.params
+        ph, th, ps = sensor.att
+        if form is None:
+            info.mode = "waiting"
+            u = (0.0, 0.0, 0.0, 0.0)
+            target = (0.0, 0.0)
+            self._prev_ang_d = None
+        else:
+            u1 = altitude_thrust(form.altitude, 0.0, 0.0, sensor.pos[2], sensor.vel[2], ph, th,
+                                 g, prm)
+            acc, target = self._horizontal(sensor, topo, form, ref, neighbours, info)
+            info.acc_d = (float(acc[0]), float(acc[1]))
+            ph_d, th_d = desired_attitude(acc[0], acc[1], u1, g, prm)
+            if g.rate_feedforward and self._prev_ang_d is not None:
+                rate_d = ((ph_d - self._prev_ang_d[0]) * self.control_hz,
+                          (th_d - self._prev_ang_d[1]) * self.control_hz, 0.0)
+            else:
+                rate_d = (0.0, 0.0, 0.0)
+            self._prev_ang_d = (ph_d, th_d)
+            u2, u3, u4 = attitude_torques((ph_d, th_d, 0.0), rate_d, sensor.att, sensor.rate,
+                                          g, prm)
+            u = (u1, u2, u3, u4)
+            if form.altitude <= 0.0 and sensor.landed:
+                info.mode = "landed"
+                u = (0.0, 0.0, 0.0, 0.0)
+            elif sensor.landed and info.mode == "flying":
+                info.mode = "takeoff"
+        if not all(math.isfinite(c) for c in u):
+            # Defence in depth: decoders bound every input, but never let NaN reach U.
+            self.nonfinite_count += 1
+            info.nonfinite = True
+            u = (prm.m * prm.g, 0.0, 0.0, 0.0)
+        self.info = info
+        self._cmd_seq += 1
+        self._state_seq += 1
+        cmd = Command(seq=self._cmd_seq, t=t, stamp=stamp, id=self.id, sensor_seq=sensor.seq,
+                      tick=sensor.tick, u=u)
+        state = State(seq=self._state_seq, t=t, stamp=stamp, id=self.id, tick=sensor.tick,
+                      pos=sensor.pos, vel=sensor.vel, acc=sensor.acc, att=sensor.att,
+                      topology_version=topo.version if topo else 0,
+                      formation_version=form.version if form else 0,
+                      reference_version=ref.version if ref else 0,
+                      neighbours=info.used, mode=info.mode, target=target, u=u)
+        return cmd, state

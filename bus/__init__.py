@@ -1,0 +1,1 @@
+"""bus: what every process shares on the wire: keys, msgspec messages, Zenoh session config."""

@@ -1,0 +1,43 @@
+"""Key expressions of the wire contract (design.md "Key expressions"), built in one place."""
+
+from __future__ import annotations
+
+PREFIX = "fleet"
+TOPOLOGY = "fleet/topology"
+FORMATION = "fleet/formation"
+REFERENCE = "fleet/reference"
+FAULTS = "fleet/faults"
+SIM_STATUS = "sim/status"
+CONFIG_KEYS = {"topology": TOPOLOGY, "formation": FORMATION, "reference": REFERENCE,
+               "faults": FAULTS}
+
+ALL_STATES = "fleet/*/state"
+ALL_CMDS = "fleet/*/cmd"
+AGENT_ALIVE = "fleet/alive/agent/*"
+SIMD_ALIVE = "fleet/alive/simd"
+
+
+def sensor(agent_id: int) -> str:
+    return f"fleet/{agent_id}/sensor"
+
+
+def cmd(agent_id: int) -> str:
+    return f"fleet/{agent_id}/cmd"
+
+
+def state(agent_id: int) -> str:
+    return f"fleet/{agent_id}/state"
+
+
+def agent_alive(agent_id: int) -> str:
+    """Liveliness token an agentd holds while it runs."""
+    return f"fleet/alive/agent/{agent_id}"
+
+
+def id_of(key: str) -> int | None:
+    """The agent id in ``fleet/<id>/...`` or ``fleet/alive/agent/<id>``, else None."""
+    parts = str(key).split("/")
+    for cand in (parts[1] if len(parts) > 2 else "", parts[-1]):
+        if cand.isdigit():
+            return int(cand)
+    return None

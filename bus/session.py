@@ -1,0 +1,77 @@
+"""Zenoh session configuration shared by every daemon and tool.
+
+Defaults obey the loopback rule: multicast scouting off, a listener on 127.0.0.1 with an
+ephemeral port (so peers gossip loopback locators and link directly), and a connection to
+the fleet's meeting point ``tcp/127.0.0.1:7447``, held by ``fleet router``
+(docs/architecture.md). The usual Zenoh flags (``-e -l -m --cfg -c``) override them.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from collections.abc import Sequence
+
+import zenoh
+
+MEETING_POINT = "tcp/127.0.0.1:7447"
+LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+
+
+def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
+    """Add Zenoh's usual session flags, spelled as zenohd and zenoh-python's examples do."""
+    g = parser.add_argument_group("zenoh session")
+    g.add_argument("-e", "--connect", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to connect to (repeatable; default {MEETING_POINT})")
+    g.add_argument("-l", "--listen", action="append", metavar="ENDPOINT",
+                   help=f"endpoint to listen on (repeatable; default {LOOPBACK_LISTEN})")
+    g.add_argument("-m", "--mode", choices=["peer", "client", "router"], default=None,
+                   help="zenoh session mode (default peer)")
+    g.add_argument("--cfg", action="append", metavar="KEY:VALUE", default=[],
+                   help="set a zenoh config path to a JSON5 value, e.g. "
+                        "'transport/link/tx/lease:2000' (repeatable)")
+    g.add_argument("-c", "--zenoh-config", metavar="FILE", help="zenoh JSON5 config file")
+
+
+def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,
+                mode: str | None = None, cfg: Sequence[str] = (),
+                config_file: str | None = None) -> zenoh.Config:
+    """A Zenoh config with loopback-only defaults, then the caller's overrides applied."""
+    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("mode", json.dumps(mode or "peer"))
+    conf.insert_json5("connect/endpoints", json.dumps(list(connect) if connect is not None else [MEETING_POINT]))
+    conf.insert_json5("listen/endpoints", json.dumps(list(listen) if listen is not None else [LOOPBACK_LISTEN]))
+    # A peer must keep retrying its meeting point, so daemons start in any order.
+    conf.insert_json5("connect/timeout_ms", "-1")
+    conf.insert_json5("connect/exit_on_failure", "false")
+    for item in cfg:
+        key, sep, value = item.partition(":")
+        if not sep:
+            raise ValueError(f"--cfg expects KEY:VALUE, got {item!r}")
+        conf.insert_json5(key, value)
+    return conf
+
+
+def config_from_args(args: argparse.Namespace) -> zenoh.Config:
+    return make_config(args.connect, args.listen, args.mode, args.cfg, args.zenoh_config)
+
+
+def zenoh_argv(args: argparse.Namespace) -> list[str]:
+    """The session flags of ``args`` as argv, to hand on to child processes."""
+    out: list[str] = []
+    for ep in args.connect or []:
+        out += ["-e", ep]
+    for ep in args.listen or []:
+        out += ["-l", ep]
+    if args.mode:
+        out += ["-m", args.mode]
+    for item in args.cfg:
+        out += ["--cfg", item]
+    if args.zenoh_config:
+        out += ["-c", args.zenoh_config]
+    return out
+
+
+def meeting_point(args: argparse.Namespace) -> str:
+    return (args.connect or [MEETING_POINT])[0]

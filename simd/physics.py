@@ -1,0 +1,119 @@
+"""The fleet's physics, without I/O: vehicles, held inputs, ticks, the onboard failsafe.
+
+simd's daemon loop and the in-process fleet (tools/offline.py) both drive this one class,
+so a lockstep run over Zenoh and an in-process run integrate exactly the same numbers.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+
+import numpy as np
+
+from agentd.control.backstepping import Gains, altitude_thrust, attitude_torques
+from bus.messages import Command, Sensor
+from simd.model import (
+    PH, PS, R, STATE_SIZE, TH, VZ, X, Z, VehicleParams, accelerations, rk4_hold,
+)
+
+FAILSAFE_AFTER = 0.5  # s of sim time without a command before the vehicle lands itself
+FAILSAFE_DESCENT = 0.5  # m/s
+
+
+class Physics:
+    """N vehicles of the paper's model on a ground plane, advanced one control tick at a time.
+
+    Between ticks each vehicle flies the last command it received (zero-order hold). A
+    vehicle that has heard no command for ``FAILSAFE_AFTER`` s of sim time flies its onboard
+    failsafe instead: level attitude, descend at ``FAILSAFE_DESCENT`` and cut the motors on
+    the ground.
+    """
+
+    def __init__(self, spawn: Iterable[tuple[float, float]] | np.ndarray,
+                 params: VehicleParams | None = None, control_hz: float = 100.0,
+                 physics_hz: float = 1000.0, failsafe_gains: Gains | None = None) -> None:
+        spawn = np.asarray(list(spawn) if not isinstance(spawn, np.ndarray) else spawn, float)
+        self.n = len(spawn)
+        self.params = params or VehicleParams()
+        self._prm = self.params.as_array()
+        self.control_hz = float(control_hz)
+        self.physics_hz = float(physics_hz)
+        self.substeps = max(1, round(physics_hz / control_hz))
+        self.dt = 1.0 / (self.control_hz * self.substeps)
+        self.states = np.zeros((self.n, STATE_SIZE))
+        self.states[:, X:X + 2] = spawn[:, :2]
+        self.inputs = np.zeros((self.n, 4))
+        self.landed = np.ones(self.n, dtype=np.bool_)
+        self.acc = np.zeros((self.n, 3))
+        self.tick = 0
+        self.last_cmd_tick = np.full(self.n, -10**9)
+        self.failsafe = np.zeros(self.n, dtype=np.bool_)
+        self._failsafe_gains = failsafe_gains or Gains()
+        self._seq = np.zeros(self.n, dtype=np.int64)  # per-vehicle sensor seq (per key)
+
+    @property
+    def t(self) -> float:
+        return self.tick / self.control_hz
+
+    def apply(self, cmd: Command) -> bool:
+        """Hold ``cmd`` from now on. False for an unknown vehicle (the caller counts it)."""
+        if not 0 <= cmd.id < self.n:
+            return False
+        self.inputs[cmd.id] = cmd.u
+        self.last_cmd_tick[cmd.id] = self.tick
+        self.failsafe[cmd.id] = False
+        return True
+
+    def _run_failsafe(self) -> None:
+        silent = (self.tick - self.last_cmd_tick) > FAILSAFE_AFTER * self.control_hz
+        for v in np.flatnonzero(silent):
+            self.failsafe[v] = True
+            s = self.states[v]
+            if self.landed[v]:
+                self.inputs[v] = 0.0
+                continue
+            # Track a reference that descends from the current height (never below ground).
+            z_d = max(s[Z] - FAILSAFE_DESCENT / self.control_hz, -0.2)
+            u1 = altitude_thrust(z_d, -FAILSAFE_DESCENT, 0.0, s[Z], s[VZ], s[PH], s[TH],
+                                 self._failsafe_gains, self.params)
+            u2, u3, u4 = attitude_torques((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), s[PH:PS + 1],
+                                          s[PH + 3:R + 1], self._failsafe_gains, self.params)
+            self.inputs[v] = (u1, u2, u3, u4)
+
+    def advance(self) -> None:
+        """Integrate one control tick (``substeps`` RK4 steps) with the held inputs."""
+        self._run_failsafe()
+        rk4_hold(self.states, self.inputs, self._prm, self.dt, self.substeps, self.landed)
+        accelerations(self.states, self.inputs, self._prm, self.landed, self.acc)
+        self.tick += 1
+
+    def sensor(self, v: int, stamp: int = 0) -> Sensor:
+        """Vehicle v's measured state at the current tick."""
+        s = self.states[v]
+        self._seq[v] += 1
+        return Sensor(seq=int(self._seq[v]), t=self.t, stamp=stamp, id=v, tick=self.tick,
+                      pos=(s[0], s[1], s[2]), vel=(s[3], s[4], s[5]),
+                      acc=(self.acc[v, 0], self.acc[v, 1], self.acc[v, 2]),
+                      att=(s[6], s[7], s[8]), rate=(s[9], s[10], s[11]),
+                      landed=bool(self.landed[v]), failsafe=bool(self.failsafe[v]))
+
+    def positions(self) -> np.ndarray:
+        return self.states[:, X:Z + 1].copy()
+
+
+def random_spawn(n: int, seed: int, area: float) -> np.ndarray:
+    """n ground positions uniform in [-area, area]^2, at least 0.5 m apart (seeded)."""
+    rng = np.random.default_rng(seed)
+    pts: list[np.ndarray] = []
+    while len(pts) < n:
+        p = rng.uniform(-area, area, size=2)
+        if all(np.linalg.norm(p - q) >= 0.5 for q in pts):
+            pts.append(p)
+    return np.array(pts)
+
+
+def spawn_from(spec: Mapping[int, tuple[float, float]] | None, n: int, seed: int,
+               area: float) -> np.ndarray:
+    if spec:
+        return np.array([spec[i] for i in range(n)], float)
+    return random_spawn(n, seed, area)
