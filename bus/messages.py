@@ -39,6 +39,7 @@ class Sensor(Struct, kw_only=True):
     rate: Vec3
     landed: bool = False
     failsafe: bool = False
+    lockstep: bool = False  # simd's clock: agents then use neighbour states of tick - 1
 
 
 class Command(Struct, kw_only=True):
@@ -79,6 +80,7 @@ class State(Struct, kw_only=True):
     mode: str = "flying"  # waiting | landed | flying | holding
     target: Vec2 = (0.0, 0.0)  # this agent's formation target (r + delta_i if pinned)
     u: Vec4 = (0.0, 0.0, 0.0, 0.0)
+    rejected: dict[str, int] = {}  # malformed or out-of-order inputs dropped, per key
 
 
 class Topology(Struct, kw_only=True):

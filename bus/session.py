@@ -40,8 +40,10 @@ def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | No
     conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
     conf.insert_json5("scouting/multicast/enabled", "false")
     conf.insert_json5("mode", json.dumps(mode or "peer"))
-    conf.insert_json5("connect/endpoints", json.dumps(list(connect) if connect is not None else [MEETING_POINT]))
-    conf.insert_json5("listen/endpoints", json.dumps(list(listen) if listen is not None else [LOOPBACK_LISTEN]))
+    connect = list(connect) if connect is not None else [MEETING_POINT]
+    listen = list(listen) if listen is not None else [LOOPBACK_LISTEN]
+    conf.insert_json5("connect/endpoints", json.dumps(connect))
+    conf.insert_json5("listen/endpoints", json.dumps(listen))
     # A peer must keep retrying its meeting point, so daemons start in any order.
     conf.insert_json5("connect/timeout_ms", "-1")
     conf.insert_json5("connect/exit_on_failure", "false")

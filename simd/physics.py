@@ -13,7 +13,17 @@ import numpy as np
 from agentd.control.backstepping import Gains, altitude_thrust, attitude_torques
 from bus.messages import Command, Sensor
 from simd.model import (
-    PH, PS, R, STATE_SIZE, TH, VZ, X, Z, VehicleParams, accelerations, rk4_hold,
+    PH,
+    PS,
+    STATE_SIZE,
+    TH,
+    VZ,
+    R,
+    VehicleParams,
+    X,
+    Z,
+    accelerations,
+    rk4_hold,
 )
 
 FAILSAFE_AFTER = 0.5  # s of sim time without a command before the vehicle lands itself
@@ -89,11 +99,12 @@ class Physics:
 
     def sensor(self, v: int, stamp: int = 0) -> Sensor:
         """Vehicle v's measured state at the current tick."""
-        s = self.states[v]
+        s = self.states[v].tolist()  # plain floats: msgspec encodes them exactly
+        a = self.acc[v].tolist()
         self._seq[v] += 1
         return Sensor(seq=int(self._seq[v]), t=self.t, stamp=stamp, id=v, tick=self.tick,
                       pos=(s[0], s[1], s[2]), vel=(s[3], s[4], s[5]),
-                      acc=(self.acc[v, 0], self.acc[v, 1], self.acc[v, 2]),
+                      acc=(a[0], a[1], a[2]),
                       att=(s[6], s[7], s[8]), rate=(s[9], s[10], s[11]),
                       landed=bool(self.landed[v]), failsafe=bool(self.failsafe[v]))
 

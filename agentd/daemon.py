@@ -1,0 +1,288 @@
+"""``agentd --id K``: one agent as its own process.
+
+Receive (sensor, neighbour states, configuration) -> ``AgentCore.step`` -> publish
+(``fleet/K/state`` then ``fleet/K/cmd``). Zenoh callbacks only decode, validate and hand
+over; the control step runs in the main thread.
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+import time
+import tomllib
+from collections import deque
+
+import msgspec
+import zenoh
+
+from agentd.control.backstepping import Gains
+from agentd.core import AgentCore
+from bus import keys
+from bus.messages import DecodeError, Sensor, State, decode, encode
+from bus.node import (
+    Rejects,
+    Stopper,
+    cli_main,
+    decode_config,
+    fetch_configs,
+    serve_configs,
+    setup_logging,
+)
+from bus.session import add_zenoh_args, config_from_args, meeting_point
+
+LOCKSTEP_WAIT = 0.5  # s of wall time to wait for a neighbour's previous-tick state
+HISTORY = 4  # neighbour states kept per neighbour (lockstep picks tick k-1 among them)
+
+
+def parse_gains(files: list[str], items: list[str]) -> Gains:
+    """Gains from TOML files and NAME=VALUE overrides (values parsed as TOML literals)."""
+    raw: dict = {}
+    for f in files:
+        with open(f, "rb") as fh:
+            raw.update(tomllib.load(fh))
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--gain expects NAME=VALUE, got {item!r}")
+        try:
+            raw[name.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raw[name.strip()] = value.strip()
+    try:
+        return msgspec.convert(raw, Gains, strict=False).check()
+    except msgspec.ValidationError as exc:
+        raise ValueError(f"bad gains: {exc}") from None
+
+
+class AgentDaemon:
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.id = args.id
+        self.log = setup_logging(f"agentd[{self.id}]", args.log_level)
+        self.core = AgentCore(self.id, parse_gains(args.gains, args.gain),
+                              control_hz=args.control_hz)
+        self.meeting = meeting_point(args)
+        self.lock = threading.Condition()
+        self.sensors: queue.SimpleQueue[Sensor] = queue.SimpleQueue()
+        self.neigh: dict[int, deque[State]] = {}
+        self.neigh_seq: dict[int, int] = {}
+        self.live: set[int] = set()
+        self.simd_live = False
+        self.last_sensor_seq = 0
+        self.rejects = Rejects(self.log)
+        self.state_subs: dict[int, zenoh.Subscriber] = {}
+        self.stopper = Stopper()
+        self.session = zenoh.open(config_from_args(args))
+
+    # -- callbacks (zenoh threads): decode, validate, hand over ------------------------------
+    def _on_sensor(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            s = decode(sample.payload.to_bytes(), Sensor)
+        except DecodeError as exc:
+            return self.rejects.reject(key, str(exc))
+        if s.id != self.id:
+            return self.rejects.reject(key, f"sensor for id {s.id}")
+        with self.lock:
+            if s.seq <= self.last_sensor_seq:
+                return self.rejects.reject(key, f"seq {s.seq} after {self.last_sensor_seq}")
+            self.last_sensor_seq = s.seq
+        self.sensors.put(s)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        j = keys.id_of(key)
+        try:
+            st = decode(sample.payload.to_bytes(), State)
+        except DecodeError as exc:
+            return self.rejects.reject(key, str(exc))
+        with self.lock:
+            if st.id != j:
+                return self.rejects.reject(key, f"state of id {st.id} on {key}")
+            if st.seq <= self.neigh_seq.get(j, 0):
+                return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
+            self.neigh_seq[j] = st.seq
+            self.neigh.setdefault(j, deque(maxlen=HISTORY)).append(st)
+            self.lock.notify_all()
+
+    def _on_config(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        kind = key.rsplit("/", 1)[-1]
+        try:
+            msg = decode_config(kind, sample.payload.to_bytes())
+        except (DecodeError, KeyError) as exc:
+            return self.rejects.reject(key, str(exc))
+        with self.lock:
+            why = self.core.book.add(msg)
+        if why:
+            self.rejects.reject(key, why)
+        else:
+            self.log.info("%s version %d received (applies at t=%.2f)", kind, msg.version,
+                          msg.t_apply)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self.lock:
+            if key == keys.SIMD_ALIVE:
+                self.simd_live = alive
+                if alive:
+                    self.last_sensor_seq = 0  # a restarted simd counts from 1 again
+                return
+            j = keys.id_of(key)
+            if j is None:
+                return
+            if alive:
+                self.live.add(j)
+                self.neigh_seq.pop(j, None)  # a restarted neighbour counts from 1 again
+            else:
+                self.live.discard(j)
+            self.lock.notify_all()
+
+    # -- main loop -----------------------------------------------------------------------
+    def _sync_subscriptions(self, t: float) -> None:
+        """Listen to j exactly when an edge j -> self (active or pending) exists."""
+        with self.lock:
+            wanted = self.core.book.wanted_neighbours(self.id, t)
+        for j in wanted - set(self.state_subs):
+            self.state_subs[j] = self.session.declare_subscriber(keys.state(j), self._on_state)
+            self.log.info("listening to agent %d", j)
+        for j in set(self.state_subs) - wanted:
+            self.state_subs.pop(j).undeclare()
+            with self.lock:
+                self.neigh.pop(j, None)
+            self.log.info("stopped listening to agent %d", j)
+
+    def _neighbour_view(self, s: Sensor) -> dict[int, State]:
+        """Lockstep: every participating neighbour's state of tick k-1 (waiting for it);
+        realtime: the newest state of each."""
+        with self.lock:
+            if s.lockstep:
+                k = s.tick
+
+                def ready() -> bool:
+                    for j, hist in self.neigh.items():
+                        if j in self.live and hist and hist[-1].tick >= k - 2 \
+                                and hist[-1].tick < k - 1:
+                            return False
+                    return True
+
+                self.lock.wait_for(ready, timeout=LOCKSTEP_WAIT)
+                view = {}
+                for j, hist in self.neigh.items():
+                    older = [st for st in hist if st.tick <= k - 1]
+                    if older:
+                        view[j] = older[-1]
+                return view
+            return {j: hist[-1] for j, hist in self.neigh.items() if hist}
+
+    def run(self) -> int:
+        sess = self.session
+        self.token = sess.liveliness().declare_token(keys.agent_alive(self.id))
+        self._subs = [
+            sess.declare_subscriber(keys.sensor(self.id), self._on_sensor),
+            *[sess.declare_subscriber(k, self._on_config) for k in keys.CONFIG_KEYS.values()],
+            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
+            sess.liveliness().declare_subscriber(keys.SIMD_ALIVE, self._on_alive, history=True),
+        ]
+        self._queryables = serve_configs(sess, self._known)
+        pub_state = sess.declare_publisher(keys.state(self.id), express=True,
+                                           priority=zenoh.Priority.INTERACTIVE_HIGH,
+                                           congestion_control=zenoh.CongestionControl.DROP)
+        pub_cmd = sess.declare_publisher(keys.cmd(self.id), express=True,
+                                         priority=zenoh.Priority.REAL_TIME,
+                                         congestion_control=zenoh.CongestionControl.BLOCK)
+        for kind, msgs in fetch_configs(sess, timeout=0.5).items():
+            with self.lock:
+                for m in msgs:
+                    self.core.book.add(m)
+            if msgs:
+                self.log.info("late join: got %s up to version %d", kind, msgs[-1].version)
+        self.log.info("agent %d up (meeting point %s)", self.id, self.meeting)
+        last_wait_log = 0.0
+        t = 0.0
+        while not self.stopper.stopped:
+            try:
+                s = self.sensors.get(timeout=0.2)
+            except queue.Empty:
+                now = time.monotonic()
+                if now - last_wait_log > 5.0:
+                    last_wait_log = now
+                    self.log.info("waiting for %s", self._waiting_for())
+                self._sync_subscriptions(t)
+                continue
+            if not s.lockstep:
+                while not self.sensors.empty():  # realtime: act on the newest sensor only
+                    s = self.sensors.get_nowait()
+            t = s.t
+            self._sync_subscriptions(t)
+            view = self._neighbour_view(s)
+            with self.lock:
+                cmd, st = self.core.step(s, view, stamp=time.time_ns())
+            if self.rejects.counts:
+                st.rejected = self.rejects.as_dict()
+            pub_state.put(encode(st))  # state first: neighbours need it before simd moves on
+            pub_cmd.put(encode(cmd))
+        return 0
+
+    def _known(self, kind: str) -> list:
+        with self.lock:
+            return list(self.core.book.messages[kind])
+
+    def _waiting_for(self) -> str:
+        what = []
+        if not self.simd_live:
+            what.append(f"simd (no sensor on {keys.sensor(self.id)}; is a fleet running at "
+                        f"{self.meeting}? start one with 'fleet up' or 'fleet router' + 'simd')")
+        else:
+            what.append(f"sensor data on {keys.sensor(self.id)} (does simd have vehicle "
+                        f"{self.id}? see 'simd -n')")
+        with self.lock:
+            if self.core.book.active("formation", 1e9) is None:
+                what.append("a formation on fleet/formation")
+            if self.core.book.active("topology", 1e9) is None:
+                what.append("a topology on fleet/topology")
+        return "; ".join(what)
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="agentd",
+        description="One fleetform agent: reads fleet/<id>/sensor, listens to its "
+                    "in-neighbours' fleet/<j>/state (edges j -> id of fleet/topology), runs "
+                    "the backstepping consensus controller and publishes fleet/<id>/cmd and "
+                    "fleet/<id>/state.")
+    p.add_argument("--id", type=int, required=True, help="this agent's id (0, 1, ...)")
+    p.add_argument("--control-hz", type=float, default=100.0,
+                   help="control rate used for the desired-angle rate (default 100)")
+    p.add_argument("--gains", action="append", default=[], metavar="FILE.toml",
+                   help="gains file (see agentd.control.backstepping.Gains)")
+    p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
+                   help="override one gain, e.g. --gain att_a1=20 (repeatable)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
+    add_zenoh_args(p)
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    if args.id < 0:
+        raise ValueError(f"--id must be >= 0, got {args.id}")
+    if args.control_hz <= 0:
+        raise ValueError("--control-hz must be > 0")
+    d = AgentDaemon(args)
+    try:
+        return d.run()
+    finally:
+        d.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli_main(_run, build_parser(), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

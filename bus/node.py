@@ -1,0 +1,118 @@
+"""Pieces every daemon and tool share around a Zenoh session: logging, stop signals,
+rejected-input counters, config fetch and serve (late joiners), CLI error handling."""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import signal
+import sys
+import threading
+import time
+from collections import Counter
+from collections.abc import Callable, Iterable
+
+import zenoh
+
+from bus import keys
+from bus.messages import CONFIG_TYPES, ConfigMessage, DecodeError, decode, encode
+
+
+def setup_logging(name: str, level: str = "info") -> logging.Logger:
+    logging.basicConfig(stream=sys.stderr, level=getattr(logging, level.upper(), logging.INFO),
+                        format=f"%(asctime)s {name} %(levelname)s %(message)s",
+                        datefmt="%H:%M:%S")
+    return logging.getLogger(name)
+
+
+class Stopper:
+    """SIGINT/SIGTERM set an event the main loop polls, so sessions close cleanly
+    (a session left open with callback subscribers hangs the interpreter at exit)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, self._handle)
+
+    def _handle(self, *_: object) -> None:
+        self.event.set()
+
+    @property
+    def stopped(self) -> bool:
+        return self.event.is_set()
+
+
+class Rejects:
+    """Counts inputs dropped per key (bad JSON, bad shape, NaN, out-of-order seq...)."""
+
+    def __init__(self, log: logging.Logger) -> None:
+        self.counts: Counter[str] = Counter()
+        self._log = log
+        self._last_log = 0.0
+
+    def reject(self, key: str, why: str) -> None:
+        self.counts[str(key)] += 1
+        now = time.monotonic()
+        if now - self._last_log > 2.0:  # rate-limited: a flood must not flood the log
+            self._last_log = now
+            self._log.warning("rejected input on %s: %s (total %d)", key, why,
+                              sum(self.counts.values()))
+
+    def as_dict(self) -> dict[str, int]:
+        return dict(self.counts)
+
+
+def decode_config(kind: str, payload: bytes) -> ConfigMessage:
+    return decode(payload, CONFIG_TYPES[kind])
+
+
+def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = tuple(CONFIG_TYPES),
+                  timeout: float = 1.0) -> dict[str, list[ConfigMessage]]:
+    """Ask every peer serving configuration (agents, the launcher) what it knows, per kind.
+
+    This is how a late joiner obtains the current topology, formation, reference and faults
+    without anyone re-sending them."""
+    out: dict[str, list[ConfigMessage]] = {}
+    for kind in kinds:
+        seen: dict[int, ConfigMessage] = {}
+        replies = session.get(keys.CONFIG_KEYS[kind], timeout=timeout,
+                              consolidation=zenoh.ConsolidationMode.NONE,
+                              target=zenoh.QueryTarget.ALL)
+        for reply in replies:
+            if reply.ok is None:
+                continue
+            try:
+                msg = decode_config(kind, reply.ok.payload.to_bytes())
+            except DecodeError:
+                continue
+            seen.setdefault(msg.version, msg)
+        out[kind] = [seen[v] for v in sorted(seen)]
+    return out
+
+
+def serve_configs(session: zenoh.Session,
+                  known: Callable[[str], list[ConfigMessage]]) -> list[zenoh.Queryable]:
+    """Answer config queries with every message ``known(kind)`` returns."""
+    qs = []
+    for kind, key in keys.CONFIG_KEYS.items():
+        def answer(query: zenoh.Query, kind: str = kind, key: str = key) -> None:
+            try:
+                for msg in known(kind):
+                    query.reply(key, encode(msg))
+            except Exception:  # noqa: BLE001 - never let a reply error kill zenoh's thread
+                logging.getLogger(__name__).exception("config query on %s failed", key)
+        qs.append(session.declare_queryable(key, answer))
+    return qs
+
+
+def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
+             argv: list[str] | None = None) -> int:
+    """Parse, run, and turn expected errors into one line on stderr and exit status 2."""
+    args = parser.parse_args(argv)
+    try:
+        return run(args)
+    except (ValueError, OSError, zenoh.ZError) as exc:
+        print(f"{parser.prog}: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130

@@ -1,0 +1,247 @@
+"""``simd``: physics for every vehicle and the fleet's clock.
+
+Each control tick k: publish ``fleet/<id>/sensor`` (tick k) for every vehicle, gather the
+``fleet/<id>/cmd`` answers, integrate to tick k+1 with the inputs held. In realtime the
+tick is paced by the wall clock (the 1 kHz RK4 steps of one tick are integrated in one
+burst) and a command that misses its tick applies from the next; in lockstep tick k+1 comes
+only when every live agent answered tick k (or a timeout passed for a silent one).
+"""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import threading
+import time
+
+import zenoh
+
+from bus import keys
+from bus.messages import Command, DecodeError, SimStatus, decode, encode
+from bus.node import Rejects, Stopper, cli_main, setup_logging
+from bus.session import add_zenoh_args, config_from_args, meeting_point
+from scenarios import ScenarioError, load
+from simd.physics import Physics, spawn_from
+
+STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
+
+
+class SimDaemon:
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.log = setup_logging("simd", args.log_level)
+        self.args = args
+        spawn = spawn_from(args.spawn_spec, args.n, args.seed, args.area)
+        self.phys = Physics(spawn, control_hz=args.control_hz, physics_hz=args.physics_hz)
+        self.lockstep = args.clock == "lockstep"
+        self.cmds: queue.SimpleQueue[Command] = queue.SimpleQueue()
+        self.last_cmd_seq = [0] * args.n
+        self.live: set[int] = set()
+        self.live_lock = threading.Lock()
+        self.rejects = Rejects(self.log)
+        self.stopper = Stopper()
+        self.session = zenoh.open(config_from_args(args))
+        self._status_seq = 0
+
+    def _on_cmd(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        try:
+            c = decode(sample.payload.to_bytes(), Command)
+        except DecodeError as exc:
+            return self.rejects.reject(key, str(exc))
+        if keys.id_of(key) != c.id or not 0 <= c.id < self.phys.n:
+            return self.rejects.reject(key, f"command for vehicle {c.id}")
+        if c.seq <= self.last_cmd_seq[c.id]:
+            return self.rejects.reject(key, f"seq {c.seq} after {self.last_cmd_seq[c.id]}")
+        self.last_cmd_seq[c.id] = c.seq
+        self.cmds.put(c)
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        j = keys.id_of(str(sample.key_expr))
+        if j is None:
+            return
+        with self.live_lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.live.add(j)
+                if 0 <= j < self.phys.n:
+                    self.last_cmd_seq[j] = 0  # a restarted agent counts from 1 again
+            else:
+                self.live.discard(j)
+
+    def _live_agents(self) -> set[int]:
+        with self.live_lock:
+            return {j for j in self.live if 0 <= j < self.phys.n}
+
+    def _publish_sensors(self, pubs: list[zenoh.Publisher]) -> None:
+        stamp = time.time_ns()
+        for v, pub in enumerate(pubs):
+            s = self.phys.sensor(v, stamp)
+            s.lockstep = self.lockstep
+            pub.put(encode(s))
+
+    def _publish_status(self, pub: zenoh.Publisher, rtf: float) -> None:
+        self._status_seq += 1
+        p = self.phys
+        pub.put(encode(SimStatus(
+            seq=self._status_seq, t=p.t, stamp=time.time_ns(),
+            clock="lockstep" if self.lockstep else "realtime", tick=p.tick,
+            physics_hz=p.physics_hz, control_hz=p.control_hz, rtf=rtf,
+            vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
+            failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
+            landed=[int(v) for v in p.landed.nonzero()[0]])))
+
+    def _apply_queued(self, tick: int | None = None) -> set[int]:
+        """Apply waiting commands (in lockstep only those for ``tick``); ids answered."""
+        got: set[int] = set()
+        while True:
+            try:
+                c = self.cmds.get_nowait()
+            except queue.Empty:
+                return got
+            if tick is None or c.tick == tick:
+                self.phys.apply(c)
+                got.add(c.id)
+
+    def _gather_lockstep(self, tick: int) -> None:
+        got: set[int] = set()
+        deadline = time.monotonic() + self.args.lockstep_timeout
+        while not self.stopper.stopped:
+            live = self._live_agents()
+            got |= self._apply_queued(tick)
+            if live <= got:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0:
+                self.log.warning("tick %d: no command from %s within %.1f s", tick,
+                                 sorted(live - got), self.args.lockstep_timeout)
+                return
+            try:
+                c = self.cmds.get(timeout=min(left, 0.05))
+            except queue.Empty:
+                continue
+            if c.tick == tick:
+                self.phys.apply(c)
+                got.add(c.id)
+
+    def run(self) -> int:
+        sess = self.session
+        args = self.args
+        self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
+        self._subs = [
+            sess.declare_subscriber(keys.ALL_CMDS, self._on_cmd),
+            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
+        ]
+        sensor_pubs = [sess.declare_publisher(keys.sensor(v), express=True,
+                                              priority=zenoh.Priority.REAL_TIME,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+                       for v in range(self.phys.n)]
+        status_pub = sess.declare_publisher(keys.SIM_STATUS)
+        p = self.phys
+        self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
+                      p.n, args.clock, p.control_hz, p.physics_hz, meeting_point(args))
+        if self.lockstep:
+            # Start deterministically: every vehicle's agent is there before tick 0.
+            last_log = 0.0
+            while not self.stopper.stopped and len(self._live_agents()) < p.n:
+                if time.monotonic() - last_log > 5.0:
+                    last_log = time.monotonic()
+                    self.log.info("lockstep: waiting for agents %s",
+                                  sorted(set(range(p.n)) - self._live_agents()))
+                time.sleep(0.02)
+        end_tick = round(args.duration * p.control_hz) if args.duration else None
+        period = 1.0 / p.control_hz
+        t_wall0 = time.monotonic()
+        next_tick = t_wall0
+        status_at, status_tick, status_wall = t_wall0, p.tick, t_wall0
+        while not self.stopper.stopped:
+            self._publish_sensors(sensor_pubs)
+            now = time.monotonic()
+            if now >= status_at:
+                rtf = (p.tick - status_tick) * period / max(now - status_wall, 1e-9)
+                self._publish_status(status_pub, rtf)
+                status_at, status_tick, status_wall = now + STATUS_PERIOD, p.tick, now
+            if end_tick is not None and p.tick >= end_tick:
+                break
+            if self.lockstep:
+                self._gather_lockstep(p.tick)
+            else:
+                next_tick += period
+                delay = next_tick - time.monotonic()
+                if delay > 0:
+                    time.sleep(delay)
+                elif delay < -0.5:  # far behind (machine stalled): do not try to catch up
+                    next_tick = time.monotonic()
+                self._apply_queued()
+            p.advance()
+        self._publish_status(status_pub, 0.0)
+        self.log.info("stopped at t=%.2f s (tick %d)", p.t, p.tick)
+        return 0
+
+    def close(self) -> None:
+        self.session.close()
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="simd",
+        description="fleetform physics: the paper's quadrotor model (eq. 3, RK4) for every "
+                    "vehicle; publishes fleet/<id>/sensor and sim/status, applies "
+                    "fleet/<id>/cmd. Vehicles start on the ground; one that hears no command "
+                    "for 0.5 s descends and lands.")
+    p.add_argument("-n", type=int, default=None, help="number of vehicles (default: the "
+                   "scenario's, else 3)")
+    p.add_argument("--scenario", metavar="NAME|FILE",
+                   help="take fleet size, spawn, seed and rates from a scenario")
+    p.add_argument("--seed", type=int, default=None, help="spawn seed")
+    p.add_argument("--area", type=float, default=None,
+                   help="spawn uniformly in [-area, area]^2 m (default 3)")
+    p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
+                   help="realtime (wall clock) or lockstep (deterministic, waits for agents)")
+    p.add_argument("--control-hz", type=float, default=None, help="sensor/command rate (100)")
+    p.add_argument("--physics-hz", type=float, default=None, help="RK4 rate (1000)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="stop after this many sim seconds (default: run until stopped)")
+    p.add_argument("--lockstep-timeout", type=float, default=1.0,
+                   help="s of wall time to wait for a silent agent in lockstep (default 1)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
+    add_zenoh_args(p)
+    return p
+
+
+def resolve(args: argparse.Namespace) -> argparse.Namespace:
+    """Fill unset options from the scenario, then defaults; validate."""
+    sc = None
+    if args.scenario:
+        try:
+            sc = load(args.scenario)
+        except ScenarioError as exc:
+            raise ValueError(str(exc)) from None
+    n = args.n if args.n is not None else (sc.fleet.n if sc and sc.fleet.n else 3)
+    if n < 1:
+        raise ValueError(f"-n must be >= 1, got {n}")
+    args.n = n
+    args.seed = args.seed if args.seed is not None else (sc.fleet.seed if sc else 1)
+    args.area = args.area if args.area is not None else (sc.fleet.area if sc else 3.0)
+    args.spawn_spec = sc.spawn() if sc else None
+    args.control_hz = args.control_hz or (sc.control_hz if sc else 100.0)
+    args.physics_hz = args.physics_hz or (sc.physics_hz if sc else 1000.0)
+    if args.control_hz <= 0 or args.physics_hz < args.control_hz:
+        raise ValueError("need 0 < --control-hz <= --physics-hz")
+    if args.area <= 0:
+        raise ValueError("--area must be > 0")
+    return args
+
+
+def _run(args: argparse.Namespace) -> int:
+    d = SimDaemon(resolve(args))
+    try:
+        return d.run()
+    finally:
+        d.close()
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli_main(_run, build_parser(), argv)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,270 @@
+"""``fleet``: launch a fleet, change a running one, and the tools around it."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+import zenoh
+
+from agentd.control.reference import DEFAULTS as REFERENCE_DEFAULTS
+from agentd.control.reference import ReferenceError, check_reference
+from bus.messages import Formation, Reference, Topology
+from bus.node import Stopper, cli_main, fetch_configs, setup_logging
+from bus.session import MEETING_POINT, add_zenoh_args, config_from_args, make_config
+from scenarios import Scenario, ScenarioError, builtin_names, load, timeline
+from tools.client import FleetClient
+from topology.formations import FORMATIONS, formation_offsets
+from topology.graph import Graph, TopologyError
+from topology.named import TOPOLOGIES, named_topology, pinning
+
+APPLY_LEAD = 0.1  # s of sim time between publishing a change and applying it
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    """A Zenoh router on the meeting point, holding nothing but the rendezvous."""
+    log = setup_logging("fleet-router", "info")
+    listen = args.listen or [MEETING_POINT]
+    stopper = Stopper()
+    with zenoh.open(make_config(connect=args.connect or [], listen=listen, mode="router",
+                                cfg=args.cfg, config_file=args.zenoh_config)):
+        log.info("router listening on %s", ", ".join(listen))
+        while not stopper.stopped:
+            stopper.event.wait(0.5)
+    return 0
+
+
+def cmd_up(args: argparse.Namespace) -> int:
+    from tools.launcher import run_up
+    try:
+        return run_up(args)
+    except RuntimeError as exc:
+        raise ValueError(str(exc)) from None
+
+
+def _fleet_size(client: FleetClient, known: dict) -> int:
+    if known.get("topology"):
+        return known["topology"][-1].n
+    st = client.wait_status(3.0)
+    if st is None:
+        raise ValueError("no fleet answers (no sim/status, no topology): is one running? "
+                         "(fleet up)")
+    return len(st.vehicles)
+
+
+def _change(args: argparse.Namespace, build) -> int:
+    """Common path of formation/topology/reference: build with the fleet's size and the next
+    version, apply at --at (sim time) or a moment from now, publish."""
+    with zenoh.open(config_from_args(args)) as session:
+        client = FleetClient(session)
+        known = fetch_configs(session)
+        n = _fleet_size(client, known)
+        version = max((m.version for ms in known.values() for m in ms), default=0) + 1
+        t_now = client.sim_time() if args.at is None else 0.0
+        t_apply = args.at if args.at is not None else t_now + APPLY_LEAD
+        msg = build(n, version, t_apply, known)
+        client.publish([msg])
+        time.sleep(0.2)  # let zenoh flush before the session closes
+        print(f"{type(msg).__name__.lower()} version {version} published, applies at "
+              f"t={t_apply:.2f} s")
+    return 0
+
+
+def cmd_formation(args: argparse.Namespace) -> int:
+    def build(n, version, t_apply, known):
+        offsets = formation_offsets(args.name, n, args.spacing)
+        alt = args.altitude
+        if alt is None:
+            alt = known["formation"][-1].altitude if known.get("formation") else 1.0
+        return Formation(seq=0, t=t_apply, stamp=0, version=version, name=args.name,
+                         offsets=offsets, altitude=alt, t_apply=t_apply)
+    if args.name not in FORMATIONS:
+        raise ValueError(f"unknown formation {args.name!r} (known: {', '.join(FORMATIONS)})")
+    return _change(args, build)
+
+
+def cmd_topology(args: argparse.Namespace) -> int:
+    def build(n, version, t_apply, known):
+        pins = pinning(_pin_arg(args.pin), n)
+        if args.edges:
+            g = Graph.build(n, _parse_edges(args.edges), pins)
+        else:
+            g = named_topology(args.name, n, pins)
+        return Topology(seq=0, t=t_apply, stamp=0, version=version, name=args.name, n=n,
+                        edges=list(g.edges), pinned=dict(g.pinned), t_apply=t_apply)
+    if not args.edges and args.name not in TOPOLOGIES:
+        raise ValueError(f"unknown topology {args.name!r} (known: {', '.join(TOPOLOGIES)}; "
+                         "or --edges)")
+    return _change(args, build)
+
+
+def cmd_reference(args: argparse.Namespace) -> int:
+    params: dict[str, float] = {}
+    for item in args.params:
+        k, sep, v = item.partition("=")
+        try:
+            params[k] = float(v)
+        except ValueError:
+            raise ValueError(f"reference parameter must be NAME=NUMBER, got {item!r}") from None
+        if not sep:
+            raise ValueError(f"reference parameter must be NAME=NUMBER, got {item!r}")
+
+    def build(n, version, t_apply, known):
+        full = check_reference(args.kind, params)
+        if args.kind != "hold" and "t0" not in params:
+            full["t0"] = t_apply
+        return Reference(seq=0, t=t_apply, stamp=0, version=version, kind=args.kind,
+                         params=full, t_apply=t_apply)
+    check_reference(args.kind, params)
+    return _change(args, build)
+
+
+def cmd_scenario(args: argparse.Namespace) -> int:
+    """Drive a running fleet through a scenario's timeline, starting a moment from now."""
+    sc: Scenario = load(args.scenario)
+    with zenoh.open(config_from_args(args)) as session:
+        client = FleetClient(session)
+        known = fetch_configs(session)
+        n = sc.n_agents(args.n if args.n is not None else _fleet_size(client, known))
+        base = max((m.version for ms in known.values() for m in ms), default=0)
+        t0 = client.sim_time() + APPLY_LEAD
+        msgs = timeline(sc, n, t0=t0, base_version=base)
+        client.publish(msgs)
+        print(f"scenario {sc.name}: {len(msgs)} changes published, t={t0:.2f} .. "
+              f"{t0 + sc.duration:.2f} s")
+        if args.no_wait:
+            time.sleep(0.2)
+            return 0
+        stopper = Stopper()
+        while not stopper.stopped and client.sim_time() < t0 + sc.duration:
+            time.sleep(0.2)
+        return 130 if stopper.stopped else 0
+
+
+def _pin_arg(pin: str):
+    if pin in ("leader", "all", "none"):
+        return pin
+    out = {}
+    for part in pin.split(","):
+        k, _, v = part.partition("=")
+        try:
+            out[int(k)] = float(v or 1.0)
+        except ValueError:
+            raise ValueError(f"--pin takes leader, all, none or ID[=B],...; got {pin!r}") from None
+    return out
+
+
+def _parse_edges(text: str) -> list[tuple[int, int]]:
+    """'1>0,2>1,0>2' (j>i: i listens to j)."""
+    edges = []
+    for part in text.split(","):
+        j, sep, i = part.partition(">")
+        if not sep or not j.strip().isdigit() or not i.strip().isdigit():
+            raise ValueError(f"--edges takes J>I,... (i listens to j); bad part {part!r}")
+        edges.append((int(j), int(i)))
+    return edges
+
+
+def cmd_bench(args: argparse.Namespace) -> int:
+    from tools.bench import run_bench
+    return run_bench(args)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="fleet",
+        description="fleetform: fly a fleet of simulated quadrotors in formation, one process "
+                    "per agent, over Zenoh.",
+        epilog="Each command has its own --help. Scenarios shipped: "
+               + ", ".join(builtin_names()))
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    r = sub.add_parser("router", help="hold the fleet's meeting point (a zenoh router)",
+                       description="A zenoh router on the meeting point (default "
+                                   f"{MEETING_POINT}); 'fleet up' starts one itself.")
+    add_zenoh_args(r)
+    r.set_defaults(func=cmd_router)
+
+    u = sub.add_parser("up", help="start simd and N agents and fly a scenario",
+                       description="Start a router, N agents and simd as separate processes, "
+                                   "fly the scenario, stop them all at its end (exit 0) or "
+                                   "on Ctrl-C.")
+    u.add_argument("-n", type=int, default=None, help="number of agents (default: the "
+                   "scenario's)")
+    u.add_argument("--scenario", default="paper", metavar="NAME|FILE",
+                   help="shipped scenario name or a TOML file (default paper)")
+    u.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
+                   help="realtime (default) or lockstep (deterministic, faster than real time)")
+    u.add_argument("--duration", type=float, default=None,
+                   help="sim seconds to fly (default: the scenario's)")
+    u.add_argument("--meeting", default=MEETING_POINT, metavar="ENDPOINT",
+                   help=f"meeting point the fleet's router listens on (default {MEETING_POINT})")
+    u.add_argument("--log-dir", default=None, help="write each process's log there")
+    u.add_argument("--start-timeout", type=float, default=30.0,
+                   help="s to wait for the agents to come up (default 30)")
+    u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    u.set_defaults(func=cmd_up)
+
+    def change_parser(name: str, help_: str) -> argparse.ArgumentParser:
+        c = sub.add_parser(name, help=help_, description=help_ + ". Applies on the same sim "
+                           "tick in every agent: --at T, or a moment after now.")
+        c.add_argument("--at", type=float, default=None, metavar="T",
+                       help="sim time at which it applies (default: now + 0.1 s)")
+        add_zenoh_args(c)
+        return c
+
+    f = change_parser("formation", "change the running fleet's formation")
+    f.add_argument("name", help=f"one of: {', '.join(FORMATIONS)}")
+    f.add_argument("--spacing", type=float, default=1.0, help="m between agents (default 1)")
+    f.add_argument("--altitude", type=float, default=None, help="m (default: keep)")
+    f.set_defaults(func=cmd_formation)
+
+    t = change_parser("topology", "change the running fleet's communication graph")
+    t.add_argument("name", help=f"one of: {', '.join(TOPOLOGIES)} (or a label with --edges)")
+    t.add_argument("--pin", default="leader",
+                   help="who sees the reference: leader (agent 0), all, none, or ID[=B],...")
+    t.add_argument("--edges", default=None, metavar="J>I,...",
+                   help="explicit directed edges instead of a named graph")
+    t.set_defaults(func=cmd_topology)
+
+    rf = change_parser("reference", "change the leader's reference trajectory")
+    rf.add_argument("kind", choices=list(REFERENCE_DEFAULTS),
+                    help="; ".join(f"{k}: {', '.join(v)}" for k, v in REFERENCE_DEFAULTS.items()))
+    rf.add_argument("params", nargs="*", metavar="NAME=VALUE",
+                    help="parameters, e.g. radius=2 period=20 (t0 defaults to when it applies)")
+    rf.set_defaults(func=cmd_reference)
+
+    s = sub.add_parser("scenario", help="drive a running fleet through a scenario",
+                       description="Publish a scenario's timeline to a running fleet, starting "
+                                   "a moment from now, and wait until it has been flown.")
+    s.add_argument("scenario", metavar="NAME|FILE")
+    s.add_argument("-n", type=int, default=None, help="fleet size (default: the fleet's)")
+    s.add_argument("--no-wait", action="store_true", help="publish and return")
+    add_zenoh_args(s)
+    s.set_defaults(func=cmd_scenario)
+
+    b = sub.add_parser("bench", help="measure and write BENCHMARKS.md",
+                       description="Benchmarks: control step time, sensor-to-command latency "
+                                   "vs a zenoh echo, lockstep speed, memory per agent.")
+    b.add_argument("-o", "--output", default="BENCHMARKS.md")
+    b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--port-base", type=int, default=17800,
+                   help="loopback ports used from here on (default 17800)")
+    b.set_defaults(func=cmd_bench)
+    return p
+
+
+def _run(args: argparse.Namespace) -> int:
+    try:
+        return args.func(args)
+    except (ScenarioError, TopologyError, ReferenceError) as exc:
+        raise ValueError(str(exc)) from None
+
+
+def main(argv: list[str] | None = None) -> int:
+    return cli_main(_run, build_parser(), argv if argv is not None else sys.argv[1:])
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

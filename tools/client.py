@@ -1,0 +1,145 @@
+"""A tool's view of a running fleet: sim clock, known configuration, publishing changes,
+and collecting agent states for a summary."""
+
+from __future__ import annotations
+
+import threading
+import time
+from collections.abc import Iterable
+
+import numpy as np
+import zenoh
+
+from bus import keys
+from bus.messages import (
+    ConfigMessage,
+    DecodeError,
+    Formation,
+    SimStatus,
+    State,
+    decode,
+    encode,
+)
+from bus.node import fetch_configs
+from topology.formations import formation_error
+
+KEY_OF = {"Topology": keys.TOPOLOGY, "Formation": keys.FORMATION, "Reference": keys.REFERENCE,
+          "Faults": keys.FAULTS}
+
+
+class FleetClient:
+    """Publishes configuration and watches sim/status on an open session."""
+
+    def __init__(self, session: zenoh.Session) -> None:
+        self.session = session
+        self.status: SimStatus | None = None
+        self._status_event = threading.Event()
+        self._sub = session.declare_subscriber(keys.SIM_STATUS, self._on_status)
+        self._pubs: dict[str, zenoh.Publisher] = {}
+        self._seq = 0
+
+    def _on_status(self, sample: zenoh.Sample) -> None:
+        try:
+            self.status = decode(sample.payload.to_bytes(), SimStatus)
+        except DecodeError:
+            return
+        self._status_event.set()
+
+    def wait_status(self, timeout: float) -> SimStatus | None:
+        self._status_event.wait(timeout)
+        return self.status
+
+    def sim_time(self, timeout: float = 3.0) -> float:
+        st = self.wait_status(timeout)
+        if st is None:
+            raise ValueError(f"no fleet answers (no sim/status within {timeout:.0f} s): start "
+                             "one with 'fleet up', or check --connect")
+        return st.t
+
+    def next_version(self) -> int:
+        known = fetch_configs(self.session)
+        return max((m.version for msgs in known.values() for m in msgs), default=0) + 1
+
+    def publish(self, msgs: Iterable[ConfigMessage]) -> None:
+        for m in msgs:
+            key = KEY_OF[type(m).__name__]
+            pub = self._pubs.get(key)
+            if pub is None:
+                pub = self._pubs[key] = self.session.declare_publisher(
+                    key, congestion_control=zenoh.CongestionControl.BLOCK)
+            self._seq += 1
+            m.seq = self._seq
+            m.stamp = time.time_ns()
+            pub.put(encode(m))
+
+
+class StateLog:
+    """Collects every agent's published state by tick (for end-of-run summaries)."""
+
+    def __init__(self, session: zenoh.Session, n: int) -> None:
+        self.n = n
+        self.by_tick: dict[int, dict[int, State]] = {}
+        self.latest: dict[int, State] = {}
+        self.lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.ALL_STATES, self._on_state)
+
+    def _on_state(self, sample: zenoh.Sample) -> None:
+        try:
+            st = decode(sample.payload.to_bytes(), State)
+        except DecodeError:
+            return
+        with self.lock:
+            self.by_tick.setdefault(st.tick, {})[st.id] = st
+            self.latest[st.id] = st
+
+    def series(self) -> tuple[np.ndarray, np.ndarray, list[dict[int, State]]]:
+        """(t (T,), positions (T, n, 3)) over the ticks where every agent reported."""
+        with self.lock:
+            ticks = sorted(k for k, row in self.by_tick.items() if len(row) == self.n)
+            rows = [self.by_tick[k] for k in ticks]
+        t = np.array([row[0].t for row in rows])
+        pos = np.array([[row[i].pos for i in range(self.n)] for row in rows]).reshape(-1,
+                                                                                      self.n, 3)
+        return t, pos, rows
+
+
+def formation_error_series(t: np.ndarray, pos: np.ndarray,
+                           formations: list[Formation]) -> np.ndarray:
+    """Formation error at each time under the formation active then (by t_apply, version)."""
+    err = np.full(len(t), np.nan)
+    forms = sorted(formations, key=lambda f: (f.t_apply, f.version))
+    for k, tk in enumerate(t):
+        active = [f for f in forms if f.t_apply <= tk + 1e-9]
+        if not active:
+            continue
+        f = active[-1]
+        n = pos.shape[1]
+        if all(i in f.offsets for i in range(n)):
+            err[k] = formation_error(pos[k], np.array([f.offsets[i] for i in range(n)]))
+    return err
+
+
+def phase_table(t: np.ndarray, err: np.ndarray, phases: list[tuple[str, float]],
+                end: float) -> list[dict]:
+    """Per phase: formation error at its end, max over its last 5 s, time to reach 1 cm."""
+    rows = []
+    for k, (name, t0) in enumerate(phases):
+        t1 = phases[k + 1][1] if k + 1 < len(phases) else end
+        sel = (t >= t0) & (t < t1) & np.isfinite(err)
+        if not sel.any():
+            rows.append({"phase": name, "start": t0, "end_error": float("nan"),
+                         "max_last5": float("nan"), "t_1cm": None})
+            continue
+        tt, ee = t[sel], err[sel]
+        last5 = tt >= max(t1 - 5.0, t0)
+        below = np.flatnonzero(ee < 0.01)
+        settled = None
+        if below.size:
+            # first time after which it stays below 1 cm
+            above = np.flatnonzero(ee >= 0.01)
+            k_set = 0 if not above.size else above[-1] + 1
+            settled = float(tt[k_set] - t0) if k_set < len(tt) else None
+        rows.append({"phase": name, "start": t0, "end_error": float(ee[-1]),
+                     "max_last5": float(ee[last5].max()) if last5.any() else float("nan"),
+                     "t_1cm": settled})
+    return rows
