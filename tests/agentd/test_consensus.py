@@ -1,0 +1,77 @@
+"""The consensus backstepping law (control.md section 4): V' = -a1 e1^2 - a2 e2^2 for agent
+i whose neighbours move along known trajectories; and the tanh protocol's fixed point."""
+
+import numpy as np
+import pytest
+
+from agentd.control.consensus import consensus_acceleration, tanh_velocity
+from agentd.control.reference import evaluate
+
+
+def neighbours(t):
+    """Two neighbours on smooth known paths: position, velocity, acceleration (2, 2)."""
+    w = np.array([0.7, 1.1])
+    amp = np.array([[1.0, 0.5], [-0.8, 0.3]])
+    x = amp * np.sin(w[:, None] * t)
+    v = amp * w[:, None] * np.cos(w[:, None] * t)
+    a = -amp * (w[:, None] ** 2) * np.sin(w[:, None] * t)
+    return x, v, a
+
+
+DELTA_I = np.array([0.5, -0.2])
+DELTA_J = np.array([[0.0, 0.0], [1.0, 0.0]])
+REF = {"cx": 0.0, "cy": 0.0, "radius": 1.0, "period": 8.0, "t0": 0.0, "phase": 0.0}
+
+
+def law(t, x, v, b_i, a1=5.0, a2=5.0):
+    xj, vj, aj = neighbours(t)
+    r, rd, rdd = evaluate("circle", REF, t)
+    return consensus_acceleration(x, v, DELTA_I, xj, vj, aj, DELTA_J, np.ones(2), b_i,
+                                  r, rd, rdd, a1, a2)
+
+
+@pytest.mark.parametrize("b_i", [0.0, 1.0, 2.5])
+def test_lyapunov_of_consensus_error_decreases(b_i):
+    a1 = a2 = 5.0
+    dt, T = 5e-4, 5.0
+    x, v, t = np.array([3.0, -2.0]), np.array([0.0, 1.0]), 0.0
+
+    def rhs(t, s):
+        acc, _, _ = law(t, s[:2], s[2:], b_i, a1, a2)
+        return np.r_[s[2:], acc]
+
+    s = np.r_[x, v]
+    Vs, Vdots = [], []
+    for _ in range(int(T / dt)):
+        _, e1, e2 = law(t, s[:2], s[2:], b_i, a1, a2)
+        Vs.append(0.5 * (e1 @ e1 + e2 @ e2))
+        Vdots.append(-a1 * e1 @ e1 - a2 * e2 @ e2)
+        k1 = rhs(t, s)
+        k2 = rhs(t + dt / 2, s + dt / 2 * k1)
+        k3 = rhs(t + dt / 2, s + dt / 2 * k2)
+        k4 = rhs(t + dt, s + dt * k3)
+        s = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        t += dt
+    Vs = np.array(Vs)
+    assert np.all(np.diff(Vs) <= 1e-10)
+    fd = np.gradient(Vs, dt)
+    assert np.allclose(fd[5:-5], np.array(Vdots)[5:-5], rtol=2e-3, atol=1e-6)
+    assert Vs[-1] < 1e-5 * Vs[0]
+
+
+def test_consensus_zero_error_in_formation_at_reference():
+    # all agents at their offsets around r, at rest, reference at rest: no acceleration
+    r = np.array([1.0, 2.0])
+    xj = r + DELTA_J
+    acc, e1, e2 = consensus_acceleration(r + DELTA_I, np.zeros(2), DELTA_I, xj, np.zeros((2, 2)),
+                                         np.zeros((2, 2)), DELTA_J, np.ones(2), 1.0, r,
+                                         np.zeros(2), np.zeros(2), 5.0, 5.0)
+    assert np.allclose(acc, 0) and np.allclose(e1, 0) and np.allclose(e2, 0)
+
+
+def test_tanh_protocol_saturates_and_vanishes_in_formation():
+    r = np.zeros(2)
+    v = tanh_velocity(DELTA_I + 100.0, DELTA_I, DELTA_J, DELTA_J, np.ones(2), 1.0, r, k=0.7)
+    assert np.all(np.abs(v) <= 0.7 + 1e-12)
+    v0 = tanh_velocity(DELTA_I, DELTA_I, DELTA_J, DELTA_J, np.ones(2), 1.0, r, k=0.7)
+    assert np.allclose(v0, 0.0)

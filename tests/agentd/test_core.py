@@ -1,0 +1,101 @@
+import numpy as np
+
+from agentd.core import AgentCore, ConfigBook
+from bus.messages import Formation, Reference, Sensor, State, Topology
+
+
+def topo(version, t_apply=0.0, edges=((1, 0), (2, 1), (0, 2)), pinned=None, n=3):
+    return Topology(seq=1, t=0, stamp=0, version=version, name="x", n=n, edges=list(edges),
+                    pinned={0: 1.0} if pinned is None else pinned, t_apply=t_apply)
+
+
+def form(version, t_apply=0.0):
+    return Formation(seq=1, t=0, stamp=0, version=version, name="hline",
+                     offsets={0: (0.0, 0.0), 1: (1.0, 0.0), 2: (2.0, 0.0)}, altitude=1.0,
+                     t_apply=t_apply)
+
+
+def sensor(t=1.0, pos=(0.0, 0.0, 1.0), agent=0):
+    return Sensor(seq=int(t * 100) + 1, t=t, stamp=0, id=agent, tick=int(t * 100), pos=pos,
+                  vel=(0, 0, 0), acc=(0, 0, 0), att=(0, 0, 0), rate=(0, 0, 0))
+
+
+def state_of(j, t, pos):
+    return State(seq=1, t=t, stamp=0, id=j, tick=int(t * 100), pos=pos, vel=(0, 0, 0),
+                 acc=(0, 0, 0), att=(0, 0, 0), topology_version=1, formation_version=2)
+
+
+def test_book_applies_highest_version_due():
+    b = ConfigBook()
+    assert b.add(topo(1)) is None
+    assert b.add(topo(4, t_apply=15.0)) is None
+    assert b.active("topology", 14.99).version == 1
+    assert b.active("topology", 15.0).version == 4
+    assert b.add(topo(4, t_apply=99.0)) is None  # known version: ignored
+    assert b.active("topology", 15.0).t_apply == 15.0
+
+
+def test_book_rejects_bad_topology_and_keeps_previous():
+    b = ConfigBook()
+    b.add(topo(1))
+    why = b.add(topo(2, edges=[(1, 0)], pinned={0: 1.0}))
+    assert why and "no directed path" in why
+    assert b.active("topology", 100).version == 1
+
+
+def test_book_rejects_bad_reference():
+    b = ConfigBook()
+    why = b.add(Reference(seq=1, t=0, stamp=0, version=1, kind="circle",
+                          params={"period": 0.0}))
+    assert "period" in why
+
+
+def test_wanted_neighbours_include_pending_switch():
+    b = ConfigBook()
+    b.add(topo(1))  # L1: 0 listens to 1
+    b.add(topo(2, t_apply=15.0, edges=[(2, 0), (0, 1), (1, 2)]))  # L2: 0 listens to 2
+    assert b.wanted_neighbours(0, 10.0) == {1, 2}  # subscribed early to 2
+    assert b.wanted_neighbours(0, 16.0) == {2}
+
+
+def test_waiting_without_formation_commands_nothing():
+    a = AgentCore(0)
+    cmd, st = a.step(sensor(), {})
+    assert st.mode == "waiting" and cmd.u == (0.0, 0.0, 0.0, 0.0)
+
+
+def test_holds_position_when_it_hears_nobody_and_is_not_pinned():
+    a = AgentCore(1)
+    a.book.add(topo(1))
+    a.book.add(form(2))
+    _, st = a.step(sensor(pos=(0.5, 0.5, 1.0), agent=1), {})
+    assert st.mode == "holding"
+    assert a.info.acc_d == (0.0, 0.0)  # at the held point, at rest
+
+
+def test_uses_in_neighbours_only_and_reports_them():
+    a = AgentCore(1)
+    a.book.add(topo(1))
+    a.book.add(form(2))
+    states = {0: state_of(0, 0.99, (0.0, 0.0, 1.0)), 2: state_of(2, 0.99, (5.0, 0, 1.0))}
+    _, st = a.step(sensor(agent=1), states)
+    assert set(st.neighbours) == {2}  # edge 2 -> 1 only
+    assert abs(st.neighbours[2].age - 0.01) < 1e-9
+    assert st.mode == "flying"
+
+
+def test_stale_neighbour_leaves_the_sums():
+    a = AgentCore(1)
+    a.book.add(topo(1))
+    a.book.add(form(2))
+    _, st = a.step(sensor(t=5.0, agent=1), {2: state_of(2, 1.0, (5.0, 0, 1.0))})
+    assert st.neighbours == {} and st.mode == "holding"
+
+
+def test_outputs_always_finite():
+    a = AgentCore(0)
+    a.book.add(topo(1))
+    a.book.add(form(2))
+    big = state_of(1, 0.99, (1e5, -1e5, 1.0))
+    cmd, _ = a.step(sensor(), {1: big})
+    assert np.all(np.isfinite(cmd.u))

@@ -1,0 +1,36 @@
+"""The in-process fleet reproduces the no-fault row of control.md section 6."""
+
+import numpy as np
+import pytest
+
+import scenarios
+from tools.offline import fly
+
+
+@pytest.fixture(scope="module")
+def paper():
+    return fly(scenarios.load("paper"))
+
+
+def test_holds_below_1mm_within_5s_of_each_switch(paper):
+    for t_switch, t_end in [(0.0, 15.0), (15.0, 25.0)]:
+        # the first hold includes take-off from the ground (not in the reference sim)
+        settle = 5.0 if t_switch else 6.0
+        assert paper.max_error(t_switch + settle, t_end) < 1e-3
+
+
+def test_circle_formation_and_leader_tracking(paper):
+    k = paper.at(30.0)
+    assert paper.formation_error[k:].max() < 0.008  # reference: about 5 mm
+    assert paper.leader_error[k:].max() < 0.03  # reference: about 2 cm
+
+
+def test_everyone_flies_at_the_scenario_altitude(paper):
+    assert np.allclose(paper.pos[paper.at(10.0):, :, 2], 1.0, atol=2e-3)
+    assert all(m == "flying" for m in paper.modes[-1])
+
+
+def test_deterministic():
+    sc = scenarios.load("paper")
+    a, b = fly(sc, duration=3.0), fly(sc, duration=3.0)
+    assert np.array_equal(a.pos, b.pos)
