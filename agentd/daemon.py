@@ -32,7 +32,8 @@ from bus.node import (
 )
 from bus.session import add_zenoh_args, config_from_args, meeting_point
 
-LOCKSTEP_WAIT = 0.5  # s of wall time to wait for a neighbour's previous-tick state
+LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
+# (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
 HISTORY = 4  # neighbour states kept per neighbour (lockstep picks tick k-1 among them)
 
 

@@ -47,6 +47,8 @@ def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | No
     # A peer must keep retrying its meeting point, so daemons start in any order.
     conf.insert_json5("connect/timeout_ms", "-1")
     conf.insert_json5("connect/exit_on_failure", "false")
+    conf.insert_json5("connect/retry",
+                      '{"period_init_ms": 100, "period_max_ms": 1000, "period_increase_factor": 2}')
     for item in cfg:
         key, sep, value = item.partition(":")
         if not sep:

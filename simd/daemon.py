@@ -36,6 +36,7 @@ class SimDaemon:
         self.cmds: queue.SimpleQueue[Command] = queue.SimpleQueue()
         self.last_cmd_seq = [0] * args.n
         self.live: set[int] = set()
+        self.unresponsive: set[int] = set()  # live agents that missed a lockstep deadline
         self.live_lock = threading.Lock()
         self.rejects = Rejects(self.log)
         self.stopper = Stopper()
@@ -105,14 +106,17 @@ class SimDaemon:
         got: set[int] = set()
         deadline = time.monotonic() + self.args.lockstep_timeout
         while not self.stopper.stopped:
-            live = self._live_agents()
+            live = self._live_agents() - self.unresponsive
             got |= self._apply_queued(tick)
+            self.unresponsive -= got
             if live <= got:
                 return
             left = deadline - time.monotonic()
             if left <= 0:
-                self.log.warning("tick %d: no command from %s within %.1f s", tick,
-                                 sorted(live - got), self.args.lockstep_timeout)
+                self.unresponsive |= live - got
+                self.log.warning("tick %d: no command from %s within %.1f s; not waiting "
+                                 "for them until they answer", tick, sorted(live - got),
+                                 self.args.lockstep_timeout)
                 return
             try:
                 c = self.cmds.get(timeout=min(left, 0.05))
@@ -121,6 +125,9 @@ class SimDaemon:
             if c.tick == tick:
                 self.phys.apply(c)
                 got.add(c.id)
+            elif c.id in self.unresponsive:
+                self.phys.apply(c)  # a late answer: it is back, wait for it from now on
+                self.unresponsive.discard(c.id)
 
     def run(self) -> int:
         sess = self.session
@@ -152,15 +159,13 @@ class SimDaemon:
         t_wall0 = time.monotonic()
         next_tick = t_wall0
         status_at, status_tick, status_wall = t_wall0, p.tick, t_wall0
-        while not self.stopper.stopped:
+        while not self.stopper.stopped and (end_tick is None or p.tick < end_tick):
             self._publish_sensors(sensor_pubs)
             now = time.monotonic()
             if now >= status_at:
                 rtf = (p.tick - status_tick) * period / max(now - status_wall, 1e-9)
                 self._publish_status(status_pub, rtf)
                 status_at, status_tick, status_wall = now + STATUS_PERIOD, p.tick, now
-            if end_tick is not None and p.tick >= end_tick:
-                break
             if self.lockstep:
                 self._gather_lockstep(p.tick)
             else:
@@ -200,8 +205,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--physics-hz", type=float, default=None, help="RK4 rate (1000)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many sim seconds (default: run until stopped)")
-    p.add_argument("--lockstep-timeout", type=float, default=1.0,
-                   help="s of wall time to wait for a silent agent in lockstep (default 1)")
+    p.add_argument("--lockstep-timeout", type=float, default=3.0,
+                   help="s of wall time to wait for a live but silent agent in lockstep; it "
+                        "is not waited for again until it answers (default 3)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
     add_zenoh_args(p)
     return p

@@ -200,6 +200,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="sim seconds to fly (default: the scenario's)")
     u.add_argument("--meeting", default=MEETING_POINT, metavar="ENDPOINT",
                    help=f"meeting point the fleet's router listens on (default {MEETING_POINT})")
+    u.add_argument("--no-router", action="store_true",
+                   help="join a router already holding --meeting (e.g. 'fleet router') instead "
+                        "of starting one")
     u.add_argument("--log-dir", default=None, help="write each process's log there")
     u.add_argument("--start-timeout", type=float, default=30.0,
                    help="s to wait for the agents to come up (default 30)")

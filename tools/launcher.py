@@ -101,7 +101,8 @@ def run_up(args: argparse.Namespace) -> int:
         raise ValueError(str(exc)) from None
     duration = args.duration or sc.duration
     meet = args.meeting
-    check_free(meet)
+    if not args.no_router:
+        check_free(meet)
     stopper = Stopper()
     kids = Children(Path(args.log_dir) if args.log_dir else None)
     conn = ["-e", meet]
@@ -109,7 +110,8 @@ def run_up(args: argparse.Namespace) -> int:
              for k, v in sc.gains.items()]
     session = None
     try:
-        kids.start("router", py("tools.cli") + ["router", "-l", meet])
+        if not args.no_router:
+            kids.start("router", py("tools.cli") + ["router", "-l", meet])
         session = zenoh.open(make_config(connect=[meet]))
         live: set[int] = set()
         live_lock = threading.Lock()
@@ -207,7 +209,7 @@ def _watch(console: Console, kids: Children, client: FleetClient, states: StateL
                 console.print(f"[red]simd exited with status {simd.returncode}")
                 return False
             for name in ("router",):
-                if kids.procs[name].poll() is not None:
+                if name in kids.procs and kids.procs[name].poll() is not None:
                     console.print(f"[yellow]warning: {name} exited "
                                   f"({kids.procs[name].returncode})")
             st = client.status

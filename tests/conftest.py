@@ -1,0 +1,132 @@
+"""Shared test helpers: free loopback ports, daemons in their own process groups (always
+killed by PID at teardown), and a Zenoh session that watches a fleet."""
+
+from __future__ import annotations
+
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+
+from bus import keys
+from bus.messages import DecodeError, SimStatus, State, decode
+from bus.session import make_config
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Procs:
+    """Processes started by a test: own session (process group), logs in tmp_path."""
+
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.procs: dict[str, subprocess.Popen] = {}
+
+    def start(self, name: str, module: str, *args: str) -> subprocess.Popen:
+        log = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115
+        p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
+                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+        self.procs[name] = p
+        return p
+
+    def log(self, name: str) -> str:
+        return (self.tmp / f"{name}.log").read_text(errors="replace")
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        p = self.procs[name]
+        if p.poll() is None:
+            os.killpg(p.pid, sig)
+        if sig == signal.SIGKILL:
+            p.wait(10)
+
+    def stop_all(self) -> None:
+        for p in self.procs.values():
+            if p.poll() is None:
+                try:
+                    os.killpg(p.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + 5
+        for p in self.procs.values():
+            try:
+                p.wait(max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait(5)
+
+
+@pytest.fixture
+def procs(tmp_path):
+    ps = Procs(tmp_path)
+    try:
+        yield ps
+    finally:
+        ps.stop_all()
+
+
+class Watcher:
+    """A peer session on a fleet's meeting point that keeps every state and status."""
+
+    def __init__(self, endpoint: str) -> None:
+        self.session = zenoh.open(make_config(connect=[endpoint]))
+        self.lock = threading.Lock()
+        self.states: dict[int, dict[int, State]] = {}  # tick -> id -> state
+        self.latest: dict[int, State] = {}
+        self.status: SimStatus | None = None
+        self.session.declare_subscriber(keys.ALL_STATES, self._on_state)
+        self.session.declare_subscriber(keys.SIM_STATUS, self._on_status)
+
+    def _on_state(self, sample):
+        try:
+            st = decode(sample.payload.to_bytes(), State)
+        except DecodeError:
+            return
+        with self.lock:
+            self.states.setdefault(st.tick, {})[st.id] = st
+            self.latest[st.id] = st
+
+    def _on_status(self, sample):
+        try:
+            self.status = decode(sample.payload.to_bytes(), SimStatus)
+        except DecodeError:
+            pass
+
+    def wait_connected(self, timeout: float = 15.0) -> None:
+        self.wait_for(lambda: len(list(self.session.info.routers_zid())) > 0, timeout,
+                      "a router on the meeting point")
+
+    def wait_for(self, pred, timeout: float, what: str) -> None:
+        deadline = time.monotonic() + timeout
+        while time.monotonic() < deadline:
+            if pred():
+                return
+            time.sleep(0.05)
+        raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+    def close(self) -> None:
+        self.session.close()
+
+
+@pytest.fixture
+def watcher_factory():
+    made = []
+
+    def make(endpoint: str) -> Watcher:
+        w = Watcher(endpoint)
+        made.append(w)
+        return w
+
+    yield make
+    for w in made:
+        w.close()

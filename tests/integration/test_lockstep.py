@@ -1,0 +1,79 @@
+"""The paper scenario flown by real processes (router, simd, 3 agents) in lockstep."""
+
+import numpy as np
+import pytest
+
+import scenarios
+from bus.messages import Formation
+from scenarios import timeline
+from tests.conftest import free_port
+from tools.client import formation_error_series
+from tools.offline import fly
+from topology.named import named_topology
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def paper_run(tmp_path_factory):
+    from tests.conftest import Procs, Watcher
+    tmp = tmp_path_factory.mktemp("lockstep")
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    ps = Procs(tmp)
+    ps.start("router", "tools.cli", "router", "-l", ep)
+    w = Watcher(ep)
+    try:
+        w.wait_connected()
+        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "--meeting", ep, "-q",
+                     "--no-router", "--log-dir", str(tmp / "logs"))
+        rc = p.wait(300)
+        assert rc == 0, ps.log("fleet")
+        with w.lock:
+            states = dict(w.states)
+        yield states, ps.log("fleet")
+    finally:
+        w.close()
+        ps.stop_all()
+
+
+def series(states, n=3):
+    ticks = sorted(k for k, row in states.items() if len(row) == n)
+    t = np.array([states[k][0].t for k in ticks])
+    pos = np.array([[states[k][i].pos for i in range(n)] for k in ticks])
+    return ticks, t, pos
+
+
+def test_every_tick_of_every_agent_arrived(paper_run):
+    states, _ = paper_run
+    ticks, _, _ = series(states)
+    assert ticks == list(range(4500))  # 45 s at 100 Hz
+
+
+def test_formation_bounds(paper_run):
+    states, _ = paper_run
+    _, t, pos = series(states)
+    sc = scenarios.load("paper")
+    forms = [m for m in timeline(sc, 3) if isinstance(m, Formation)]
+    err = formation_error_series(t, pos, forms)
+    at = lambda s: int(np.searchsorted(t, s - 1e-9))  # noqa: E731
+    assert err[at(14.99)] < 0.01 and err[at(24.99)] < 0.01  # end of each hold: < 1 cm
+    assert np.nanmax(err[at(30.0):]) < 0.03  # circle: < 3 cm
+
+
+def test_same_numbers_as_the_in_process_fleet(paper_run):
+    states, _ = paper_run
+    ticks, _, pos = series(states)
+    ref = fly(scenarios.load("paper"))
+    k = min(len(ticks), len(ref.t))
+    assert np.array_equal(pos[:k], ref.pos[:k])  # bit for bit: lockstep is deterministic
+
+
+def test_topology_switch_misses_no_tick(paper_run):
+    states, _ = paper_run
+    l1, l2 = named_topology("L1", 3), named_topology("L2", 3)
+    for k in range(1, 4500):
+        graph = l2 if 1500 <= k < 2500 else l1
+        for i in range(3):
+            used = states[k][i].neighbours
+            assert set(used) == set(graph.in_neighbours(i)), (k, i, used)
+            assert all(abs(u.age - 0.01) < 1e-9 for u in used.values())  # one tick old
