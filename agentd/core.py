@@ -33,7 +33,7 @@ from bus.messages import (
     State,
     Topology,
 )
-from simd.model import VehicleParams
+from simd.params import VehicleParams
 from topology.graph import Graph, TopologyError
 
 KIND_OF = {Topology: "topology", Formation: "formation", Reference: "reference",
@@ -52,6 +52,7 @@ class ConfigBook:
     def __init__(self) -> None:
         self.messages: dict[str, list[ConfigMessage]] = {k: [] for k in KIND_OF.values()}
         self.graphs: dict[int, Graph] = {}
+        self.changes = 0  # bumped on every accepted message
 
     def add(self, msg: ConfigMessage) -> str | None:
         """Store ``msg``; None if accepted (or already known), else the one-line reason."""
@@ -68,6 +69,7 @@ class ConfigBook:
             return str(exc)
         known.append(msg)
         known.sort(key=lambda m: m.version)
+        self.changes += 1
         if len(known) > KEEP_PER_KIND:
             dropped = known.pop(0)
             self.graphs.pop(dropped.version, None)
@@ -118,30 +120,34 @@ class AgentCore:
         self.control_hz = control_hz
         self.book = ConfigBook()
         self._prev_ang_d: tuple[float, float] | None = None
-        self._hold: np.ndarray | None = None  # xy held while nobody is heard
+        self._hold: tuple[float, float] | None = None  # xy held while nobody is heard
         self._cmd_seq = 0
         self._state_seq = 0
         self.nonfinite_count = 0
         self.info = StepInfo()
 
     # -- horizontal laws ---------------------------------------------------------------
-    def _hold_acceleration(self, x: np.ndarray, v: np.ndarray) -> np.ndarray:
+    def _hold_acceleration(self, x: tuple[float, float], v: tuple[float, float]
+                           ) -> tuple[float, float]:
         if self._hold is None:
-            self._hold = x.copy()
+            self._hold = x
         g = self.gains
-        return np.array([backstepping_input(self._hold[k], 0.0, 0.0, x[k], v[k], 0.0, 1.0,
-                                            g.pos_a1, g.pos_a2)[0] for k in range(2)])
+        ax = backstepping_input(self._hold[0], 0.0, 0.0, x[0], v[0], 0.0, 1.0, g.pos_a1,
+                                g.pos_a2)[0]
+        ay = backstepping_input(self._hold[1], 0.0, 0.0, x[1], v[1], 0.0, 1.0, g.pos_a1,
+                                g.pos_a2)[0]
+        return ax, ay
 
     def _horizontal(self, sensor: Sensor, topo: Topology | None, form: Formation | None,
                     ref: Reference | None, neighbours: Mapping[int, State], info: StepInfo
-                    ) -> tuple[np.ndarray, tuple[float, float]]:
-        x = np.array(sensor.pos[:2])
-        v = np.array(sensor.vel[:2])
+                    ) -> tuple[tuple[float, float], tuple[float, float]]:
+        x = sensor.pos[:2]
+        v = sensor.vel[:2]
         t = sensor.t
         if ref is not None:
             r, r_dot, r_ddot = evaluate(ref.kind, ref.params, t)
         else:
-            r = r_dot = r_ddot = np.zeros(2)
+            r = r_dot = r_ddot = (0.0, 0.0)
         delta_i = form.offsets.get(self.id) if form is not None else None
         target = (float(r[0] + delta_i[0]), float(r[1] + delta_i[1])) if delta_i else (0.0, 0.0)
         if topo is None or delta_i is None:
@@ -149,7 +155,7 @@ class AgentCore:
             return self._hold_acceleration(x, v), target
         graph = self.book.graphs[topo.version]
         b_i = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
-        rows = []
+        xj, vj, aj, dj = [], [], [], []
         for j in graph.in_neighbours(self.id):
             st = neighbours.get(j)
             if st is None or j not in form.offsets:
@@ -158,26 +164,25 @@ class AgentCore:
             if age > self.gains.stale_after:
                 continue
             info.used[j] = NeighbourUse(seq=st.seq, age=age)
-            rows.append((st.pos[:2], st.vel[:2], st.acc[:2], form.offsets[j]))
-        if not rows and b_i == 0.0:
+            xj.append(st.pos)
+            vj.append(st.vel)
+            aj.append(st.acc)
+            dj.append(form.offsets[j])
+        if not xj and b_i == 0.0:
             info.mode = "holding"  # hears nobody and does not see the reference
             return self._hold_acceleration(x, v), target
         self._hold = None
         info.mode = "flying"
-        if rows:
-            xj, vj, aj, dj = (np.array(c, float) for c in zip(*rows, strict=True))
-        else:
-            xj = vj = aj = dj = np.zeros((0, 2))
-        a_ij = np.ones(len(rows))
-        delta = np.array(delta_i)
+        a_ij = [1.0] * len(xj)
         g = self.gains
         if g.law == "tanh":
-            v_d = tanh_velocity(x, delta, xj, dj, a_ij, b_i, r, g.tanh_k)
-            return g.tanh_kv * (v_d - v), target
-        acc, e1, e2 = consensus_acceleration(x, v, delta, xj, vj, aj, dj, a_ij, b_i, r, r_dot,
+            v_d = tanh_velocity(np.array(x), np.array(delta_i), np.array(xj).reshape(-1, 3)[:, :2],
+                                np.array(dj).reshape(-1, 2), np.array(a_ij), b_i, np.array(r),
+                                g.tanh_k)
+            return (g.tanh_kv * (v_d[0] - v[0]), g.tanh_kv * (v_d[1] - v[1])), target
+        acc, e1, e2 = consensus_acceleration(x, v, delta_i, xj, vj, aj, dj, a_ij, b_i, r, r_dot,
                                              r_ddot, g.pos_a1, g.pos_a2, g.neighbour_acc)
-        info.e1 = (float(e1[0]), float(e1[1]))
-        info.e2 = (float(e2[0]), float(e2[1]))
+        info.e1, info.e2 = e1, e2
         return acc, target
 
     # -- the step ------------------------------------------------------------------------

@@ -34,6 +34,7 @@ from bus.session import add_zenoh_args, config_from_args, meeting_point
 
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
+RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 HISTORY = 4  # neighbour states kept per neighbour (lockstep picks tick k-1 among them)
 
 
@@ -73,6 +74,7 @@ class AgentDaemon:
         self.last_sensor_seq = 0
         self.rejects = Rejects(self.log)
         self.state_subs: dict[int, zenoh.Subscriber] = {}
+        self._subs_key: tuple | None = None
         self.stopper = Stopper()
         self.session = zenoh.open(config_from_args(args))
 
@@ -91,21 +93,28 @@ class AgentDaemon:
             self.last_sensor_seq = s.seq
         self.sensors.put(s)
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
+    def _take_state(self, j: int, sample: zenoh.Sample) -> None:
+        """Validate one neighbour state and keep it (caller holds the lock)."""
         key = str(sample.key_expr)
-        j = keys.id_of(key)
         try:
             st = decode(sample.payload.to_bytes(), State)
         except DecodeError as exc:
             return self.rejects.reject(key, str(exc))
-        with self.lock:
-            if st.id != j:
-                return self.rejects.reject(key, f"state of id {st.id} on {key}")
-            if st.seq <= self.neigh_seq.get(j, 0):
-                return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
-            self.neigh_seq[j] = st.seq
-            self.neigh.setdefault(j, deque(maxlen=HISTORY)).append(st)
-            self.lock.notify_all()
+        if st.id != j:
+            return self.rejects.reject(key, f"state of id {st.id} on {key}")
+        if st.seq <= self.neigh_seq.get(j, 0):
+            return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
+        self.neigh_seq[j] = st.seq
+        self.neigh.setdefault(j, deque(maxlen=HISTORY)).append(st)
+
+    def _drain_states(self) -> None:
+        """Move what the neighbour channels hold into the history (caller holds the lock).
+
+        Neighbour states wait in zenoh's ring channels, not Python callbacks: a callback costs
+        a thread wake-up per message, and that, not the control law, bounds lockstep speed."""
+        for j, sub in self.state_subs.items():
+            while (sample := sub.try_recv()) is not None:
+                self._take_state(j, sample)
 
     def _on_config(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -145,9 +154,15 @@ class AgentDaemon:
     def _sync_subscriptions(self, t: float) -> None:
         """Listen to j exactly when an edge j -> self (active or pending) exists."""
         with self.lock:
+            # recomputed only when the book changed or a pending topology became active
+            key = (self.core.book.changes, self.core.book.active("topology", t))
+            if key == self._subs_key:
+                return
+            self._subs_key = key
             wanted = self.core.book.wanted_neighbours(self.id, t)
         for j in wanted - set(self.state_subs):
-            self.state_subs[j] = self.session.declare_subscriber(keys.state(j), self._on_state)
+            self.state_subs[j] = self.session.declare_subscriber(
+                keys.state(j), zenoh.handlers.RingChannel(RING))
             self.log.info("listening to agent %d", j)
         for j in set(self.state_subs) - wanted:
             self.state_subs.pop(j).undeclare()
@@ -159,24 +174,26 @@ class AgentDaemon:
         """Lockstep: every participating neighbour's state of tick k-1 (waiting for it);
         realtime: the newest state of each."""
         with self.lock:
-            if s.lockstep:
-                k = s.tick
+            self._drain_states()
+            if not s.lockstep:
+                return {j: hist[-1] for j, hist in self.neigh.items() if hist}
+            k = s.tick
 
-                def ready() -> bool:
-                    for j, hist in self.neigh.items():
-                        if j in self.live and hist and hist[-1].tick >= k - 2 \
-                                and hist[-1].tick < k - 1:
-                            return False
-                    return True
+            def missing() -> bool:
+                # live, took part in tick k-2, but its tick k-1 has not arrived yet
+                return any(j in self.live and hist and hist[-1].tick == k - 2
+                           for j, hist in self.neigh.items())
 
-                self.lock.wait_for(ready, timeout=LOCKSTEP_WAIT)
-                view = {}
-                for j, hist in self.neigh.items():
-                    older = [st for st in hist if st.tick <= k - 1]
-                    if older:
-                        view[j] = older[-1]
-                return view
-            return {j: hist[-1] for j, hist in self.neigh.items() if hist}
+            deadline = time.monotonic() + LOCKSTEP_WAIT
+            while missing() and time.monotonic() < deadline:
+                self.lock.wait(0.0002)
+                self._drain_states()
+            view = {}
+            for j, hist in self.neigh.items():
+                older = [st for st in hist if st.tick <= k - 1]
+                if older:
+                    view[j] = older[-1]
+            return view
 
     def run(self) -> int:
         sess = self.session
@@ -201,31 +218,38 @@ class AgentDaemon:
             if msgs:
                 self.log.info("late join: got %s up to version %d", kind, msgs[-1].version)
         self.log.info("agent %d up (meeting point %s)", self.id, self.meeting)
+        self._pub_state, self._pub_cmd = pub_state, pub_cmd
+        self._t = 0.0
         last_wait_log = 0.0
-        t = 0.0
         while not self.stopper.stopped:
             try:
                 s = self.sensors.get(timeout=0.2)
             except queue.Empty:
+                s = None
+            if s is None:
                 now = time.monotonic()
                 if now - last_wait_log > 5.0:
                     last_wait_log = now
                     self.log.info("waiting for %s", self._waiting_for())
-                self._sync_subscriptions(t)
+                self._sync_subscriptions(self._t)
                 continue
             if not s.lockstep:
                 while not self.sensors.empty():  # realtime: act on the newest sensor only
                     s = self.sensors.get_nowait()
-            t = s.t
-            self._sync_subscriptions(t)
-            view = self._neighbour_view(s)
-            with self.lock:
-                cmd, st = self.core.step(s, view, stamp=time.time_ns())
-            if self.rejects.counts:
-                st.rejected = self.rejects.as_dict()
-            pub_state.put(encode(st))  # state first: neighbours need it before simd moves on
-            pub_cmd.put(encode(cmd))
+            self._tick(s)
         return 0
+
+    def _tick(self, s: Sensor) -> None:
+        """One control tick: choose neighbour data, step the core, publish state then cmd."""
+        self._t = s.t
+        self._sync_subscriptions(s.t)
+        view = self._neighbour_view(s)
+        with self.lock:
+            cmd, st = self.core.step(s, view, stamp=time.time_ns())
+        if self.rejects.counts:
+            st.rejected = self.rejects.as_dict()
+        self._pub_state.put(encode(st))  # state first: neighbours need it before simd moves on
+        self._pub_cmd.put(encode(cmd))
 
     def _known(self, kind: str) -> list:
         with self.lock:

@@ -159,6 +159,8 @@ class SimStatus(Struct, kw_only=True):
     rtf: NonNeg  # sim seconds per wall second over the last status period
     vehicles: list[Id]
     live_agents: list[Id] = []
+    cmd_latency_p50_ms: NonNeg = 0.0  # sensor published -> its command received, recent
+    cmd_latency_p99_ms: NonNeg = 0.0
     failsafe: list[Id] = []
     landed: list[Id] = []
 

@@ -13,7 +13,9 @@ import argparse
 import queue
 import threading
 import time
+from collections import deque
 
+import numpy as np
 import zenoh
 
 from bus import keys
@@ -42,6 +44,8 @@ class SimDaemon:
         self.stopper = Stopper()
         self.session = zenoh.open(config_from_args(args))
         self._status_seq = 0
+        self.sent = [(0, 0)] * args.n  # per vehicle: (seq, perf ns) of the last sensor sent
+        self.latency_us: deque[float] = deque(maxlen=100_000)
 
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -54,6 +58,9 @@ class SimDaemon:
         if c.seq <= self.last_cmd_seq[c.id]:
             return self.rejects.reject(key, f"seq {c.seq} after {self.last_cmd_seq[c.id]}")
         self.last_cmd_seq[c.id] = c.seq
+        seq, sent_ns = self.sent[c.id]
+        if c.sensor_seq == seq:  # sensor-to-command latency, measured where both ends are
+            self.latency_us.append((time.perf_counter_ns() - sent_ns) / 1e3)
         self.cmds.put(c)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
@@ -77,16 +84,27 @@ class SimDaemon:
         for v, pub in enumerate(pubs):
             s = self.phys.sensor(v, stamp)
             s.lockstep = self.lockstep
+            self.sent[v] = (s.seq, time.perf_counter_ns())
             pub.put(encode(s))
+
+    def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
+        """p50, p99 of the last ``last`` sensor-to-command latencies, ms."""
+        recent = list(self.latency_us)[-last:]
+        if not recent:
+            return 0.0, 0.0
+        p50, p99 = np.percentile(recent, [50, 99]) / 1e3
+        return float(p50), float(p99)
 
     def _publish_status(self, pub: zenoh.Publisher, rtf: float) -> None:
         self._status_seq += 1
+        lat = self.latency_percentiles()
         p = self.phys
         pub.put(encode(SimStatus(
             seq=self._status_seq, t=p.t, stamp=time.time_ns(),
             clock="lockstep" if self.lockstep else "realtime", tick=p.tick,
             physics_hz=p.physics_hz, control_hz=p.control_hz, rtf=rtf,
             vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
+            cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1],
             failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
             landed=[int(v) for v in p.landed.nonzero()[0]])))
 
@@ -177,8 +195,12 @@ class SimDaemon:
                     next_tick = time.monotonic()
                 self._apply_queued()
             p.advance()
-        self._publish_status(status_pub, 0.0)
-        self.log.info("stopped at t=%.2f s (tick %d)", p.t, p.tick)
+        wall = time.monotonic() - t_wall0
+        self._publish_status(status_pub, p.t / max(wall, 1e-9))
+        p50, p99 = self.latency_percentiles(len(self.latency_us))
+        self.log.info("stopped at t=%.2f s (tick %d) after %.2f s of wall time: %.1fx real "
+                      "time; sensor-to-command latency p50 %.3f ms, p99 %.3f ms", p.t, p.tick,
+                      wall, p.t / max(wall, 1e-9), p50, p99)
         return 0
 
     def close(self) -> None:

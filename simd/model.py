@@ -15,8 +15,9 @@ from __future__ import annotations
 import math
 import os
 
-import msgspec
 import numpy as np
+
+from simd.params import STATE_SIZE, VehicleParams
 
 if os.environ.get("FLEETFORM_NO_JIT"):
     def njit(*_a, **_k):
@@ -24,28 +25,21 @@ if os.environ.get("FLEETFORM_NO_JIT"):
 else:
     from numba import njit
 
-STATE_SIZE = 12
-X, Y, Z, VX, VY, VZ, PH, TH, PS, P, Q, R = range(STATE_SIZE)
+__all__ = ["STATE_SIZE", "VehicleParams", "accelerations", "derivative", "rk4_hold"]
 
-
-class VehicleParams(msgspec.Struct, frozen=True, kw_only=True):
-    """The paper's parameter table (section V), SI units."""
-
-    m: float = 0.5
-    g: float = 9.81
-    omega: float = 0.01  # rotor speed term Omega
-    a_ph: float = 0.001  # (Iy - Iz) / Ix
-    a_th: float = 0.01  # (Iz - Ix) / Iy
-    a_ps: float = 0.001  # (Ix - Iy) / Iz
-    b_x: float = 0.001  # Ir / Ix
-    b_y: float = 0.001  # Ir / Iy
-    l_ix: float = 0.15  # l / Ix
-    l_iy: float = 0.15  # l / Iy
-    l_iz: float = 0.15  # l / Iz
-
-    def as_array(self) -> np.ndarray:
-        return np.array([self.m, self.g, self.omega, self.a_ph, self.a_th, self.a_ps,
-                         self.b_x, self.b_y, self.l_ix, self.l_iy, self.l_iz])
+from simd.params import (  # noqa: E402,F401 - re-exported for callers of the model
+    PH,
+    PS,
+    TH,
+    VX,
+    VZ,
+    P,
+    Q,
+    R,
+    X,
+    Y,
+    Z,
+)
 
 
 @njit(cache=True, fastmath=False)

@@ -12,19 +12,8 @@ import numpy as np
 
 from agentd.control.backstepping import Gains, altitude_thrust, attitude_torques
 from bus.messages import Command, Sensor
-from simd.model import (
-    PH,
-    PS,
-    STATE_SIZE,
-    TH,
-    VZ,
-    R,
-    VehicleParams,
-    X,
-    Z,
-    accelerations,
-    rk4_hold,
-)
+from simd.model import accelerations, rk4_hold
+from simd.params import PH, PS, STATE_SIZE, TH, VZ, R, VehicleParams, X, Z
 
 FAILSAFE_AFTER = 0.5  # s of sim time without a command before the vehicle lands itself
 FAILSAFE_DESCENT = 0.5  # m/s

@@ -203,7 +203,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--no-router", action="store_true",
                    help="join a router already holding --meeting (e.g. 'fleet router') instead "
                         "of starting one")
-    u.add_argument("--log-dir", default=None, help="write each process's log there")
+    u.add_argument("--log-dir", default=None,
+                   help="write each process's log there (default: a new temporary folder)")
     u.add_argument("--start-timeout", type=float, default=30.0,
                    help="s to wait for the agents to come up (default 30)")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress output")

@@ -74,29 +74,52 @@ class FleetClient:
 
 
 class StateLog:
-    """Collects every agent's published state by tick (for end-of-run summaries)."""
+    """Collects every agent's published state (for end-of-run summaries).
+
+    The callback only keeps the raw bytes (decoding happens when asked), so watching a
+    fast lockstep run costs its processes as little CPU as possible."""
 
     def __init__(self, session: zenoh.Session, n: int) -> None:
         self.n = n
-        self.by_tick: dict[int, dict[int, State]] = {}
-        self.latest: dict[int, State] = {}
+        self._raw: list[bytes] = []
+        self._latest_raw: dict[str, bytes] = {}
         self.lock = threading.Lock()
-        self._sub = session.declare_subscriber(keys.ALL_STATES, self._on_state)
+        # A ring channel drained by ``poll`` (no Python callback per message); the caller
+        # polls often enough (every 0.1 s is 30x margin at 3 agents x 1000 ticks/s).
+        self._sub = session.declare_subscriber(keys.ALL_STATES,
+                                               zenoh.handlers.RingChannel(100_000))
 
-    def _on_state(self, sample: zenoh.Sample) -> None:
-        try:
-            st = decode(sample.payload.to_bytes(), State)
-        except DecodeError:
-            return
+    def poll(self) -> None:
         with self.lock:
-            self.by_tick.setdefault(st.tick, {})[st.id] = st
-            self.latest[st.id] = st
+            while (sample := self._sub.try_recv()) is not None:
+                b = sample.payload.to_bytes()
+                self._raw.append(b)
+                self._latest_raw[str(sample.key_expr)] = b
+
+    @property
+    def latest(self) -> dict[int, State]:
+        self.poll()
+        out = {}
+        for b in list(self._latest_raw.values()):
+            try:
+                st = decode(b, State)
+            except DecodeError:
+                continue
+            out[st.id] = st
+        return out
 
     def series(self) -> tuple[np.ndarray, np.ndarray, list[dict[int, State]]]:
-        """(t (T,), positions (T, n, 3)) over the ticks where every agent reported."""
-        with self.lock:
-            ticks = sorted(k for k, row in self.by_tick.items() if len(row) == self.n)
-            rows = [self.by_tick[k] for k in ticks]
+        """(t (T,), positions (T, n, 3), rows) over the ticks where every agent reported."""
+        self.poll()
+        by_tick: dict[int, dict[int, State]] = {}
+        for b in list(self._raw):
+            try:
+                st = decode(b, State)
+            except DecodeError:
+                continue
+            by_tick.setdefault(st.tick, {})[st.id] = st
+        ticks = sorted(k for k, row in by_tick.items() if len(row) == self.n)
+        rows = [by_tick[k] for k in ticks]
         t = np.array([row[0].t for row in rows])
         pos = np.array([[row[i].pos for i in range(self.n)] for row in rows]).reshape(-1,
                                                                                       self.n, 3)

@@ -15,6 +15,7 @@ import signal
 import socket
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from collections import Counter
@@ -104,7 +105,12 @@ def run_up(args: argparse.Namespace) -> int:
     if not args.no_router:
         check_free(meet)
     stopper = Stopper()
-    kids = Children(Path(args.log_dir) if args.log_dir else None)
+    log_dir = Path(args.log_dir) if args.log_dir else Path(
+        tempfile.mkdtemp(prefix="fleetform-logs-"))
+    kids = Children(log_dir)
+    if not args.quiet:
+        console.print(f"fleet: {n} agents, scenario [bold]{sc.name}[/], {args.clock} clock, "
+                      f"meeting point {meet}; process logs in {log_dir}")
     conn = ["-e", meet]
     gains = [f"--gain={k}={v!r}" if isinstance(v, str) else f"--gain={k}={v}"
              for k, v in sc.gains.items()]
@@ -212,6 +218,7 @@ def _watch(console: Console, kids: Children, client: FleetClient, states: StateL
                 if name in kids.procs and kids.procs[name].poll() is not None:
                     console.print(f"[yellow]warning: {name} exited "
                                   f"({kids.procs[name].returncode})")
+            states.poll()
             st = client.status
             t = st.t if st else 0.0
             info = _live_info(states)
@@ -228,8 +235,7 @@ def _watch(console: Console, kids: Children, client: FleetClient, states: StateL
 
 
 def _live_info(states: StateLog) -> str:
-    with states.lock:
-        latest = dict(states.latest)
+    latest = states.latest
     if not latest:
         return "waiting for agents' state"
     modes = sorted({s.mode for s in latest.values()})

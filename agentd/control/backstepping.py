@@ -15,7 +15,7 @@ from collections.abc import Sequence
 
 import msgspec
 
-from simd.model import VehicleParams
+from simd.params import VehicleParams
 
 
 class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):

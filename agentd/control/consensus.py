@@ -7,15 +7,20 @@ selectable alternative. Neighbour arrays have one row per in-neighbour j used th
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
+Vec = Sequence[float]  # one 2-vector (x, y)
+Rows = Sequence[Sequence[float]]  # one 2-vector per in-neighbour
 
-def consensus_acceleration(x_i: np.ndarray, v_i: np.ndarray, delta_i: np.ndarray,
-                           x_j: np.ndarray, v_j: np.ndarray, acc_j: np.ndarray,
-                           delta_j: np.ndarray, a_ij: np.ndarray, b_i: float,
-                           r: np.ndarray, r_dot: np.ndarray, r_ddot: np.ndarray,
-                           a1: float, a2: float, use_neighbour_acc: bool = True
-                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+
+def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Rows,
+                           acc_j: Rows, delta_j: Rows, a_ij: Sequence[float], b_i: float,
+                           r: Vec, r_dot: Vec, r_ddot: Vec, a1: float, a2: float,
+                           use_neighbour_acc: bool = True
+                           ) -> tuple[tuple[float, float], tuple[float, float],
+                                      tuple[float, float]]:
     """Desired acceleration a_i (eq. 38 corrected) and the errors (e1_i, e2_i).
 
         d    = sum a_ij + b_i
@@ -27,17 +32,31 @@ def consensus_acceleration(x_i: np.ndarray, v_i: np.ndarray, delta_i: np.ndarray
         a_i  = (S_a + a1 e1') / d + d e1 - a2 e2                             (eq. 38)
 
     giving e1' = -a1 e1 - d e2, e2' = d e1 - a2 e2 and V' = -a1 e1^2 - a2 e2^2.
-    Requires d > 0 (the caller holds position otherwise).
+    Requires d > 0 (the caller holds position otherwise). Computed per axis in plain
+    floats: with a handful of neighbours numpy's per-call cost would dominate the tick.
     """
-    d = float(np.sum(a_ij)) + b_i
-    w = a_ij[:, None]
-    e1 = np.sum(w * ((x_j - delta_j) - (x_i - delta_i)), axis=0) + b_i * (r + delta_i - x_i)
-    s_v = np.sum(w * v_j, axis=0) + b_i * r_dot
-    s_a = (np.sum(w * acc_j, axis=0) if use_neighbour_acc else 0.0) + b_i * r_ddot
-    e1_dot = s_v - d * v_i
-    e2 = v_i - (s_v + a1 * e1) / d
-    acc = (s_a + a1 * e1_dot) / d + d * e1 - a2 * e2
-    return acc, e1, e2
+    d = b_i
+    for w in a_ij:
+        d += w
+    acc: list[float] = []
+    e1s: list[float] = []
+    e2s: list[float] = []
+    for k in (0, 1):
+        xi = x_i[k] - delta_i[k]
+        e1 = b_i * (r[k] + delta_i[k] - x_i[k])
+        s_v = b_i * r_dot[k]
+        s_a = b_i * r_ddot[k]
+        for j, w in enumerate(a_ij):
+            e1 += w * ((x_j[j][k] - delta_j[j][k]) - xi)
+            s_v += w * v_j[j][k]
+            if use_neighbour_acc:
+                s_a += w * acc_j[j][k]
+        e1_dot = s_v - d * v_i[k]
+        e2 = v_i[k] - (s_v + a1 * e1) / d
+        acc.append((s_a + a1 * e1_dot) / d + d * e1 - a2 * e2)
+        e1s.append(e1)
+        e2s.append(e2)
+    return (acc[0], acc[1]), (e1s[0], e1s[1]), (e2s[0], e2s[1])
 
 
 def tanh_velocity(x_i: np.ndarray, delta_i: np.ndarray, x_j: np.ndarray,

@@ -13,8 +13,6 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 
-import numpy as np
-
 DEFAULTS: dict[str, dict[str, float]] = {
     "hold": {"x": 0.0, "y": 0.0},
     "goto": {"x0": 0.0, "y0": 0.0, "x": 0.0, "y": 0.0, "t0": 0.0, "duration": 5.0},
@@ -42,37 +40,38 @@ def check_reference(kind: str, params: Mapping[str, float]) -> dict[str, float]:
     return full
 
 
-def evaluate(kind: str, params: Mapping[str, float], t: float
-             ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    p = {**DEFAULTS[kind], **params}
-    zero = np.zeros(2)
+Vec2 = tuple[float, float]
+
+
+def evaluate(kind: str, params: Mapping[str, float], t: float) -> tuple[Vec2, Vec2, Vec2]:
+    """(r, r', r'') at sim time t, as plain float pairs (called every control tick)."""
+    p = params if len(params) >= len(DEFAULTS[kind]) else {**DEFAULTS[kind], **params}
+    zero = (0.0, 0.0)
     if kind == "hold":
-        return np.array([p["x"], p["y"]]), zero, zero.copy()
+        return (p["x"], p["y"]), zero, zero
     if kind == "goto":
-        a, b = np.array([p["x0"], p["y0"]]), np.array([p["x"], p["y"]])
         T = p["duration"]
         s = min(max((t - p["t0"]) / T, 0.0), 1.0)
         pos = 10 * s**3 - 15 * s**4 + 6 * s**5
         vel = (30 * s**2 - 60 * s**3 + 30 * s**4) / T if 0.0 < s < 1.0 else 0.0
         acc = (60 * s - 180 * s**2 + 120 * s**3) / T**2 if 0.0 < s < 1.0 else 0.0
-        return a + (b - a) * pos, (b - a) * vel, (b - a) * acc
+        dx, dy = p["x"] - p["x0"], p["y"] - p["y0"]
+        return ((p["x0"] + dx * pos, p["y0"] + dy * pos), (dx * vel, dy * vel),
+                (dx * acc, dy * acc))
     w = 2 * math.pi / p["period"]
-    tau = max(t - p["t0"], 0.0)
     moving = t >= p["t0"]
+    tau = t - p["t0"] if moving else 0.0
     if kind == "circle":
         R, th = p["radius"], p["phase"] + w * tau
-        c = np.array([p["cx"], p["cy"]])
-        pos = c + R * np.array([math.cos(th), math.sin(th)])
+        c, s_ = math.cos(th), math.sin(th)
+        pos = (p["cx"] + R * c, p["cy"] + R * s_)
         if not moving:
-            return pos, zero, zero.copy()
-        return (pos, R * w * np.array([-math.sin(th), math.cos(th)]),
-                -R * w * w * np.array([math.cos(th), math.sin(th)]))
+            return pos, zero, zero
+        return pos, (-R * w * s_, R * w * c), (-R * w * w * c, -R * w * w * s_)
     # figure8: x = a sin(th), y = a sin(th) cos(th) = a/2 sin(2 th)
     a, th = p["size"], w * tau
-    c = np.array([p["cx"], p["cy"]])
-    pos = c + np.array([a * math.sin(th), 0.5 * a * math.sin(2 * th)])
+    pos = (p["cx"] + a * math.sin(th), p["cy"] + 0.5 * a * math.sin(2 * th))
     if not moving:
-        return pos, zero, zero.copy()
-    vel = np.array([a * w * math.cos(th), a * w * math.cos(2 * th)])
-    acc = np.array([-a * w * w * math.sin(th), -2 * a * w * w * math.sin(2 * th)])
-    return pos, vel, acc
+        return pos, zero, zero
+    return (pos, (a * w * math.cos(th), a * w * math.cos(2 * th)),
+            (-a * w * w * math.sin(th), -2 * a * w * w * math.sin(2 * th)))

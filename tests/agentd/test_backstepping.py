@@ -12,7 +12,7 @@ from agentd.control.backstepping import (
     desired_attitude,
     lyapunov_rate,
 )
-from simd.model import VehicleParams
+from simd.params import VehicleParams
 
 P = VehicleParams()
 

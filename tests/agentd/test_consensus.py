@@ -38,12 +38,12 @@ def test_lyapunov_of_consensus_error_decreases(b_i):
 
     def rhs(t, s):
         acc, _, _ = law(t, s[:2], s[2:], b_i, a1, a2)
-        return np.r_[s[2:], acc]
+        return np.r_[s[2:], np.array(acc)]
 
     s = np.r_[x, v]
     Vs, Vdots = [], []
     for _ in range(int(T / dt)):
-        _, e1, e2 = law(t, s[:2], s[2:], b_i, a1, a2)
+        _, e1, e2 = (np.array(v) for v in law(t, s[:2], s[2:], b_i, a1, a2))
         Vs.append(0.5 * (e1 @ e1 + e2 @ e2))
         Vdots.append(-a1 * e1 @ e1 - a2 * e2 @ e2)
         k1 = rhs(t, s)

@@ -8,7 +8,7 @@ import scenarios
 from agentd.control.backstepping import Gains
 from agentd.core import AgentCore
 from bus.messages import Formation, Reference, Topology
-from simd.model import Z
+from simd.params import Z
 from simd.physics import Physics
 from tools.offline import fly
 

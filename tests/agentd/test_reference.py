@@ -16,9 +16,9 @@ def test_derivatives_match_finite_differences(kind):
     p = check_reference(kind, CASES[kind])
     h = 1e-5
     for t in np.linspace(1.2, 4.8, 7):
-        r, rd, rdd = evaluate(kind, p, t)
-        rp, rdp, _ = evaluate(kind, p, t + h)
-        rm, rdm, _ = evaluate(kind, p, t - h)
+        r, rd, rdd = (np.array(v) for v in evaluate(kind, p, t))
+        rp, rdp, _ = (np.array(v) for v in evaluate(kind, p, t + h))
+        rm, rdm, _ = (np.array(v) for v in evaluate(kind, p, t - h))
         assert np.allclose((rp - rm) / (2 * h), rd, atol=1e-6)
         assert np.allclose((rdp - rdm) / (2 * h), rdd, atol=1e-5)
 

@@ -1,0 +1,79 @@
+"""Command-line behaviour: help, one-line errors with a non-zero exit, no tracebacks."""
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from tests.conftest import free_port
+
+
+def run(module, *args, timeout=30):
+    return subprocess.run([sys.executable, "-m", module, *args], capture_output=True,
+                          text=True, timeout=timeout, start_new_session=True)
+
+
+@pytest.mark.parametrize("module,args,why", [
+    ("agentd.daemon", ["--id", "-1"], "--id must be >= 0"),
+    ("agentd.daemon", ["--id", "1", "--gain", "att_a1=-3"], "att_a1 must be a positive"),
+    ("agentd.daemon", ["--id", "1", "--gain", "nonsense=3"], "unknown field"),
+    ("simd.daemon", ["-n", "0"], "-n must be >= 1"),
+    ("simd.daemon", ["--scenario", "nope"], "no scenario 'nope'"),
+    ("tools.cli", ["up", "--scenario", "nope"], "no scenario 'nope'"),
+    ("tools.cli", ["up", "-n", "4"], "is for 3 agents"),
+    ("tools.cli", ["up", "--scenario", "ring"], "give -n"),
+    ("tools.cli", ["formation", "blob"], "unknown formation 'blob'"),
+    ("tools.cli", ["topology", "hypercube"], "unknown topology 'hypercube'"),
+    ("tools.cli", ["reference", "circle", "speed=3"], "no parameter 'speed'"),
+    ("tools.cli", ["up", "--meeting", "udp/x"], "meeting point must look like"),
+])
+def test_bad_input_is_one_line_and_nonzero(module, args, why):
+    r = run(module, *args)
+    assert r.returncode == 2
+    assert why in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_bad_scenario_file(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('name = "bad"\nduration = 5\n[[events]]\nt = 0\ntopology = "chain"\n'
+                 'pinned = "none"\nformation = "line"\naltitude = 1\n')
+    r = run("tools.cli", "up", "-n", "3", "--scenario", str(f))
+    assert r.returncode == 2 and "strongly connected" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("module", ["agentd.daemon", "simd.daemon", "tools.cli"])
+def test_help_explains(module):
+    r = run(module, "--help")
+    assert r.returncode == 0 and "--connect" in r.stdout or "COMMAND" in r.stdout
+
+
+def test_fleet_up_help_lists_options():
+    r = run("tools.cli", "up", "--help")
+    for opt in ("-n", "--scenario", "--clock", "--meeting"):
+        assert opt in r.stdout
+
+
+def test_agentd_alone_says_what_it_waits_for(tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    log = open(tmp_path / "agentd.log", "wb")
+    p = subprocess.Popen([sys.executable, "-m", "agentd.daemon", "--id", "2", "-e", ep],
+                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 15
+        text = ""
+        while time.monotonic() < deadline and "waiting for" not in text:
+            time.sleep(0.2)
+            text = (tmp_path / "agentd.log").read_text()
+        assert "waiting for simd" in text and ep in text
+        assert "a formation on fleet/formation" in text
+        os.killpg(p.pid, signal.SIGTERM)  # stops cleanly on SIGTERM
+        assert p.wait(10) == 0
+    finally:
+        if p.poll() is None:
+            os.killpg(p.pid, signal.SIGKILL)
+            p.wait()
