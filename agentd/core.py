@@ -11,8 +11,6 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import numpy as np
-
 from agentd.control.backstepping import (
     Gains,
     altitude_thrust,
@@ -176,9 +174,7 @@ class AgentCore:
         a_ij = [1.0] * len(xj)
         g = self.gains
         if g.law == "tanh":
-            v_d = tanh_velocity(np.array(x), np.array(delta_i), np.array(xj).reshape(-1, 3)[:, :2],
-                                np.array(dj).reshape(-1, 2), np.array(a_ij), b_i, np.array(r),
-                                g.tanh_k)
+            v_d = tanh_velocity(x, delta_i, xj, dj, a_ij, b_i, r, g.tanh_k)
             return (g.tanh_kv * (v_d[0] - v[0]), g.tanh_kv * (v_d[1] - v[1])), target
         acc, e1, e2 = consensus_acceleration(x, v, delta_i, xj, vj, aj, dj, a_ij, b_i, r, r_dot,
                                              r_ddot, g.pos_a1, g.pos_a2, g.neighbour_acc)

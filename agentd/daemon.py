@@ -248,8 +248,9 @@ class AgentDaemon:
             cmd, st = self.core.step(s, view, stamp=time.time_ns())
         if self.rejects.counts:
             st.rejected = self.rejects.as_dict()
-        self._pub_state.put(encode(st))  # state first: neighbours need it before simd moves on
+        # command first: it closes the vehicle's loop; neighbours wait for the state if needed
         self._pub_cmd.put(encode(cmd))
+        self._pub_state.put(encode(st))
 
     def _known(self, kind: str) -> list:
         with self.lock:

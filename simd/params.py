@@ -5,8 +5,12 @@ for their control law, do not load numba (memory per agent process)."""
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import msgspec
-import numpy as np
+
+if TYPE_CHECKING:
+    import numpy as np
 
 STATE_SIZE = 12
 X, Y, Z, VX, VY, VZ, PH, TH, PS, P, Q, R = range(STATE_SIZE)
@@ -28,5 +32,7 @@ class VehicleParams(msgspec.Struct, frozen=True, kw_only=True):
     l_iz: float = 0.15  # l / Iz
 
     def as_array(self) -> np.ndarray:
+        import numpy as np  # only the simulator needs arrays
+
         return np.array([self.m, self.g, self.omega, self.a_ph, self.a_th, self.a_ps,
                          self.b_x, self.b_y, self.l_ix, self.l_iy, self.l_iz])

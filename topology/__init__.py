@@ -2,11 +2,7 @@
 the named topologies (paper's L1/L2, rings, complete, chain, star) and named formations.
 
 Pure values and functions, no I/O. Edge (j, i) means agent i receives agent j's state.
+Modules: graph.py (Graph, TopologyError), named.py (named_topology), formations.py
+(formation_offsets, formation_error). Nothing is imported here, so an agent loads only
+what it uses (numpy is needed only for the matrices and the error metric).
 """
-
-from topology.formations import FORMATIONS, formation_error, formation_offsets
-from topology.graph import Graph, TopologyError
-from topology.named import TOPOLOGIES, named_topology
-
-__all__ = ["FORMATIONS", "TOPOLOGIES", "Graph", "TopologyError", "formation_error",
-           "formation_offsets", "named_topology"]

@@ -4,8 +4,10 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
-import numpy as np
+if TYPE_CHECKING:
+    import numpy as np
 
 
 class TopologyError(ValueError):
@@ -51,12 +53,16 @@ class Graph:
 
     def adjacency(self) -> np.ndarray:
         """A[i, j] = 1 when i listens to j (paper: a_ij > 0 iff (v_j, v_i) is an edge)."""
+        import numpy as np  # agents never need the matrices: keep numpy out of them
+
         A = np.zeros((self.n, self.n))
         for j, i in self.edges:
             A[i, j] = 1.0
         return A
 
     def degree(self) -> np.ndarray:
+        import numpy as np
+
         return np.diag(self.adjacency().sum(axis=1))
 
     def laplacian(self) -> np.ndarray:
@@ -100,6 +106,8 @@ class Graph:
 
     def consensus_spectral_radius(self) -> float:
         """rho((D + B)^-1 A): below 1 the neighbour-acceleration loop of eq. 38 converges."""
+        import numpy as np
+
         A = self.adjacency()
         d = A.sum(axis=1) + np.array([self.pinned.get(i, 0.0) for i in range(self.n)])
         if np.any(d == 0):

@@ -7,9 +7,8 @@ selectable alternative. Neighbour arrays have one row per in-neighbour j used th
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
-
-import numpy as np
 
 Vec = Sequence[float]  # one 2-vector (x, y)
 Rows = Sequence[Sequence[float]]  # one 2-vector per in-neighbour
@@ -59,11 +58,14 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
     return (acc[0], acc[1]), (e1s[0], e1s[1]), (e2s[0], e2s[1])
 
 
-def tanh_velocity(x_i: np.ndarray, delta_i: np.ndarray, x_j: np.ndarray,
-                  delta_j: np.ndarray, a_ij: np.ndarray, b_i: float, r: np.ndarray,
-                  k: float) -> np.ndarray:
+def tanh_velocity(x_i: Vec, delta_i: Vec, x_j: Rows, delta_j: Rows, a_ij: Sequence[float],
+                  b_i: float, r: Vec, k: float) -> tuple[float, float]:
     """Desired velocity of the first-order protocol (eq. 20-21):
     v_i = -k tanh(sum a_ij ((x_i - d_i) - (x_j - d_j)) - b_i (r + d_i - x_i))."""
-    w = a_ij[:, None]
-    s = np.sum(w * ((x_i - delta_i) - (x_j - delta_j)), axis=0) - b_i * (r + delta_i - x_i)
-    return -k * np.tanh(s)
+    out = []
+    for ax in (0, 1):
+        s = -b_i * (r[ax] + delta_i[ax] - x_i[ax])
+        for j, w in enumerate(a_ij):
+            s += w * ((x_i[ax] - delta_i[ax]) - (x_j[j][ax] - delta_j[j][ax]))
+        out.append(-k * math.tanh(s))
+    return out[0], out[1]

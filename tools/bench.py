@@ -1,0 +1,270 @@
+"""``fleet bench``: measure the figures of BENCHMARKS.md on this machine and write them.
+
+Measured, never assumed: the control step of one agent in-process; the sensor-to-command
+latency of a realtime fleet at 100 Hz (measured by simd, where the sensor leaves and the
+command arrives) beside a plain Zenoh echo round trip run at the same time in the same
+topology; lockstep speed for N = 3 and N = 10; resident memory of each agent process.
+Every process is started on its own loopback port and stopped by PID.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import threading
+import time
+from importlib.metadata import version
+from pathlib import Path
+
+import numpy as np
+import zenoh
+from rich.console import Console
+from rich.progress import Progress
+
+import scenarios
+from agentd.core import AgentCore
+from bus.messages import DecodeError, SimStatus, decode
+from bus.session import make_config
+from scenarios import timeline
+from simd.physics import Physics, spawn_from
+from tools.client import FleetClient
+from tools.launcher import Children, py
+
+ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
+
+
+def control_step_us(ticks: int = 3000) -> tuple[float, float]:
+    """p50, p99 of AgentCore.step over the paper scenario (3 agents), microseconds."""
+    sc = scenarios.load("paper")
+    phys = Physics(spawn_from(None, 3, sc.fleet.seed, sc.fleet.area))
+    agents = [AgentCore(i) for i in range(3)]
+    for m in timeline(sc, 3):
+        for a in agents:
+            a.book.add(m)
+    prev: dict = {}
+    times = []
+    for _ in range(ticks):
+        states = {}
+        for a in agents:
+            s = phys.sensor(a.id)
+            t0 = time.perf_counter_ns()
+            cmd, st = a.step(s, prev)
+            times.append(time.perf_counter_ns() - t0)
+            phys.apply(cmd)
+            states[a.id] = st
+        prev = states
+        phys.advance()
+    p50, p99 = np.percentile(times, [50, 99]) / 1e3
+    return float(p50), float(p99)
+
+
+def echo_main(endpoint: str) -> int:
+    """The far end of the echo benchmark: republish every ping as a pong."""
+    with zenoh.open(make_config(connect=[endpoint])) as s:
+        pub = s.declare_publisher(ECHO_PONG, express=True,
+                                  priority=zenoh.Priority.REAL_TIME)
+        s.declare_subscriber(ECHO_PING, lambda smp: pub.put(smp.payload.to_bytes()))
+        while True:
+            time.sleep(1.0)
+
+
+class StatusWatch:
+    def __init__(self, session: zenoh.Session) -> None:
+        self.last: SimStatus | None = None
+        self.rtf_samples: list[tuple[float, float]] = []  # (wall, sim t)
+        session.declare_subscriber("sim/status", self._on)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        try:
+            self.last = decode(sample.payload.to_bytes(), SimStatus)
+        except DecodeError:
+            return
+        self.rtf_samples.append((time.monotonic(), self.last.t))
+
+
+def _start_fleet(kids: Children, ep: str, n: int, scenario: str, clock: str,
+                 duration: float | None) -> None:
+    kids.start("router", py("tools.cli") + ["router", "-l", ep])
+    for i in range(n):
+        kids.start(f"agent{i}", py("agentd.daemon") + ["--id", str(i), "-e", ep])
+    extra = ["--duration", str(duration)] if duration else []
+    kids.start("simd", py("simd.daemon") + ["-n", str(n), "--scenario", scenario, "--clock",
+                                            clock, "-e", ep, *extra])
+
+
+def _publish_scenario(session: zenoh.Session, scenario: str, n: int) -> None:
+    sc = scenarios.load(scenario)
+    FleetClient(session).publish(timeline(sc, n))
+
+
+def realtime_figures(port: int, seconds: float, log_dir: Path) -> dict:
+    """Latency p50/p99 (simd's own measure) next to a concurrent echo round trip, and RSS."""
+    ep = f"tcp/127.0.0.1:{port}"
+    kids = Children(log_dir)
+    try:
+        _start_fleet(kids, ep, 3, "paper", "realtime", None)
+        kids.start("echo", py("tools.bench") + ["echo", ep])
+        with zenoh.open(make_config(connect=[ep])) as session:
+            watch = StatusWatch(session)
+            deadline = time.monotonic() + 30
+            while (watch.last is None or len(watch.last.live_agents) < 3) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.1)
+            _publish_scenario(session, "paper", 3)
+            # the echo: ping at 100 Hz, as the fleet's sensors go
+            got = threading.Event()
+            rtts: list[float] = []
+            sent = [0]
+            session.declare_subscriber(ECHO_PONG, lambda s: (
+                rtts.append((time.perf_counter_ns() - sent[0]) / 1e3), got.set()))
+            pub = session.declare_publisher(ECHO_PING, express=True,
+                                            priority=zenoh.Priority.REAL_TIME)
+            time.sleep(1.0)
+            rtts.clear()
+            payload = b"x" * 280  # about a sensor message
+            end = time.monotonic() + seconds
+            next_t = time.monotonic()
+            while time.monotonic() < end:
+                got.clear()
+                sent[0] = time.perf_counter_ns()
+                pub.put(payload)
+                got.wait(0.05)
+                next_t += 0.01
+                time.sleep(max(next_t - time.monotonic(), 0))
+            rss = [_rss_mb(kids.procs[f"agent{i}"].pid) for i in range(3)]
+            st = watch.last
+        echo50, echo99 = np.percentile(rtts, [50, 99]) / 1e3
+        return {"latency_p50_ms": st.cmd_latency_p50_ms, "latency_p99_ms": st.cmd_latency_p99_ms,
+                "echo_p50_ms": float(echo50), "echo_p99_ms": float(echo99),
+                "echo_samples": len(rtts), "rss_mb": rss}
+    finally:
+        kids.stop()
+
+
+def lockstep_speed(port: int, n: int, scenario: str, sim_seconds: float,
+                   log_dir: Path) -> float:
+    """Sim seconds per wall second of a lockstep fleet of n agents (simd's own count)."""
+    ep = f"tcp/127.0.0.1:{port}"
+    kids = Children(log_dir)
+    try:
+        kids.start("router", py("tools.cli") + ["router", "-l", ep])
+        with zenoh.open(make_config(connect=[ep])) as session:
+            watch = StatusWatch(session)
+            for i in range(n):
+                kids.start(f"agent{i}", py("agentd.daemon") + ["--id", str(i), "-e", ep])
+            time.sleep(1.0)
+            _publish_scenario(session, scenario, n)
+            time.sleep(0.5)
+            kids.start("simd", py("simd.daemon") + ["-n", str(n), "--scenario", scenario,
+                                                    "--clock", "lockstep", "--duration",
+                                                    str(sim_seconds), "-e", ep])
+            if kids.procs["simd"].wait(600) != 0:
+                raise RuntimeError(f"simd failed, see {log_dir}/simd.log")
+            time.sleep(0.3)
+            return watch.last.rtf if watch.last else float("nan")
+    finally:
+        kids.stop()
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
+
+
+def _machine() -> str:
+    cpu = "unknown CPU"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
+            f"eclipse-zenoh {version('eclipse-zenoh')}, numpy {np.__version__}")
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    console = Console()
+    log_dir = Path(args.output).resolve().parent / ".bench-logs"
+    sim_s = 10.0 if args.quick else 30.0
+    rt_s = 8.0 if args.quick else 20.0
+    port = args.port_base
+    res: dict = {}
+    with Progress(console=console, transient=True) as prog:
+        task = prog.add_task("benchmarks", total=4)
+        prog.update(task, description="control step")
+        res["step"] = control_step_us()
+        prog.advance(task)
+        prog.update(task, description=f"realtime fleet, {rt_s:.0f} s")
+        res["rt"] = realtime_figures(port, rt_s, log_dir)
+        prog.advance(task)
+        prog.update(task, description="lockstep N=3")
+        res["ls3"] = lockstep_speed(port + 1, 3, "paper", sim_s, log_dir)
+        prog.advance(task)
+        prog.update(task, description="lockstep N=10")
+        res["ls10"] = lockstep_speed(port + 2, 10, "ring", sim_s, log_dir)
+        prog.advance(task)
+    text = render(res, sim_s, rt_s)
+    Path(args.output).write_text(text)
+    console.print(text)
+    console.print(f"written to {args.output}")
+    return 0
+
+
+def _mark(ok: bool) -> str:
+    return "met" if ok else "**not met**"
+
+
+def render(res: dict, sim_s: float, rt_s: float) -> str:
+    s50, s99 = res["step"]
+    rt = res["rt"]
+    ratio = rt["latency_p50_ms"] / rt["echo_p50_ms"] if rt["echo_p50_ms"] else float("nan")
+    rss = max(rt["rss_mb"])
+    rows = [
+        ("control step of one agent (AgentCore.step), p50 / p99", f"{s50:.1f} / {s99:.1f} us",
+         "<= 100 us", _mark(s50 <= 100)),
+        ("sensor-to-command latency, realtime 100 Hz, N=3, p50 / p99",
+         f"{rt['latency_p50_ms']:.3f} / {rt['latency_p99_ms']:.3f} ms", "", ""),
+        ("plain zenoh echo round trip, same run, 100 Hz, p50 / p99",
+         f"{rt['echo_p50_ms']:.3f} / {rt['echo_p99_ms']:.3f} ms", "", ""),
+        ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
+        ("lockstep speed, N=3 (paper)", f"{res['ls3']:.1f}x real time", ">= 20x",
+         _mark(res["ls3"] >= 20)),
+        ("lockstep speed, N=10 (ring)", f"{res['ls10']:.1f}x real time", "", ""),
+        ("resident memory per agent process (max of 3)", f"{rss:.1f} MB", "<= 40 MB",
+         _mark(rss <= 40)),
+    ]
+    out = ["# Benchmarks", "",
+           f"Measured by `fleet bench` on {time.strftime('%Y-%m-%d')}: {_machine()}.",
+           f"Realtime run {rt_s:.0f} s; lockstep runs {sim_s:.0f} sim s. Re-run "
+           "`fleet bench` after changing anything on the hot path.", "",
+           "| figure | measured | target | |", "|---|---|---|---|"]
+    out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
+    out += ["", "How each is measured:", "",
+            "- control step: `AgentCore.step` timed in-process over the paper scenario "
+            "(3 agents, 3000 ticks).",
+            "- latency: simd stamps each sensor as it publishes it and measures when the "
+            "agent's command for that sensor arrives (p50/p99 of the last 1000), in a realtime "
+            "fleet of router + simd + 3 agents flying the paper scenario. The echo runs at the "
+            "same time: this process pings another over the same router at 100 Hz with a "
+            "280-byte payload.",
+            "- lockstep speed: sim seconds divided by wall seconds, counted by simd from its "
+            "first tick to its last.",
+            "- memory: VmRSS of each agent process during the realtime run.", ""]
+    return "\n".join(out)
+
+
+def main() -> int:
+    if len(sys.argv) == 3 and sys.argv[1] == "echo":
+        return echo_main(sys.argv[2])
+    print("usage: python -m tools.bench echo ENDPOINT (use 'fleet bench' to benchmark)")
+    return 2
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
