@@ -207,8 +207,10 @@ class AgentCore:
             info.acc_d = (float(acc[0]), float(acc[1]))
             ph_d, th_d = desired_attitude(acc[0], acc[1], u1, g, prm)
             if g.rate_feedforward and self._prev_ang_d is not None:
-                rate_d = ((ph_d - self._prev_ang_d[0]) * self.control_hz,
-                          (th_d - self._prev_ang_d[1]) * self.control_hz, 0.0)
+                lim = g.rate_ff_max  # a jump of the desired angle is not a rate to follow
+                rate_d = (min(max((ph_d - self._prev_ang_d[0]) * self.control_hz, -lim), lim),
+                          min(max((th_d - self._prev_ang_d[1]) * self.control_hz, -lim), lim),
+                          0.0)
             else:
                 rate_d = (0.0, 0.0, 0.0)
             self._prev_ang_d = (ph_d, th_d)

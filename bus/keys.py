@@ -17,6 +17,25 @@ AGENT_ALIVE = "fleet/alive/agent/*"
 SIMD_ALIVE = "fleet/alive/simd"
 
 
+ALIVE_PREFIX = "fleet/alive"
+FOXGLOVE_POSES = "fleet/foxglove/poses"  # written by the recorder only
+
+
+def message_type_name(key: str) -> str | None:
+    """Which message (by Struct name in bus.messages) a key carries, None if unknown."""
+    parts = str(key).split("/")
+    if len(parts) == 3 and parts[0] == "fleet" and parts[1].isdigit():
+        return {"sensor": "Sensor", "cmd": "Command", "state": "State"}.get(parts[2])
+    if key == SIM_STATUS:
+        return "SimStatus"
+    for kind, k in CONFIG_KEYS.items():
+        if key == k:
+            return kind.capitalize()
+    if key.startswith(ALIVE_PREFIX + "/"):
+        return "Liveliness"
+    return None
+
+
 def sensor(agent_id: int) -> str:
     return f"fleet/{agent_id}/sensor"
 

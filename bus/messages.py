@@ -165,6 +165,55 @@ class SimStatus(Struct, kw_only=True):
     landed: list[Id] = []
 
 
+class Liveliness(Struct, kw_only=True):
+    """A liveliness change as the recorder writes it (token key, alive or gone)."""
+
+    seq: Seq
+    t: Finite  # sim time last seen by the recorder
+    stamp: int
+    key: str
+    alive: bool
+
+
+class Header(Struct):
+    """The fields every message carries; decoding only these is cheap (recorder)."""
+
+    seq: int = 0
+    t: float = 0.0
+    stamp: int = 0
+
+
+# Foxglove's well-known schema foxglove.PosesInFrame (exact field layout), so Foxglove's 3D
+# panel shows the fleet from a recording.
+class FoxgloveTime(Struct):
+    sec: int
+    nsec: int
+
+
+class FoxgloveVector3(Struct):
+    x: float
+    y: float
+    z: float
+
+
+class FoxgloveQuaternion(Struct):
+    x: float
+    y: float
+    z: float
+    w: float
+
+
+class FoxglovePose(Struct):
+    position: FoxgloveVector3
+    orientation: FoxgloveQuaternion
+
+
+class FoxglovePosesInFrame(Struct):
+    timestamp: FoxgloveTime
+    frame_id: str
+    poses: list[FoxglovePose]
+
+
 CONFIG_TYPES = {"topology": Topology, "formation": Formation, "reference": Reference,
                 "faults": Faults}
 ConfigMessage = Topology | Formation | Reference | Faults

@@ -15,6 +15,7 @@ from bus.node import Stopper, cli_main, fetch_configs, setup_logging
 from bus.session import MEETING_POINT, add_zenoh_args, config_from_args, make_config
 from scenarios import Scenario, ScenarioError, builtin_names, load, timeline
 from tools.client import FleetClient
+from tools.mcapio import RecordingError
 from topology.formations import FORMATIONS, formation_offsets
 from topology.graph import Graph, TopologyError
 from topology.named import TOPOLOGIES, named_topology, pinning
@@ -166,6 +167,34 @@ def _parse_edges(text: str) -> list[tuple[int, int]]:
     return edges
 
 
+def cmd_record(args: argparse.Namespace) -> int:
+    from tools.recorder import run_record
+    args.gains_json = None
+    return run_record(args)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from tools.replay import run_replay
+    return run_replay(args)
+
+
+def cmd_plot(args: argparse.Namespace) -> int:
+    from tools.plot import run_plot
+    return run_plot(args)
+
+
+def cmd_report(args: argparse.Namespace) -> int:
+    from tools.report import run_report
+    return run_report(args)
+
+
+def cmd_recover(args: argparse.Namespace) -> int:
+    from tools.mcapio import recover
+    n = recover(args.file, args.output)
+    print(f"recovered {n} messages from {args.file} into {args.output}")
+    return 0
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from tools.bench import run_bench
     return run_bench(args)
@@ -207,6 +236,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="write each process's log there (default: a new temporary folder)")
     u.add_argument("--start-timeout", type=float, default=30.0,
                    help="s to wait for the agents to come up (default 30)")
+    u.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record every message of the run (started before the fleet)")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     u.set_defaults(func=cmd_up)
 
@@ -248,6 +279,53 @@ def build_parser() -> argparse.ArgumentParser:
     add_zenoh_args(s)
     s.set_defaults(func=cmd_scenario)
 
+    rec = sub.add_parser("record", help="record every fleet message to MCAP",
+                         description="Record every message on fleet/** and sim/** plus "
+                                     "liveliness changes to an MCAP file (one channel per key, "
+                                     "JSON with jsonschema schemas, Foxglove-ready). Stops "
+                                     "cleanly on Ctrl-C/SIGTERM; flushed every second.")
+    rec.add_argument("-o", "--output", required=True, metavar="FILE.mcap")
+    rec.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
+    rec.add_argument("--scenario", default=None, help="scenario name for the metadata")
+    rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
+    add_zenoh_args(rec)
+    rec.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", help="re-publish a recording",
+                        description="Re-publish a recording's payloads byte for byte on their "
+                                    "keys with the recorded timing; space pauses on a TTY.")
+    rp.add_argument("file", metavar="FILE.mcap")
+    rp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    rp.add_argument("--loop", action="store_true", help="start again at the end")
+    rp.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                    help="skip the first S seconds")
+    rp.add_argument("--topics", nargs="+", metavar="PATTERN",
+                    help="only keys matching these shell patterns, e.g. 'fleet/*/state'")
+    rp.add_argument("--prefix", default="", metavar="P",
+                    help="publish under P + key, e.g. 'replay/' (default: the recorded keys)")
+    rp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_zenoh_args(rp)
+    rp.set_defaults(func=cmd_replay)
+
+    pl = sub.add_parser("plot", help="figures from a recording (like the paper's 1 and 3)")
+    pl.add_argument("file", metavar="FILE.mcap")
+    pl.add_argument("-o", "--output", required=True, metavar="FIG.png")
+    pl.set_defaults(func=cmd_plot)
+
+    rr = sub.add_parser("report", help="per-phase and per-link figures of a recording")
+    rr.add_argument("file", metavar="FILE.mcap")
+    rr.add_argument("--json", action="store_true", help="JSON instead of tables")
+    rr.set_defaults(func=cmd_report)
+
+    mc = sub.add_parser("mcap", help="MCAP file tools")
+    mcs = mc.add_subparsers(dest="mcap_command", required=True, metavar="COMMAND")
+    rv = mcs.add_parser("recover", help="rewrite a recording cut by a crash",
+                        description="Rewrite a recording cut by a crash (kill -9) into a valid "
+                                    "indexed MCAP file, keeping every complete chunk.")
+    rv.add_argument("file", metavar="BROKEN.mcap")
+    rv.add_argument("-o", "--output", required=True, metavar="FIXED.mcap")
+    rv.set_defaults(func=cmd_recover)
+
     b = sub.add_parser("bench", help="measure and write BENCHMARKS.md",
                        description="Benchmarks: control step time, sensor-to-command latency "
                                    "vs a zenoh echo, lockstep speed, memory per agent.")
@@ -262,7 +340,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _run(args: argparse.Namespace) -> int:
     try:
         return args.func(args)
-    except (ScenarioError, TopologyError, ReferenceError) as exc:
+    except (ScenarioError, TopologyError, ReferenceError, RecordingError) as exc:
         raise ValueError(str(exc)) from None
 
 

@@ -119,6 +119,8 @@ def run_up(args: argparse.Namespace) -> int:
         if not args.no_router:
             kids.start("router", py("tools.cli") + ["router", "-l", meet])
         session = zenoh.open(make_config(connect=[meet]))
+        if args.record:
+            _start_recorder(kids, session, args, sc, meet)
         live: set[int] = set()
         live_lock = threading.Lock()
 
@@ -163,12 +165,34 @@ def run_up(args: argparse.Namespace) -> int:
     finally:
         if session is not None:
             session.close()
-        kids.stop()
+        fleet = [k for k in kids.procs if k not in ("recorder", "router")]
+        kids.stop(fleet)
+        if "recorder" in kids.procs:
+            time.sleep(0.3)  # the last messages reach the recorder before it finishes
+            kids.stop(["recorder"], timeout=30)
+        if "router" in kids.procs:
+            kids.stop(["router"])
+
+
+def _start_recorder(kids: Children, session: zenoh.Session, args: argparse.Namespace,
+                    sc: Scenario, meet: str) -> None:
+    """Start the recorder first and wait until it is subscribed, so it misses nothing."""
+    kids.start("recorder", py("tools.cli") + ["record", "-o", args.record, "-q", "--scenario",
+                                              sc.name, "-e", meet])
+    deadline = time.monotonic() + args.start_timeout
+    while time.monotonic() < deadline:
+        _check_children(kids)
+        replies = list(session.liveliness().get("fleet/alive/recorder", timeout=0.5))
+        if any(r.ok is not None for r in replies):
+            time.sleep(0.3)  # its subscriptions travel with its token; give them a moment
+            return
+        time.sleep(0.1)
+    raise RuntimeError("the recorder did not come up")
 
 
 def _check_children(kids: Children) -> None:
     for name, p in kids.procs.items():
-        if p.poll() is not None and name in ("router", "simd"):
+        if p.poll() is not None and name in ("router", "simd", "recorder"):
             raise RuntimeError(f"{name} exited early with status {p.returncode}"
                                + (f" (see {kids.log_dir}/{name}.log)" if kids.log_dir else ""))
 

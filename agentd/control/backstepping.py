@@ -35,6 +35,8 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     pos_a1: float = 5.0  # consensus backstepping, eq. 31 and 38
     pos_a2: float = 5.0
     rate_feedforward: bool = True  # eta_d' in the attitude loop (finite-differenced)
+    rate_ff_max: float = 2.0  # rad/s: clamp on that finite difference (tilt overshoot
+    # after a switch: 57 deg unclamped, 48 deg at 2 rad/s, same convergence)
     tilt_max: float = math.radians(35.0)
     thrust_max_g: float = 2.0  # U1 <= thrust_max_g * m * g
     law: str = "backstepping"  # or "tanh" (paper eq. 20-21, first order)

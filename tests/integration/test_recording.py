@@ -1,0 +1,171 @@
+"""Recording real fleets to MCAP: nothing lost, crash recovery, replay, plot and report."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from mcap.reader import make_reader
+
+from bus.messages import State, decode
+from bus.session import make_config
+from tests.conftest import Procs, free_port
+from tools.mcapio import records, recover
+from topology.formations import formation_error, formation_offsets
+
+pytestmark = pytest.mark.integration
+
+
+def seqs_by_key(path):
+    out = {}
+    for r in records(path):
+        out.setdefault(r.topic, []).append(r.sequence)
+    return out
+
+
+def assert_contiguous(by_key, pattern_keys):
+    for key in pattern_keys:
+        s = by_key[key]
+        assert s == list(range(1, len(s) + 1)), f"{key}: seq not contiguous"
+
+
+@pytest.fixture(scope="module")
+def lockstep_recording(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("rec")
+    out = tmp / "paper.mcap"
+    ps = Procs(tmp)
+    try:
+        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--meeting",
+                     f"tcp/127.0.0.1:{free_port()}", "--record", str(out))
+        assert p.wait(300) == 0, ps.log("fleet")
+        yield out
+    finally:
+        ps.stop_all()
+
+
+def test_lockstep_run_recorded_without_loss(lockstep_recording):
+    by_key = seqs_by_key(lockstep_recording)
+    per_agent = [f"fleet/{i}/{k}" for i in range(3) for k in ("sensor", "cmd", "state")]
+    assert_contiguous(by_key, per_agent)
+    for key in per_agent:
+        assert len(by_key[key]) == 4500, key  # every tick of the 45 s scenario
+    assert "sim/status" in by_key and "fleet/topology" in by_key
+    assert any(k.startswith("fleet/alive/agent/") for k in by_key)  # liveliness changes
+
+
+def test_metadata_and_foxglove_channel(lockstep_recording):
+    with open(lockstep_recording, "rb") as f:
+        r = make_reader(f)
+        meta = {m.name: m.metadata for m in r.iter_metadata()}
+        summary = r.get_summary()
+    assert {"fleetform_version", "command_line", "zenoh_version", "scenario", "gains"} \
+        <= set(meta["fleetform"])
+    assert meta["fleetform"]["scenario"] == "paper"
+    names = {s.name for s in summary.schemas.values()}
+    assert "foxglove.PosesInFrame" in names and "fleetform.State" in names
+
+
+def test_report_matches_raw_messages(lockstep_recording):
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "report", str(lockstep_recording),
+                        "--json"], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    rep = json.loads(r.stdout)
+    # recompute the first phase's steady RMS from the raw state payloads, independently
+    states = {}
+    with open(lockstep_recording, "rb") as f:
+        for _, ch, m in make_reader(f).iter_messages():
+            if ch.topic.endswith("/state"):
+                s = decode(m.data, State)
+                states.setdefault(s.tick, {})[s.id] = s
+    hline = np.array(list(formation_offsets("hline", 3).values()))
+    ticks = [k for k in sorted(states) if 1000 <= k < 1500]  # the last 5 s of the first hold
+    errs = [formation_error(np.array([states[k][i].pos for i in range(3)]), hline) for k in ticks]
+    phase0 = rep["phases"][0]
+    assert phase0["start"] == 0.0 and "hline" in phase0["phase"]
+    assert phase0["steady_rms"] == pytest.approx(float(np.sqrt(np.mean(np.square(errs)))),
+                                                 rel=1e-9, abs=1e-12)
+    assert len(rep["phases"]) == 3
+    links = {row["link"]: row for row in rep["links"]}
+    assert set(links) == {"1->0", "2->1", "0->2", "2->0", "0->1", "1->2"}
+    used_1_0 = sum(1 for k in states if 1 in states[k][0].neighbours)
+    assert links["1->0"]["used"] == used_1_0
+
+
+def test_plot_writes_a_figure(lockstep_recording, tmp_path):
+    out = tmp_path / "fig.png"
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(lockstep_recording),
+                        "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    assert out.stat().st_size > 20_000 and out.read_bytes()[:4] == b"\x89PNG"
+    assert "3 phases" in r.stdout
+
+
+def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    ps = Procs(tmp_path)
+    got = {}
+    try:
+        ps.start("router", "tools.cli", "router", "-l", ep)
+        with zenoh.open(make_config(connect=[ep])) as s:
+            sub = s.declare_subscriber("replay/**", zenoh.handlers.FifoChannel(1 << 17))
+            deadline = time.monotonic() + 15
+            while not list(s.info.routers_zid()) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            p = ps.start("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "50",
+                         "--prefix", "replay/", "--topics", "fleet/*/state", "-q", "-e", ep)
+            assert p.wait(120) == 0, ps.log("replay")
+            time.sleep(0.5)
+            while (smp := sub.try_recv()) is not None:
+                got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
+    finally:
+        ps.stop_all()
+    want = {}
+    for r in records(lockstep_recording):
+        if r.topic.endswith("/state"):
+            want.setdefault("replay/" + r.topic, []).append(r.data)
+    assert got == want
+
+
+def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    full, cut = tmp_path / "full.mcap", tmp_path / "killed.mcap"
+    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.start("rec_full", "tools.cli", "record", "-o", str(full), "-q", "-e", ep)
+    procs.start("rec_cut", "tools.cli", "record", "-o", str(cut), "-q", "-e", ep)
+    time.sleep(2.0)
+    for i in range(3):
+        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+    time.sleep(1.0)
+    sim = procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "--duration", "20",
+                      "-e", ep)
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", "paper", "--no-wait",
+                        "-e", ep], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    time.sleep(8.0)
+    kill_wall = time.time_ns()
+    os.killpg(procs.procs["rec_cut"].pid, signal.SIGKILL)  # mid-run, no chance to finish
+    procs.procs["rec_cut"].wait(10)
+    assert sim.wait(60) == 0, procs.log("simd")
+    time.sleep(0.5)
+    os.killpg(procs.procs["rec_full"].pid, signal.SIGINT)  # SIGINT finishes the file
+    assert procs.procs["rec_full"].wait(30) == 0, procs.log("rec_full")
+
+    by_key = seqs_by_key(full)
+    keys = [f"fleet/{i}/{k}" for i in range(3) for k in ("sensor", "cmd", "state")]
+    assert_contiguous(by_key, keys)
+    assert len(by_key["fleet/0/sensor"]) == 2000  # 20 s at 100 Hz, every one recorded
+
+    fixed = tmp_path / "fixed.mcap"
+    n = recover(cut, fixed)
+    assert n > 0
+    kept = [r for r in records(fixed)]
+    full_before = [r for r in records(full) if r.log_time < kill_wall - 1_500_000_000]
+    got = {(r.topic, r.sequence) for r in kept}
+    missing = [r for r in full_before if (r.topic, r.sequence) not in got]
+    # everything up to about a second before the kill survived
+    assert not [r for r in missing if r.topic.startswith("fleet/")], missing[:5]

@@ -1,0 +1,152 @@
+"""Numbers about a flown run, computed from its messages (a recording or a live log):
+phases, formation error, leader tracking, tilt and per-link statistics. Pure functions."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from bus.messages import Formation, State, Topology
+from tools.mcapio import Run
+from topology.formations import formation_error
+
+
+@dataclass
+class Series:
+    ticks: list[int]
+    t: np.ndarray  # (T,)
+    pos: np.ndarray  # (T, N, 3)
+    att: np.ndarray  # (T, N, 3)
+    ids: list[int]
+    rows: list[dict[int, State]]
+
+
+def series(run: Run) -> Series:
+    """The ticks where every agent reported a state."""
+    ids = run.ids
+    ticks = sorted(k for k, row in run.states.items() if all(i in row for i in ids))
+    rows = [run.states[k] for k in ticks]
+    t = np.array([rows[k][ids[0]].t for k in range(len(rows))])
+    pos = np.array([[row[i].pos for i in ids] for row in rows]).reshape(-1, len(ids), 3)
+    att = np.array([[row[i].att for i in ids] for row in rows]).reshape(-1, len(ids), 3)
+    return Series(ticks, t, pos, att, ids, rows)
+
+
+def _active(msgs, t: float):
+    best = None
+    for m in msgs:
+        if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
+            best = m
+    return best
+
+
+def formation_errors(s: Series, formations: list[Formation]) -> np.ndarray:
+    err = np.full(len(s.t), np.nan)
+    for k, tk in enumerate(s.t):
+        f = _active(formations, tk)
+        if f is not None and all(i in f.offsets for i in s.ids):
+            err[k] = formation_error(s.pos[k], np.array([f.offsets[i] for i in s.ids]))
+    return err
+
+
+def leader_errors(s: Series, topologies: list[Topology]) -> np.ndarray:
+    """|p - target| of the pinned agents (mean over them), per tick."""
+    out = np.full(len(s.t), np.nan)
+    for k, row in enumerate(s.rows):
+        topo = _active(topologies, s.t[k])
+        if topo is None or not topo.pinned:
+            continue
+        errs = [math.dist(row[i].pos[:2], row[i].target) for i in topo.pinned if i in row]
+        if errs:
+            out[k] = float(np.mean(errs))
+    return out
+
+
+def tilt(att: np.ndarray) -> np.ndarray:
+    """Angle between body z and vertical, per tick and agent: acos(cos ph cos th)."""
+    return np.arccos(np.clip(np.cos(att[..., 0]) * np.cos(att[..., 1]), -1.0, 1.0))
+
+
+@dataclass
+class Phase:
+    start: float
+    end: float
+    name: str
+
+
+def phases(run: Run, end: float) -> list[Phase]:
+    """A phase starts at every distinct t_apply of a formation, topology or reference."""
+    msgs = [*run.formations, *run.topologies, *run.references]
+    starts = sorted({round(m.t_apply, 6) for m in msgs if m.t_apply <= end})
+    out = []
+    for k, t0 in enumerate(starts):
+        t1 = starts[k + 1] if k + 1 < len(starts) else end
+        f, g = _active(run.formations, t0), _active(run.topologies, t0)
+        r = _active(run.references, t0)
+        name = " / ".join(x for x in (f.name if f else "", g.name if g else "",
+                                      r.kind if r else "") if x)
+        out.append(Phase(t0, t1, name))
+    return out
+
+
+def first_below(t: np.ndarray, err: np.ndarray, bound: float, t0: float) -> float | None:
+    idx = np.flatnonzero(err < bound)
+    return float(t[idx[0]] - t0) if idx.size else None
+
+
+def phase_rows(run: Run) -> tuple[Series, np.ndarray, np.ndarray, list[dict]]:
+    s = series(run)
+    err = formation_errors(s, run.formations)
+    lead = leader_errors(s, run.topologies)
+    til = tilt(s.att)
+    end = float(s.t[-1]) + 1e-9 if len(s.t) else 0.0
+    rows = []
+    for ph in phases(run, end):
+        sel = (s.t >= ph.start) & (s.t < ph.end)
+        if not sel.any():
+            continue
+        t, e = s.t[sel], err[sel]
+        steady = t >= max(ph.end - 5.0, (ph.start + ph.end) / 2)
+        ee = e[steady & np.isfinite(e)]
+        le = lead[sel][steady]
+        le = le[np.isfinite(le)]
+        rows.append({
+            "phase": ph.name, "start": ph.start, "end": ph.end,
+            "t_5cm": first_below(t, e, 0.05, ph.start),
+            "t_1cm": first_below(t, e, 0.01, ph.start),
+            "steady_rms": float(np.sqrt(np.mean(ee ** 2))) if ee.size else None,
+            "leader_rms": float(np.sqrt(np.mean(le ** 2))) if le.size else None,
+            "max_tilt_deg": float(np.degrees(til[sel].max())),
+        })
+    return s, err, lead, rows
+
+
+def link_rows(run: Run) -> list[dict]:
+    """Per directed link j -> i active in the topology: data used, lost, and its age."""
+    s = series(run)
+    used: dict[tuple[int, int], list[float]] = {}
+    lost: dict[tuple[int, int], int] = {}
+    for k, row in enumerate(s.rows):
+        topo = _active(run.topologies, s.t[k])
+        if topo is None:
+            continue
+        for j, i in topo.edges:
+            st = row.get(i)
+            if st is None or st.mode in ("waiting", "landed"):
+                continue
+            u = st.neighbours.get(j)
+            if u is None:
+                lost[(j, i)] = lost.get((j, i), 0) + 1
+            else:
+                used.setdefault((j, i), []).append(u.age)
+    out = []
+    for link in sorted(set(used) | set(lost), key=lambda e: (e[1], e[0])):
+        ages = np.array(used.get(link, []))
+        n_used, n_lost = len(ages), lost.get(link, 0)
+        out.append({"link": f"{link[0]}->{link[1]}", "used": n_used, "lost": n_lost,
+                    "loss_rate": n_lost / max(n_used + n_lost, 1),
+                    "age_p50_ms": float(np.percentile(ages, 50) * 1e3) if n_used else None,
+                    "age_p99_ms": float(np.percentile(ages, 99) * 1e3) if n_used else None})
+    return out

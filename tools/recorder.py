@@ -1,0 +1,239 @@
+"""``fleet record``: every message on ``fleet/**`` and ``sim/**`` (and liveliness changes)
+into an MCAP file, one channel per key.
+
+Schema encoding ``jsonschema`` generated from the msgspec Struct of the key (root
+``type: object``), message encoding ``json``, payload bytes exactly as received,
+log_time = receive time, publish_time = the message's ``stamp``, sequence = its ``seq``.
+Chunked and zstd-compressed, flushed at least once a second (a ``kill -9`` loses at most
+about a second; ``fleet mcap recover`` rewrites such a file), finished cleanly on SIGINT and
+SIGTERM. Samples wait in Zenoh FIFO channels drained by one loop (no Python callback per
+message); a full channel pushes back on the publishers rather than dropping.
+"""
+
+from __future__ import annotations
+
+import json
+import queue
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from importlib.metadata import version
+from typing import BinaryIO
+
+import msgspec
+import zenoh
+from mcap.writer import CompressionType, Writer
+
+from bus import keys, messages
+from bus.messages import (
+    FoxglovePose,
+    FoxglovePosesInFrame,
+    FoxgloveQuaternion,
+    FoxgloveTime,
+    FoxgloveVector3,
+    Header,
+    Liveliness,
+    State,
+    encode,
+    json_schema,
+)
+
+FIFO = 1 << 16  # samples buffered per subscription before zenoh pushes back
+RECORDER_ALIVE = "fleet/alive/recorder"
+FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
+
+
+@dataclass
+class RecorderStats:
+    messages: int = 0
+    bytes: int = 0
+    gaps: int = 0  # messages missing from a key's seq sequence (lost before us)
+    per_key: dict[str, int] = field(default_factory=dict)
+
+
+def quaternion(roll: float, pitch: float, yaw: float) -> FoxgloveQuaternion:
+    import math
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return FoxgloveQuaternion(x=sr * cp * cy - cr * sp * sy, y=cr * sp * cy + sr * cp * sy,
+                              z=cr * cp * sy - sr * sp * cy, w=cr * cp * cy + sr * sp * sy)
+
+
+class McapSink:
+    """The MCAP side: schemas and channels registered on first sight of a key."""
+
+    def __init__(self, stream: BinaryIO, metadata: dict[str, str],
+                 chunk_size: int = 1 << 20) -> None:
+        self.writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.writer.start(profile="", library=f"fleetform {version('fleetform')}")
+        self.writer.add_metadata("fleetform", metadata)
+        self.schemas: dict[str, int] = {}
+        self.channels: dict[str, int] = {}
+        self.stats = RecorderStats()
+        self._last_seq: dict[str, int] = {}
+        self._header = msgspec.json.Decoder(Header)
+        self._state = msgspec.json.Decoder(State)
+        self._poses: dict[int, State] = {}
+        self._poses_seq = 1
+
+    def _schema(self, type_name: str | None) -> int:
+        if type_name is None:
+            return 0
+        if type_name not in self.schemas:
+            if type_name == FOXGLOVE_SCHEMA:
+                data = json_schema(FoxglovePosesInFrame)
+            else:
+                data = json_schema(getattr(messages, type_name))
+            self.schemas[type_name] = self.writer.register_schema(
+                name=type_name if "." in type_name else f"fleetform.{type_name}",
+                encoding="jsonschema", data=json.dumps(data).encode())
+        return self.schemas[type_name]
+
+    def channel(self, key: str, type_name: str | None = None) -> int:
+        ch = self.channels.get(key)
+        if ch is None:
+            tn = type_name or keys.message_type_name(key)
+            ch = self.channels[key] = self.writer.register_channel(
+                topic=key, message_encoding="json", schema_id=self._schema(tn))
+        return ch
+
+    def write(self, key: str, data: bytes, log_time: int) -> None:
+        ch = self.channel(key)
+        try:
+            h = self._header.decode(data)
+            stamp, seq = h.stamp, h.seq
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            stamp, seq = log_time, 0  # hostile or foreign payload: keep it, bytes as received
+        if not 0 < stamp < 1 << 63:
+            stamp = log_time
+        self.writer.add_message(ch, log_time=log_time, data=data, publish_time=stamp,
+                                sequence=seq & 0xFFFFFFFF)
+        st = self.stats
+        st.messages += 1
+        st.bytes += len(data)
+        st.per_key[key] = st.per_key.get(key, 0) + 1
+        last = self._last_seq.get(key)
+        if last is not None and seq > last + 1:
+            st.gaps += seq - last - 1
+        if seq > 0:
+            self._last_seq[key] = seq
+        if key.endswith("/state"):
+            self._foxglove(data, log_time)
+
+    def _foxglove(self, data: bytes, log_time: int) -> None:
+        """One foxglove.PosesInFrame per tick with every agent's latest pose."""
+        try:
+            s = self._state.decode(data)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            return
+        if self._poses and s.tick > max(p.tick for p in self._poses.values()):
+            sec, nsec = divmod(int(round(max(p.t for p in self._poses.values()) * 1e9)), 10**9)
+            msg = FoxglovePosesInFrame(
+                timestamp=FoxgloveTime(sec=sec, nsec=nsec), frame_id="world",
+                poses=[FoxglovePose(position=FoxgloveVector3(*p.pos),
+                                    orientation=quaternion(*p.att))
+                       for _, p in sorted(self._poses.items())])
+            ch = self.channel(keys.FOXGLOVE_POSES, FOXGLOVE_SCHEMA)
+            self.writer.add_message(ch, log_time=log_time, data=encode(msg),
+                                    publish_time=log_time, sequence=self._poses_seq)
+            self._poses_seq += 1
+        self._poses[s.id] = s
+
+    def flush(self) -> None:
+        self.writer.flush()
+
+    def finish(self) -> None:
+        self.writer.finish()
+
+
+def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
+           should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
+           | None = None, flush_period: float = 1.0, duration: float | None = None,
+           chunk_size: int = 1 << 20) -> RecorderStats:
+    """Record until ``should_stop()`` (or ``duration`` s); returns the counts."""
+    sink = McapSink(stream, metadata, chunk_size)
+    subs = [session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(FIFO)),
+            session.declare_subscriber("sim/**", zenoh.handlers.FifoChannel(FIFO))]
+    alive_q: queue.SimpleQueue[tuple[str, bool, int]] = queue.SimpleQueue()
+    alive_sub = session.liveliness().declare_subscriber(
+        "fleet/alive/**", lambda s: alive_q.put(
+            (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
+    token = session.liveliness().declare_token(RECORDER_ALIVE)
+    alive_seq = 0
+    start = time.monotonic()
+    last_flush = last_status = start
+    last_count = 0
+    try:
+        while not should_stop() and (duration is None or time.monotonic() - start < duration):
+            n = 0
+            for sub in subs:
+                while n < 20_000 and (sample := sub.try_recv()) is not None:
+                    sink.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+                    n += 1
+            while not alive_q.empty():
+                key, alive, t_ns = alive_q.get_nowait()
+                alive_seq += 1
+                ev = Liveliness(seq=alive_seq, t=0.0, stamp=t_ns, key=key, alive=alive)
+                sink.write(key, encode(ev), t_ns)
+            now = time.monotonic()
+            if now - last_flush >= flush_period:
+                sink.flush()
+                last_flush = now
+            if on_status and now - last_status >= 0.5:
+                on_status(sink.stats, (sink.stats.messages - last_count) / (now - last_status))
+                last_count, last_status = sink.stats.messages, now
+            if n == 0:
+                time.sleep(0.0005)
+        # what is already queued still belongs to the recording
+        for sub in subs:
+            while (sample := sub.try_recv()) is not None:
+                sink.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+    finally:
+        token.undeclare()
+        alive_sub.undeclare()
+        for sub in subs:
+            sub.undeclare()
+        sink.finish()
+    return sink.stats
+
+
+def run_record(args) -> int:
+    from rich.console import Console
+    from rich.live import Live
+    from rich.text import Text
+
+    from bus.node import Stopper
+    from bus.session import config_from_args
+
+    stopper = Stopper()
+    meta = {"fleetform_version": version("fleetform"), "command_line": " ".join(sys.argv),
+            "zenoh_version": version("eclipse-zenoh"), "scenario": args.scenario or "",
+            "gains": args.gains_json or "{}"}
+    console = Console(stderr=True)
+    live = Live(Text("recording..."), console=console, transient=False) \
+        if console.is_terminal and not args.quiet else None
+    last_print = [0.0]
+
+    def status(st: RecorderStats, rate: float) -> None:
+        line = (f"recording {args.output}: {st.messages} messages ({rate:,.0f}/s), "
+                f"{st.bytes / 1e6:.1f} MB, {len(st.per_key)} keys, gaps {st.gaps}")
+        if live is not None:
+            live.update(Text(line))
+        elif not args.quiet and time.monotonic() - last_print[0] > 5:
+            last_print[0] = time.monotonic()
+            print(line, file=sys.stderr, flush=True)
+
+    with zenoh.open(config_from_args(args)) as session, open(args.output, "wb") as f:
+        if live:
+            live.start()
+        try:
+            st = record(session, f, meta, lambda: stopper.stopped, status,
+                        duration=args.duration)
+        finally:
+            if live:
+                live.stop()
+    print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {args.output} "
+          f"({st.gaps} missing by seq)", file=sys.stderr)
+    return 0

@@ -1,0 +1,146 @@
+"""``fleet replay``: re-publish a recording's payloads, byte for byte, on their keys (or under
+a prefix), with the recorded timing scaled by ``--rate``.
+
+Liveliness channels are replayed as liveliness tokens (declared and undeclared when they
+were recorded), so a dashboard sees agents appear and leave as in the live run. The
+recorder's own Foxglove channel is not re-published.
+"""
+
+from __future__ import annotations
+
+import fnmatch
+import os
+import select
+import sys
+import termios
+import time
+import tty
+from contextlib import contextmanager
+
+import msgspec
+import zenoh
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
+
+from bus import keys
+from bus.messages import Liveliness
+from bus.node import Stopper
+from bus.session import config_from_args
+from tools.mcapio import Record, records
+
+
+def select_records(path: str, topics: list[str] | None, start_offset: float) -> list[Record]:
+    recs = [r for r in records(path) if r.topic != keys.FOXGLOVE_POSES]
+    if topics:
+        recs = [r for r in recs if any(fnmatch.fnmatchcase(r.topic, p) for p in topics)]
+    if recs and start_offset > 0:
+        t0 = recs[0].log_time + int(start_offset * 1e9)
+        recs = [r for r in recs if r.log_time >= t0]
+    return recs
+
+
+@contextmanager
+def keypress():
+    """Non-blocking single-key reads from a TTY stdin (cbreak); yields a poll function."""
+    if not sys.stdin.isatty():
+        yield lambda: None
+        return
+    fd = sys.stdin.fileno()
+    old = termios.tcgetattr(fd)
+    tty.setcbreak(fd)
+    try:
+        def poll() -> str | None:
+            if select.select([fd], [], [], 0)[0]:
+                return os.read(fd, 1).decode(errors="ignore")
+            return None
+        yield poll
+    finally:
+        termios.tcsetattr(fd, termios.TCSADRAIN, old)
+
+
+def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
+           stopper: Stopper, on_progress=None, poll_key=lambda: None) -> int:
+    """Publish ``recs`` once with their timing; returns how many were published."""
+    pubs: dict[str, zenoh.Publisher] = {}
+    tokens: dict[str, zenoh.LivelinessToken] = {}
+    live_dec = msgspec.json.Decoder(Liveliness)
+    if not recs:
+        return 0
+    t_rec0 = recs[0].log_time
+    wall0 = time.monotonic()
+    paused_at: float | None = None
+    sent = 0
+    try:
+        for k, r in enumerate(recs):
+            target = wall0 + (r.log_time - t_rec0) / 1e9 / rate
+            while True:
+                key = poll_key()
+                if key == " ":
+                    if paused_at is None:
+                        paused_at = time.monotonic()
+                    else:
+                        wall0 += time.monotonic() - paused_at
+                        target += time.monotonic() - paused_at
+                        paused_at = None
+                if stopper.stopped:
+                    return sent
+                now = time.monotonic()
+                if paused_at is None and now >= target:
+                    break
+                time.sleep(min(0.05, max(target - now, 0.0005)) if paused_at is None else 0.05)
+            name = prefix + r.topic
+            if r.topic.startswith(keys.ALIVE_PREFIX + "/"):
+                try:
+                    ev = live_dec.decode(r.data)
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    continue
+                if ev.alive and name not in tokens:
+                    tokens[name] = session.liveliness().declare_token(name)
+                elif not ev.alive and name in tokens:
+                    tokens.pop(name).undeclare()
+                continue
+            pub = pubs.get(name)
+            if pub is None:
+                pub = pubs[name] = session.declare_publisher(
+                    name, congestion_control=zenoh.CongestionControl.BLOCK)
+            pub.put(r.data)
+            sent += 1
+            if on_progress and k % 50 == 0:
+                on_progress(k + 1, (r.log_time - t_rec0) / 1e9, paused_at is not None)
+        if on_progress:
+            on_progress(len(recs), (recs[-1].log_time - t_rec0) / 1e9, False)
+    finally:
+        for tok in tokens.values():
+            tok.undeclare()
+    return sent
+
+
+def run_replay(args) -> int:
+    if args.rate <= 0:
+        raise ValueError("--rate must be > 0")
+    recs = select_records(args.file, args.topics, args.start_offset)
+    if not recs:
+        raise ValueError(f"nothing to replay in {args.file} (check --topics / --start-offset)")
+    console = Console(stderr=True)
+    stopper = Stopper()
+    span = (recs[-1].log_time - recs[0].log_time) / 1e9
+    total = 0
+    with zenoh.open(config_from_args(args)) as session, keypress() as poll:
+        time.sleep(0.5)  # let subscribers' interest arrive before the first message
+        show = console.is_terminal and not args.quiet
+        while True:
+            with Progress(TextColumn("[bold]replay"), BarColumn(),
+                          TextColumn("{task.fields[state]} {task.completed:.1f}/{task.total:.1f}"
+                                     " s"), TimeRemainingColumn(), console=console,
+                          disable=not show, transient=True) as prog:
+                task = prog.add_task("replay", total=span, state="")
+
+                def progress(n, t, paused, task=task, prog=prog):
+                    prog.update(task, completed=t, state="paused (space)" if paused else
+                                f"x{args.rate:g}")
+                total += replay(session, recs, args.rate, args.prefix, stopper, progress,
+                                poll)
+            if not args.loop or stopper.stopped:
+                break
+    print(f"replayed {total} messages from {args.file}", file=sys.stderr)
+    return 130 if stopper.stopped else 0

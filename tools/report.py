@@ -1,0 +1,57 @@
+"""``fleet report``: per phase of a recording, time to 5 cm and 1 cm formation error, steady
+RMS error, max tilt; per link, data used, lost and its age. A rich table or JSON."""
+
+from __future__ import annotations
+
+import json
+
+import msgspec
+from rich.console import Console
+from rich.table import Table
+
+from tools.analysis import link_rows, phase_rows
+from tools.mcapio import load_run, metadata
+
+
+def report(path: str) -> dict:
+    run = load_run(path)
+    s, _, _, rows = phase_rows(run)
+    if len(s.t) == 0:
+        raise ValueError(f"{path} holds no agent states to report on")
+    return {"file": str(path), "agents": s.ids, "ticks": len(s.t),
+            "duration": float(s.t[-1] - s.t[0]), "phases": rows, "links": link_rows(run),
+            "faults": [{"version": f.version, "t_apply": f.t_apply,
+                        "rules": [msgspec.structs.asdict(r) for r in f.rules]}
+                       for f in run.faults],
+            "messages": run.counts, "undecodable": run.undecodable,
+            "metadata": metadata(path).get("fleetform", {})}
+
+
+def _fmt(v, unit="", scale=1.0, digits=2) -> str:
+    return "-" if v is None else f"{v * scale:.{digits}f}{unit}"
+
+
+def run_report(args) -> int:
+    rep = report(args.file)
+    if args.json:
+        print(json.dumps(rep, indent=2))
+        return 0
+    con = Console()
+    t = Table(title=f"{args.file}: {len(rep['agents'])} agents, {rep['duration']:.1f} s")
+    for col in ("phase", "from", "to 5 cm", "to 1 cm", "steady RMS", "leader RMS", "max tilt"):
+        t.add_column(col, justify="left" if col == "phase" else "right")
+    for r in rep["phases"]:
+        t.add_row(r["phase"], f"{r['start']:.1f} s", _fmt(r["t_5cm"], " s", digits=1),
+                  _fmt(r["t_1cm"], " s", digits=1), _fmt(r["steady_rms"], " cm", 100, 3),
+                  _fmt(r["leader_rms"], " cm", 100, 3), f"{r['max_tilt_deg']:.1f} deg")
+    con.print(t)
+    lt = Table(title="links j -> i (data the controller of i used from j)")
+    for col in ("link", "used", "lost", "loss", "age p50", "age p99"):
+        lt.add_column(col, justify="right")
+    for r in rep["links"]:
+        lt.add_row(r["link"], str(r["used"]), str(r["lost"]), f"{r['loss_rate'] * 100:.1f} %",
+                   _fmt(r["age_p50_ms"], " ms", digits=1), _fmt(r["age_p99_ms"], " ms", digits=1))
+    con.print(lt)
+    if rep["undecodable"]:
+        con.print(f"undecodable payloads: {rep['undecodable']}")
+    return 0
