@@ -205,9 +205,11 @@ class AgentDaemon:
             sess.liveliness().declare_subscriber(keys.SIMD_ALIVE, self._on_alive, history=True),
         ]
         self._queryables = serve_configs(sess, self._known)
+        # BLOCK: a state is never lost to congestion (seq stays contiguous for recorders);
+        # every fleetform subscriber drains into a channel, so none makes this wait long.
         pub_state = sess.declare_publisher(keys.state(self.id), express=True,
                                            priority=zenoh.Priority.INTERACTIVE_HIGH,
-                                           congestion_control=zenoh.CongestionControl.DROP)
+                                           congestion_control=zenoh.CongestionControl.BLOCK)
         pub_cmd = sess.declare_publisher(keys.cmd(self.id), express=True,
                                          priority=zenoh.Priority.REAL_TIME,
                                          congestion_control=zenoh.CongestionControl.BLOCK)

@@ -163,6 +163,16 @@ class SimDaemon:
         p = self.phys
         self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
                       p.n, args.clock, p.control_hz, p.physics_hz, meeting_point(args))
+        # Publish nothing before the fleet's interest has reached us: a subscriber (recorder,
+        # agent) already running must see tick 0 too.
+        last_log = 0.0
+        while not self.stopper.stopped and not (list(sess.info.routers_zid())
+                                                or list(sess.info.peers_zid())):
+            if time.monotonic() - last_log > 5.0:
+                last_log = time.monotonic()
+                self.log.info("waiting for the meeting point %s", meeting_point(args))
+            time.sleep(0.02)
+        time.sleep(0.5)
         if self.lockstep:
             # Start deterministically: every vehicle's agent is there before tick 0.
             last_log = 0.0
