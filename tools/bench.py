@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import subprocess
 import sys
 import threading
 import time
@@ -168,6 +169,109 @@ def lockstep_speed(port: int, n: int, scenario: str, sim_seconds: float,
         kids.stop()
 
 
+def load_main(endpoint: str, rate: float, seconds: float, n_keys: int) -> int:
+    """Publish synthetic agent states on n_keys keys at ``rate`` msg/s (BLOCK, as agents do);
+    print how many were sent and the rate achieved."""
+    from bus.messages import State, encode
+    with zenoh.open(make_config(connect=[endpoint])) as s:
+        pubs = [s.declare_publisher(f"fleet/{i}/state", express=True,
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
+                for i in range(n_keys)]
+        time.sleep(1.5)  # let the recorder's interest arrive
+        seq = [0] * n_keys
+        sent = 0
+        t0 = time.monotonic()
+        per_ms = rate / 1000.0
+        owed = 0.0
+        while (now := time.monotonic()) - t0 < seconds:
+            owed = per_ms * (now - t0) * 1000.0 - sent
+            for _ in range(int(owed)):
+                i = sent % n_keys
+                seq[i] += 1
+                st = State(seq=seq[i], t=sent / 1000, stamp=time.time_ns(), id=i, tick=seq[i],
+                           pos=(1.0, 2.0, 1.0), vel=(0.1, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                           att=(0.01, 0.02, 0.0), topology_version=1, formation_version=2)
+                pubs[i].put(encode(st))
+                sent += 1
+            time.sleep(0.0005)
+        elapsed = time.monotonic() - t0
+        time.sleep(0.5)
+    print(f"{sent} {sent / elapsed:.1f}", flush=True)
+    return 0
+
+
+def plain_writer_rate(n: int = 100_000) -> float:
+    """Messages/s of the bare mcap writer on the same payloads (in memory, zstd)."""
+    import io
+
+    from mcap.writer import Writer
+
+    from bus.messages import State, encode
+    payload = encode(State(seq=1, t=0.0, stamp=time.time_ns(), id=1, tick=1, pos=(1.0, 2.0, 1.0),
+                           vel=(0.1, 0.0, 0.0), acc=(0.0, 0.0, 0.0), att=(0.01, 0.02, 0.0),
+                           topology_version=1, formation_version=2))
+    w = Writer(io.BytesIO())
+    w.start()
+    sid = w.register_schema("s", "jsonschema", b"{}")
+    chans = [w.register_channel(f"fleet/{i}/state", "json", sid) for i in range(50)]
+    t0 = time.perf_counter()
+    for k in range(n):
+        w.add_message(chans[k % 50], time.time_ns(), payload, time.time_ns(), k)
+    w.finish()
+    return n / (time.perf_counter() - t0)
+
+
+def recorder_trial(port: int, rate: float, seconds: float, n_keys: int, log_dir: Path,
+                   out: Path) -> dict:
+    """Record a synthetic load; did every published message arrive, at the asked rate?"""
+    from tools.mcapio import records
+    ep = f"tcp/127.0.0.1:{port}"
+    kids = Children(log_dir)
+    try:
+        kids.start("router", py("tools.cli") + ["router", "-l", ep])
+        kids.start("recorder", py("tools.cli") + ["record", "-o", str(out), "-q", "-e", ep])
+        time.sleep(1.5)
+        gen = subprocess.run(py("tools.bench") + ["load", ep, str(rate), str(seconds),
+                                                  str(n_keys)],
+                             capture_output=True, text=True, timeout=seconds + 60,
+                             start_new_session=True)
+        sent, achieved = gen.stdout.split()
+        time.sleep(1.0)
+        kids.stop(["recorder"], timeout=60)
+    finally:
+        kids.stop()
+    got: dict[str, list[int]] = {}
+    for r in records(out):
+        if r.topic.endswith("/state"):
+            got.setdefault(r.topic, []).append(r.sequence)
+    recorded = sum(len(v) for v in got.values())
+    contiguous = all(v == list(range(1, len(v) + 1)) for v in got.values())
+    out.unlink(missing_ok=True)
+    return {"rate": rate, "sent": int(sent), "achieved": float(achieved),
+            "recorded": recorded, "lossless": recorded == int(sent) and contiguous}
+
+
+def recorder_figures(port: int, seconds: float, log_dir: Path) -> dict:
+    """Step the offered load up until a message is lost or the load cannot be offered."""
+    trials = []
+    best = 0.0
+    load_bound = False
+    for rate in (5_000, 10_000, 15_000, 20_000, 30_000, 40_000, 60_000, 80_000):
+        tr = recorder_trial(port, rate, seconds, 50, log_dir, log_dir / "load.mcap")
+        port += 1
+        trials.append(tr)
+        if not tr["lossless"]:
+            break
+        best = max(best, tr["achieved"])
+        if tr["achieved"] < 0.95 * rate:
+            # BLOCK publishers slow down instead of losing: either the recorder pushed back
+            # or one Python load process cannot offer more on this machine
+            load_bound = True
+            break
+    return {"best": best, "trials": trials, "plain": plain_writer_rate(),
+            "load_bound": load_bound}
+
+
 def _rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -196,7 +300,7 @@ def run_bench(args: argparse.Namespace) -> int:
     port = args.port_base
     res: dict = {}
     with Progress(console=console, transient=True) as prog:
-        task = prog.add_task("benchmarks", total=4)
+        task = prog.add_task("benchmarks", total=5)
         prog.update(task, description="control step")
         res["step"] = control_step_us()
         prog.advance(task)
@@ -208,6 +312,9 @@ def run_bench(args: argparse.Namespace) -> int:
         prog.advance(task)
         prog.update(task, description="lockstep N=10")
         res["ls10"] = lockstep_speed(port + 2, 10, "ring", sim_s, log_dir)
+        prog.advance(task)
+        prog.update(task, description="recorder under synthetic load")
+        res["rec"] = recorder_figures(port + 3, 5.0 if args.quick else 10.0, log_dir)
         prog.advance(task)
     text = render(res, sim_s, rt_s)
     Path(args.output).write_text(text)
@@ -239,6 +346,17 @@ def render(res: dict, sim_s: float, rt_s: float) -> str:
         ("resident memory per agent process (max of 3)", f"{rss:.1f} MB", "<= 40 MB",
          _mark(rss <= 40)),
     ]
+    rec = res["rec"]
+    rec_ratio = rec["best"] / rec["plain"]
+    rows += [
+        ("recorder: highest sustained rate with zero loss (50 keys)",
+         f"{rec['best']:,.0f} msg/s" + (" (limit of the offered load)" if rec["load_bound"]
+                                        else ""), "", ""),
+        ("plain mcap writer, same payloads, in-process", f"{rec['plain']:,.0f} msg/s", "", ""),
+        ("recorder / plain writer", f"{rec_ratio:.2f}", ">= 0.4", _mark(rec_ratio >= 0.4)),
+        ("keeps up with N = 50 agents at 100 Hz (15,000 msg/s)",
+         "yes" if rec["best"] >= 15_000 else "no", "yes", _mark(rec["best"] >= 15_000)),
+    ]
     out = ["# Benchmarks", "",
            f"Measured by `fleet bench` on {time.strftime('%Y-%m-%d')}: {_machine()}.",
            f"Realtime run {rt_s:.0f} s; lockstep runs {sim_s:.0f} sim s. Re-run "
@@ -255,13 +373,22 @@ def render(res: dict, sim_s: float, rt_s: float) -> str:
             "280-byte payload.",
             "- lockstep speed: sim seconds divided by wall seconds, counted by simd from its "
             "first tick to its last.",
-            "- memory: VmRSS of each agent process during the realtime run.", ""]
+            "- memory: VmRSS of each agent process during the realtime run.",
+            "- recorder: a load process publishes synthetic 280-byte states on 50 keys at a "
+            "set rate (BLOCK, as agents do) for a few seconds while `fleet record` records; a "
+            "rate counts as sustained when the load achieved it (>= 95 %) and the recording "
+            "holds every message with contiguous seq. Rates tried: "
+            + ", ".join(f"{t['rate']:,.0f} ({'ok' if t['lossless'] else 'loss'}, achieved "
+                        f"{t['achieved']:,.0f})" for t in rec["trials"]) + ". The plain "
+            "writer figure is `mcap.Writer.add_message` alone, in memory.", ""]
     return "\n".join(out)
 
 
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "echo":
         return echo_main(sys.argv[2])
+    if len(sys.argv) == 6 and sys.argv[1] == "load":
+        return load_main(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
     print("usage: python -m tools.bench echo ENDPOINT (use 'fleet bench' to benchmark)")
     return 2
 

@@ -34,7 +34,6 @@ from bus.messages import (
     FoxgloveVector3,
     Header,
     Liveliness,
-    State,
     encode,
     json_schema,
 )
@@ -42,6 +41,16 @@ from bus.messages import (
 FIFO = 1 << 16  # samples buffered per subscription before zenoh pushes back
 RECORDER_ALIVE = "fleet/alive/recorder"
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
+
+
+class _Pose(msgspec.Struct):
+    """The part of a State the Foxglove channel needs (decoding less is faster)."""
+
+    id: int
+    tick: int
+    t: float
+    pos: tuple[float, float, float]
+    att: tuple[float, float, float]
 
 
 @dataclass
@@ -74,8 +83,9 @@ class McapSink:
         self.stats = RecorderStats()
         self._last_seq: dict[str, int] = {}
         self._header = msgspec.json.Decoder(Header)
-        self._state = msgspec.json.Decoder(State)
-        self._poses: dict[int, State] = {}
+        self._pose = msgspec.json.Decoder(_Pose)
+        self._poses: dict[int, _Pose] = {}
+        self._poses_max_tick = -1
         self._poses_seq = 1
 
     def _schema(self, type_name: str | None) -> int:
@@ -125,10 +135,10 @@ class McapSink:
     def _foxglove(self, data: bytes, log_time: int) -> None:
         """One foxglove.PosesInFrame per tick with every agent's latest pose."""
         try:
-            s = self._state.decode(data)
+            s = self._pose.decode(data)
         except (msgspec.DecodeError, msgspec.ValidationError):
             return
-        if self._poses and s.tick > max(p.tick for p in self._poses.values()):
+        if self._poses and s.tick > self._poses_max_tick:
             sec, nsec = divmod(int(round(max(p.t for p in self._poses.values()) * 1e9)), 10**9)
             msg = FoxglovePosesInFrame(
                 timestamp=FoxgloveTime(sec=sec, nsec=nsec), frame_id="world",
@@ -140,6 +150,7 @@ class McapSink:
                                     publish_time=log_time, sequence=self._poses_seq)
             self._poses_seq += 1
         self._poses[s.id] = s
+        self._poses_max_tick = max(self._poses_max_tick, s.tick)
 
     def flush(self) -> None:
         self.writer.flush()
