@@ -195,6 +195,11 @@ def cmd_recover(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_dash(args: argparse.Namespace) -> int:
+    from tools.dash.app import run_dash
+    return run_dash(args)
+
+
 def cmd_bench(args: argparse.Namespace) -> int:
     from tools.bench import run_bench
     return run_bench(args)
@@ -238,6 +243,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s to wait for the agents to come up (default 30)")
     u.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record every message of the run (started before the fleet)")
+    u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     u.set_defaults(func=cmd_up)
 
@@ -316,6 +322,24 @@ def build_parser() -> argparse.ArgumentParser:
     rr.add_argument("file", metavar="FILE.mcap")
     rr.add_argument("--json", action="store_true", help="JSON instead of tables")
     rr.set_defaults(func=cmd_report)
+
+    d = sub.add_parser("dash", help="live terminal dashboard of a fleet (or a replay)",
+                       description="A rich live dashboard: fleet table, link matrix, map, sim "
+                                   "status, formation/reference/faults, events. Attaches to a "
+                                   "running fleet or a 'fleet replay' (--prefix).")
+    d.add_argument("--refresh", type=float, default=10.0, help="frames per second (default 10)")
+    d.add_argument("--prefix", default="", help="watch keys under this prefix (a replay's)")
+    d.add_argument("--plain", action="store_true",
+                   help="no TTY needed: print a text table periodically")
+    d.add_argument("--plain-every", type=float, default=2.0, metavar="S",
+                   help="seconds between plain reports (default 2)")
+    d.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    d.add_argument("--svg", default=None, metavar="FILE.svg",
+                   help="at the end, save the last frame as an SVG screenshot")
+    d.add_argument("--width", type=int, default=130, help="SVG width in columns")
+    d.add_argument("--height", type=int, default=38, help="SVG height in rows")
+    add_zenoh_args(d)
+    d.set_defaults(func=cmd_dash)
 
     mc = sub.add_parser("mcap", help="MCAP file tools")
     mcs = mc.add_subparsers(dest="mcap_command", required=True, metavar="COMMAND")

@@ -108,6 +108,9 @@ def run_up(args: argparse.Namespace) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else Path(
         tempfile.mkdtemp(prefix="fleetform-logs-"))
     kids = Children(log_dir)
+    if args.dash and not console.is_terminal:
+        raise ValueError("--dash needs a terminal (run without it, or use 'fleet dash --plain' "
+                         "from another shell)")
     if not args.quiet:
         console.print(f"fleet: {n} agents, scenario [bold]{sc.name}[/], {args.clock} clock, "
                       f"meeting point {meet}; process logs in {log_dir}")
@@ -153,7 +156,10 @@ def run_up(args: argparse.Namespace) -> int:
         kids.start("simd", py("simd.daemon") + [
             "-n", str(n), "--scenario", args.scenario, "--clock", args.clock,
             "--duration", str(duration), *conn])
-        completed = _watch(console, kids, client, states, duration, stopper, args.quiet)
+        if args.dash:
+            completed = _watch_dash(session, meet, kids, stopper)
+        else:
+            completed = _watch(console, kids, client, states, duration, stopper, args.quiet)
         if not completed:
             return 130 if stopper.stopped else 1
         t, pos, _ = states.series()
@@ -256,6 +262,25 @@ def _watch(console: Console, kids: Children, client: FleetClient, states: StateL
     finally:
         if progress is not None:
             progress.stop()
+
+
+def _watch_dash(session: zenoh.Session, meet: str, kids: Children, stopper: Stopper) -> bool:
+    """The live dashboard instead of the progress bar, until simd ends the scenario."""
+    from rich.live import Live
+
+    from tools.dash.app import DashFeed
+    from tools.dash.model import FleetModel
+    from tools.dash.render import render
+
+    model = FleetModel(meet)
+    feed = DashFeed(session, model)
+    simd = kids.procs["simd"]
+    with Live(render(model, time.time()), auto_refresh=False, screen=True) as live:
+        while not stopper.stopped and simd.poll() is None:
+            feed.drain(time.time())
+            live.update(render(model, time.time()), refresh=True)
+            time.sleep(0.1)
+    return simd.poll() == 0
 
 
 def _live_info(states: StateLog) -> str:

@@ -1,0 +1,75 @@
+"""``fleet dash`` in a real pseudo-terminal against a running lockstep fleet."""
+
+import fcntl
+import os
+import pty
+import re
+import select
+import signal
+import struct
+import subprocess
+import sys
+import termios
+import time
+
+import pytest
+
+from tests.conftest import free_port
+
+pytestmark = pytest.mark.integration
+ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>]")
+
+
+def read_for(fd, seconds):
+    out = b""
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        r, _, _ = select.select([fd], [], [], 0.1)
+        if r:
+            try:
+                out += os.read(fd, 65536)
+            except OSError:
+                break
+    return ANSI.sub(b"", out).decode(errors="replace")
+
+
+def test_dash_shows_fleet_and_a_lost_link(procs):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("router", "tools.cli", "router", "-l", ep)
+    for i in range(3):
+        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+    procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "--clock", "lockstep",
+                "--lockstep-timeout", "0.5", "-e", ep)
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", "paper", "--no-wait",
+                        "-e", ep], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
+    env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
+    env.pop("CI", None)  # rich treats CI as "not interactive"
+    dash = subprocess.Popen([sys.executable, "-m", "tools.cli", "dash", "-e", ep],
+                            stdin=slave, stdout=slave, stderr=slave, env=env,
+                            start_new_session=True)
+    os.close(slave)
+    try:
+        first = read_for(master, 6.0)
+        for i in range(3):
+            assert re.search(rf"│ {i}\s+flying", first), first[-3000:]
+        times = [float(x) for x in re.findall(r"t=\s*([0-9.]+) s", first)]
+        assert len(set(times)) > 3 and max(times) > min(times)  # numbers change live
+        assert "L1 v" in first or "L2 v" in first
+        procs.kill("agent1")  # its links go quiet: the matrix must say so
+        later = read_for(master, 5.0)
+        tail = later[-6000:]
+        assert "LOST" in tail and re.search(r"│ 1\s+lost", tail), tail
+        assert "agent 1 gone" in later
+    finally:
+        if dash.poll() is None:
+            os.killpg(dash.pid, signal.SIGTERM)
+        try:
+            dash.wait(10)
+        except subprocess.TimeoutExpired:
+            os.killpg(dash.pid, signal.SIGKILL)
+            dash.wait()
+        os.close(master)
+    assert dash.returncode == 0

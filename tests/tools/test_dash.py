@@ -1,0 +1,92 @@
+"""The dashboard's rendering is a pure function of a FleetModel: synthetic models."""
+
+from rich.console import Console
+
+from bus.messages import FaultRule, Faults, Formation, NeighbourUse, SimStatus, State, Topology
+from tools.dash.model import FleetModel
+from tools.dash.render import render
+
+NOW = 1000.0
+L1 = Topology(seq=1, t=0, stamp=0, version=1, name="L1", n=3, edges=[(1, 0), (2, 1), (0, 2)],
+              pinned={0: 1.0})
+HLINE = Formation(seq=1, t=0, stamp=0, version=2, name="hline",
+                  offsets={0: (0.0, 0.0), 1: (1.0, 0.0), 2: (2.0, 0.0)}, altitude=1.0)
+
+
+def feed(m, ticks=30, silent=(), stale_links=(), lag=0.0):
+    for k in range(ticks):
+        for i in range(3):
+            if i in silent and k > 5:
+                continue
+            nb = {}
+            for j, dst in L1.edges:
+                if dst == i and (j, i) not in stale_links:
+                    nb[j] = NeighbourUse(seq=k, age=0.01)
+            st = State(seq=k + 1, t=5 + k / 100, stamp=int((NOW - 1 + k / 100) * 1e9), id=i,
+                       tick=500 + k, pos=(float(i) + 0.001 * k, 0.0, 1.0), vel=(0.0, 0.0, 0.0),
+                       acc=(0.0, 0.0, 0.0), att=(0.0, 0.0, 0.0), topology_version=1,
+                       formation_version=2, neighbours=nb, target=(float(i), 0.0))
+            m.on_state(st, NOW - (5.0 if i in silent and k > 0 else 0.0) - lag)
+
+
+def screen(m, width=130, height=36):
+    c = Console(width=width, height=height, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    c.print(render(m, NOW), height=height)
+    return c.export_text()
+
+
+def model():
+    m = FleetModel("tcp/127.0.0.1:7447")
+    m.on_config(L1, NOW)
+    m.on_config(HLINE, NOW)
+    m.on_status(SimStatus(seq=1, t=5.3, stamp=0, clock="lockstep", tick=530, physics_hz=1000,
+                          control_hz=100, rtf=7.5, vehicles=[0, 1, 2], live_agents=[0, 1, 2]),
+                NOW)
+    return m
+
+
+def test_waiting_for_fleet():
+    text = screen(FleetModel("tcp/127.0.0.1:7447"))
+    assert "waiting for fleet at tcp/127.0.0.1:7447" in text
+
+
+def test_healthy_fleet():
+    m = model()
+    feed(m)
+    text = screen(m)
+    assert "lockstep" in text and "L1 v1" in text and "hline v2" in text
+    rows = [ln for ln in text.splitlines() if "flying" in ln]
+    assert len(rows) == 3 and "lost" not in text and "LOST" not in text
+    assert "100 Hz" in text  # control loop rate from the stamps
+
+
+def test_lost_agent_and_stale_link():
+    m = model()
+    feed(m, silent=(2,))
+    m.on_alive(2, False, NOW)
+    text = screen(m)
+    assert any("lost" in ln and ln.strip("│ ").startswith("2") for ln in text.splitlines())
+    assert "agent 2 gone" in text
+
+
+def test_link_not_used_is_marked_lost():
+    m = model()
+    feed(m, stale_links=((2, 1),))
+    text = screen(m)
+    assert "LOST" in text
+    assert m.agents[1].link_loss(2) == 1.0 and m.agents[0].link_loss(1) == 0.0
+
+
+def test_active_faults_shown():
+    m = model()
+    feed(m)
+    m.on_config(Faults(seq=1, t=5, stamp=0, version=3, t_apply=5.0,
+                       rules=[FaultRule(src=1, dst=0, loss=0.5, delay_ms=100.0)]), NOW)
+    text = screen(m)
+    assert "1->0: loss 50 %, delay 100 ms" in text
+
+
+def test_copes_with_small_terminal():
+    m = model()
+    feed(m)
+    assert "fleetform" in screen(m, width=60, height=20)

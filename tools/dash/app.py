@@ -1,0 +1,126 @@
+"""``fleet dash``: attach to a running fleet (or a ``fleet replay``) and show it live.
+
+Subscriptions are ring channels drained at each refresh (no callback per message), so the
+dashboard costs the fleet nothing and itself little (measured in ``fleet bench``)."""
+
+from __future__ import annotations
+
+import argparse
+import queue
+import sys
+import time
+
+import zenoh
+from rich.console import Console
+from rich.live import Live
+
+from bus import keys
+from bus.messages import CONFIG_TYPES, DecodeError, SimStatus, State, decode
+from bus.node import Stopper, fetch_configs
+from bus.session import config_from_args, meeting_point
+from tools.dash.model import FleetModel
+from tools.dash.render import fleet_table, render, sim_line
+
+
+class DashFeed:
+    """Zenoh side of the dashboard: drains what arrived into a FleetModel."""
+
+    def __init__(self, session: zenoh.Session, model: FleetModel, prefix: str = "") -> None:
+        self.model = model
+        self.prefix = prefix
+        ring = zenoh.handlers.RingChannel
+        self.states = session.declare_subscriber(prefix + keys.ALL_STATES, ring(20_000))
+        self.status = session.declare_subscriber(prefix + keys.SIM_STATUS, ring(64))
+        self.configs = {kind: session.declare_subscriber(prefix + key, ring(256))
+                        for kind, key in keys.CONFIG_KEYS.items()}
+        self.alive_q: queue.SimpleQueue = queue.SimpleQueue()
+        self.alive = session.liveliness().declare_subscriber(
+            prefix + keys.AGENT_ALIVE, lambda s: self.alive_q.put(
+                (keys.id_of(str(s.key_expr)), s.kind == zenoh.SampleKind.PUT)), history=True)
+        self.session = session
+        self._fetched = 0.0
+
+    def _fetch(self, now: float) -> None:
+        """A live fleet: ask it what it already agreed on (as late-joining agents do)."""
+        self._fetched = time.monotonic()
+        for msgs in fetch_configs(self.session, timeout=0.3).values():
+            for msg in msgs:
+                self.model.on_config(msg, now)
+
+    def drain(self, now: float) -> None:
+        m = self.model
+        if not self.prefix and not m.topologies and time.monotonic() - self._fetched > 2.0:
+            self._fetch(now)
+        while (s := self.states.try_recv()) is not None:
+            try:
+                m.on_state(decode(s.payload.to_bytes(), State), now)
+            except DecodeError:
+                m.rejected["dash:" + str(s.key_expr)] = m.rejected.get(
+                    "dash:" + str(s.key_expr), 0) + 1
+        while (s := self.status.try_recv()) is not None:
+            try:
+                m.on_status(decode(s.payload.to_bytes(), SimStatus), now)
+            except DecodeError:
+                pass
+        for kind, sub in self.configs.items():
+            while (s := sub.try_recv()) is not None:
+                try:
+                    m.on_config(decode(s.payload.to_bytes(), CONFIG_TYPES[kind]), now)
+                except DecodeError:
+                    pass
+        while not self.alive_q.empty():
+            i, alive = self.alive_q.get_nowait()
+            if i is not None:
+                m.on_alive(i, alive, now)
+
+
+def run_dash(args: argparse.Namespace) -> int:
+    console = Console(record=bool(args.svg))
+    if not console.is_terminal and not args.plain and not args.svg:
+        raise ValueError("fleet dash needs a terminal; use --plain for a periodic text "
+                         "report instead")
+    if args.refresh < 1:
+        raise ValueError("--refresh must be at least 1 per second")
+    stopper = Stopper()
+    model = FleetModel(meeting_point(args), "replay " + args.prefix if args.prefix else "live")
+    start = time.monotonic()
+    with zenoh.open(config_from_args(args)) as session:
+        feed = DashFeed(session, model, args.prefix)
+        period = 1.0 / args.refresh
+        if args.plain or not console.is_terminal:
+            last = 0.0
+            while not stopper.stopped and not _expired(args, start):
+                feed.drain(time.time())
+                if time.monotonic() - last >= args.plain_every:
+                    last = time.monotonic()
+                    plain = Console(file=sys.stdout, width=120, color_system=None)
+                    plain.print(sim_line(model, time.time()))
+                    plain.print(fleet_table(model, time.time()))
+                    sys.stdout.flush()
+                time.sleep(period)
+        else:
+            with Live(render(model, time.time()), console=console, auto_refresh=False,
+                      screen=not args.svg, transient=False) as live:
+                while not stopper.stopped and not _expired(args, start):
+                    t0 = time.monotonic()
+                    feed.drain(time.time())
+                    live.update(render(model, time.time()), refresh=True)
+                    time.sleep(max(period - (time.monotonic() - t0), 0.0))
+        if args.svg:
+            snap = Console(record=True, width=args.width, height=args.height, file=_Null())
+            snap.print(render(model, time.time()), height=args.height)
+            snap.save_svg(args.svg, title="fleet dash")
+            print(f"saved {args.svg}", file=sys.stderr)
+    return 0
+
+
+class _Null:
+    def write(self, _s: str) -> int:
+        return 0
+
+    def flush(self) -> None:
+        pass
+
+
+def _expired(args: argparse.Namespace, start: float) -> bool:
+    return args.duration is not None and time.monotonic() - start >= args.duration

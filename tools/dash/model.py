@@ -1,0 +1,171 @@
+"""The dashboard's model of a fleet: what it has heard, and figures derived from it.
+
+Pure data, fed by ``fleet dash`` (live or replay) and by tests with synthetic messages. Times
+are wall-clock seconds passed in by the caller, so the model never reads a clock itself.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from dataclasses import dataclass, field
+
+from bus.messages import Faults, Formation, Reference, SimStatus, State, Topology
+
+LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
+STALE_AGE = 0.1  # s: a link whose data is older than this is stale
+WINDOW = 100  # ticks for loss rate, loop rate and jitter
+
+
+@dataclass
+class AgentView:
+    id: int
+    state: State | None = None
+    seen: float = 0.0  # wall time of the last state
+    alive: bool | None = None  # liveliness: None = unknown
+    stamps: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # state stamps, s
+    used: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (expected, used) sets
+
+    def mode(self, now: float) -> str:
+        if self.alive is False or self.state is None or now - self.seen > LOST_AFTER:
+            return "lost"
+        if self.state.mode in ("waiting", "landed"):
+            return "landed"
+        if self.state.mode == "holding":
+            return "holding"
+        return "flying"
+
+    def loop_rate(self) -> tuple[float, float]:
+        """Control loop rate (Hz) and jitter (ms, std of the period) from state stamps."""
+        if len(self.stamps) < 3:
+            return float("nan"), float("nan")
+        s = list(self.stamps)
+        d = [b - a for a, b in zip(s, s[1:], strict=False) if b > a]
+        if not d:
+            return float("nan"), float("nan")
+        mean = sum(d) / len(d)
+        var = sum((x - mean) ** 2 for x in d) / len(d)
+        return 1.0 / mean, math.sqrt(var) * 1e3
+
+    def link_loss(self, j: int | None = None) -> float:
+        """Fraction of recent ticks where an expected in-neighbour's data was not used."""
+        exp = used = 0
+        for expected, got in self.used:
+            for k in expected:
+                if j is None or k == j:
+                    exp += 1
+                    used += k in got
+        return 1.0 - used / exp if exp else float("nan")
+
+
+@dataclass
+class Event:
+    wall: float
+    text: str
+    level: str = "info"  # info | warn
+
+
+class FleetModel:
+    """Everything the dashboard shows, updated message by message."""
+
+    def __init__(self, endpoint: str = "", source: str = "live") -> None:
+        self.endpoint = endpoint
+        self.source = source
+        self.agents: dict[int, AgentView] = {}
+        self.status: SimStatus | None = None
+        self.status_seen = 0.0
+        self.topologies: dict[int, Topology] = {}
+        self.formations: dict[int, Formation] = {}
+        self.references: dict[int, Reference] = {}
+        self.faults: dict[int, Faults] = {}
+        self.events: deque[Event] = deque(maxlen=200)
+        self.rejected: dict[str, int] = {}
+
+    # -- updates -------------------------------------------------------------------------
+    def agent(self, i: int) -> AgentView:
+        a = self.agents.get(i)
+        if a is None:
+            a = self.agents[i] = AgentView(i)
+        return a
+
+    def on_state(self, st: State, now: float) -> None:
+        a = self.agent(st.id)
+        if a.state is None or now - a.seen > LOST_AFTER:
+            what = "joined" if a.state is None else "back"
+            self.events.append(Event(now, f"agent {st.id} {what}"))
+        prev_mode = a.state.mode if a.state else None
+        a.state, a.seen = st, now
+        a.stamps.append(st.stamp / 1e9)
+        topo = self.active("topology", st.t)
+        if topo is not None:
+            expected = {j for j, i in topo.edges if i == st.id}
+            a.used.append((expected, set(st.neighbours)))
+        if prev_mode is not None and prev_mode != st.mode:
+            self.events.append(Event(now, f"agent {st.id}: {prev_mode} -> {st.mode}"))
+        for key, n in st.rejected.items():
+            old = self.rejected.get(key, 0)
+            if n > old:
+                self.events.append(Event(now, f"agent {st.id} rejected {n - old} on {key}",
+                                         "warn"))
+                self.rejected[key] = n
+
+    def on_alive(self, i: int, alive: bool, now: float) -> None:
+        a = self.agent(i)
+        if a.alive != alive:
+            self.events.append(Event(now, f"agent {i} {'up' if alive else 'gone'}",
+                                     "info" if alive else "warn"))
+        a.alive = alive
+
+    def on_status(self, st: SimStatus, now: float) -> None:
+        if self.status is None:
+            self.events.append(Event(now, f"simd: {len(st.vehicles)} vehicles, {st.clock} clock"))
+        self.status, self.status_seen = st, now
+
+    def on_config(self, msg, now: float) -> None:
+        store = {Topology: self.topologies, Formation: self.formations,
+                 Reference: self.references, Faults: self.faults}[type(msg)]
+        if msg.version in store:
+            return
+        store[msg.version] = msg
+        name = getattr(msg, "name", None) or getattr(msg, "kind", None) or \
+            f"{len(getattr(msg, 'rules', []))} rules"
+        self.events.append(Event(now, f"{type(msg).__name__.lower()} v{msg.version} {name} "
+                                      f"at t={msg.t_apply:.2f}"))
+
+    # -- derived -------------------------------------------------------------------------
+    def sim_time(self) -> float:
+        if self.status is not None:
+            return self.status.t
+        return max((a.state.t for a in self.agents.values() if a.state), default=0.0)
+
+    def active(self, kind: str, t: float | None = None):
+        store = {"topology": self.topologies, "formation": self.formations,
+                 "reference": self.references, "faults": self.faults}[kind]
+        t = self.sim_time() if t is None else t
+        best = None
+        for m in store.values():
+            if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
+                best = m
+        return best
+
+    def formation_error(self, i: int) -> float:
+        """|(p_i - delta_i) - mean_k(p_k - delta_k)|: this agent's part of the error."""
+        form = self.active("formation")
+        pts = {}
+        for k, a in self.agents.items():
+            if a.state is not None and form is not None and k in form.offsets:
+                d = form.offsets[k]
+                pts[k] = (a.state.pos[0] - d[0], a.state.pos[1] - d[1])
+        if i not in pts:
+            return float("nan")
+        cx = sum(p[0] for p in pts.values()) / len(pts)
+        cy = sum(p[1] for p in pts.values()) / len(pts)
+        return math.hypot(pts[i][0] - cx, pts[i][1] - cy)
+
+    def link(self, j: int, i: int) -> tuple[float | None, float]:
+        """(age of j's data as i used it last tick, recent loss rate) for edge j -> i."""
+        a = self.agents.get(i)
+        if a is None or a.state is None:
+            return None, float("nan")
+        u = a.state.neighbours.get(j)
+        return (u.age if u is not None else None), a.link_loss(j)

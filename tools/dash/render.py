@@ -1,0 +1,193 @@
+"""Rendering the dashboard: a pure function from a FleetModel (and the time) to rich
+renderables. No I/O; tests render synthetic models to text."""
+
+from __future__ import annotations
+
+import math
+
+from rich.console import RenderableType
+from rich.layout import Layout
+from rich.panel import Panel
+from rich.table import Table
+from rich.text import Text
+
+from tools.dash.model import STALE_AGE, FleetModel
+
+MODE_STYLE = {"flying": "green", "holding": "yellow", "lost": "bold red", "landed": "blue"}
+
+
+def _f(v: float, fmt: str = "{:.2f}", none: str = "-") -> str:
+    return none if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
+
+
+def fleet_table(m: FleetModel, now: float) -> Table:
+    t = Table(expand=True, box=None, header_style="bold", pad_edge=False)
+    for col in ("id", "mode", "x", "y", "z", "speed", "tilt", "form err", "age", "in-loss",
+                "loop", "jitter"):
+        t.add_column(col, justify="left" if col in ("id", "mode") else "right")
+    for i in sorted(m.agents):
+        a = m.agents[i]
+        mode = a.mode(now)
+        st = a.state
+        if st is None:
+            t.add_row(str(i), Text(mode, MODE_STYLE[mode]), *["-"] * 10)
+            continue
+        speed = math.sqrt(sum(v * v for v in st.vel))
+        tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(st.att[0])
+                                                     * math.cos(st.att[1])))))
+        rate, jitter = a.loop_rate()
+        loss = a.link_loss()
+        err = m.formation_error(i)
+        t.add_row(str(i), Text(mode, MODE_STYLE[mode]), f"{st.pos[0]:+.2f}", f"{st.pos[1]:+.2f}",
+                  f"{st.pos[2]:.2f}", f"{speed:.2f}", f"{tilt:.1f}°",
+                  _f(err * 100 if err == err else err, "{:.2f} cm"),
+                  f"{(now - a.seen) * 1e3:.0f} ms",
+                  Text(_f(loss * 100 if loss == loss else loss, "{:.0f} %"),
+                       "red" if loss == loss and loss > 0.1 else ""),
+                  _f(rate, "{:.0f} Hz"), _f(jitter, "{:.1f} ms"))
+    return t
+
+
+def link_matrix(m: FleetModel) -> Table:
+    topo = m.active("topology")
+    ids = sorted(m.agents)
+    title = f"{topo.name} v{topo.version}" if topo else "no topology yet"
+    t = Table(title=f"links j→i  ({title})", box=None, header_style="bold", pad_edge=False)
+    t.add_column("i\\j", justify="right")
+    for j in ids:
+        t.add_column(str(j), justify="center")
+    edges = set(topo.edges) if topo else set()
+    for i in ids:
+        cells = []
+        for j in ids:
+            if (j, i) not in edges:
+                cells.append(Text("·", "dim"))
+                continue
+            age, loss = m.link(j, i)
+            if age is None:
+                cells.append(Text("LOST", "bold red"))
+            elif age > STALE_AGE or (loss == loss and loss > 0.5):
+                cells.append(Text(f"{age * 1e3:.0f}ms", "bold yellow"))
+            else:
+                style = "yellow" if loss == loss and loss > 0.05 else "green"
+                cells.append(Text(f"{age * 1e3:.0f}ms", style))
+        pin = topo.pinned.get(i) if topo else None
+        t.add_row(f"{i}{'*' if pin else ''}", *cells)
+    return t
+
+
+def fleet_map(m: FleetModel, width: int = 38, height: int = 12) -> Text:
+    """Top-down map: agents as their id, formation targets as '+'."""
+    pts, targets = {}, {}
+    form = m.active("formation")
+    for i, a in m.agents.items():
+        if a.state is None:
+            continue
+        pts[i] = a.state.pos[:2]
+        if form is not None and i in form.offsets:
+            targets[i] = a.state.target
+    allp = list(pts.values()) + list(targets.values())
+    if not allp:
+        return Text("(no positions yet)", "dim")
+    xs, ys = [p[0] for p in allp], [p[1] for p in allp]
+    cx, cy = (max(xs) + min(xs)) / 2, (max(ys) + min(ys)) / 2
+    span = max(max(xs) - min(xs), (max(ys) - min(ys)) * width / height / 2, 1.0) * 1.2
+    sx = (width - 1) / span
+    sy = sx / 2  # terminal cells are about twice as tall as wide
+    grid = [[" "] * width for _ in range(height)]
+    styles: dict[tuple[int, int], str] = {}
+
+    def put(p, ch, style):
+        c = int(round((p[0] - cx) * sx + (width - 1) / 2))
+        r = int(round((height - 1) / 2 - (p[1] - cy) * sy))
+        if 0 <= r < height and 0 <= c < width:
+            grid[r][c] = ch
+            styles[(r, c)] = style
+
+    for p in targets.values():
+        put(p, "+", "dim")
+    for i, p in pts.items():
+        put(p, str(i % 10), MODE_STYLE.get("flying"))
+    out = Text()
+    for r in range(height):
+        for c in range(width):
+            out.append(grid[r][c], styles.get((r, c), ""))
+        if r < height - 1:
+            out.append("\n")
+    out.append(f"\n{span:.1f} m across", "dim")
+    return out
+
+
+def sim_line(m: FleetModel, now: float) -> Text:
+    st = m.status
+    if st is None:
+        where = m.endpoint or "the meeting point"
+        return Text(f"waiting for fleet at {where} ...", "bold yellow")
+    age = now - m.status_seen
+    t = Text()
+    t.append(f"{st.clock} ", "bold")
+    t.append(f"t={st.t:7.2f} s  tick {st.tick}  ")
+    t.append(f"rtf {st.rtf:.1f}x  physics {st.physics_hz:.0f} Hz  control {st.control_hz:.0f} Hz"
+             f"  vehicles {len(st.vehicles)}  live agents {len(st.live_agents)}")
+    if st.cmd_latency_p50_ms:
+        t.append(f"  latency p50 {st.cmd_latency_p50_ms:.2f} ms")
+    if st.failsafe:
+        t.append(f"  FAILSAFE {st.failsafe}", "bold red")
+    if age > 2.0:
+        t.append(f"  (no status for {age:.0f} s)", "bold red")
+    return t
+
+
+def config_panel(m: FleetModel) -> Text:
+    form, ref, faults = m.active("formation"), m.active("reference"), m.active("faults")
+    t = Text()
+    t.append("formation  ", "bold")
+    t.append(f"{form.name} v{form.version}, altitude {form.altitude:.1f} m\n" if form
+             else "none yet\n")
+    t.append("reference  ", "bold")
+    if ref:
+        params = ", ".join(f"{k}={v:g}" for k, v in ref.params.items() if k != "t0")
+        t.append(f"{ref.kind} v{ref.version} ({params})\n")
+    else:
+        t.append("none yet\n")
+    t.append("faults     ", "bold")
+    if faults and faults.rules:
+        for r in faults.rules:
+            src = "*" if r.src is None else r.src
+            dst = "*" if r.dst is None else r.dst
+            t.append(f"\n  {src}->{dst}: loss {r.loss * 100:.0f} %, delay {r.delay_ms:.0f} ms,"
+                     f" jitter {r.jitter_ms:.0f} ms", "yellow")
+    else:
+        t.append("none")
+    return t
+
+
+def event_log(m: FleetModel, now: float, lines: int = 8) -> Text:
+    t = Text()
+    for ev in list(m.events)[-lines:]:
+        t.append(f"{now - ev.wall:5.1f}s ago  ", "dim")
+        t.append(ev.text + "\n", "yellow" if ev.level == "warn" else "")
+    return t if m.events else Text("(nothing yet)", "dim")
+
+
+def render(m: FleetModel, now: float) -> RenderableType:
+    """The whole screen: header, fleet table, then graph + config, map, events."""
+    header = Text()
+    header.append("fleetform ", "bold cyan")
+    header.append(f"[{m.source}] ")
+    header.append_text(sim_line(m, now))
+    layout = Layout()
+    layout.split_column(
+        Layout(Panel(header, padding=(0, 1)), name="head", size=3),
+        Layout(Panel(fleet_table(m, now), title="fleet"), name="table",
+               size=min(max(len(m.agents), 1) + 3, 16)),
+        Layout(name="body"))
+    layout["body"].split_row(Layout(name="left", ratio=2), Layout(name="map", ratio=2),
+                             Layout(name="log", ratio=2))
+    layout["left"].split_column(
+        Layout(Panel(link_matrix(m), title="graph"), name="links", ratio=3),
+        Layout(Panel(config_panel(m), title="formation / reference / faults"), name="cfg",
+               ratio=2))
+    layout["map"].update(Panel(fleet_map(m), title="map (+ = target)"))
+    layout["log"].update(Panel(event_log(m, now), title="events"))
+    return layout
