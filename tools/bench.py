@@ -272,6 +272,55 @@ def recorder_figures(port: int, seconds: float, log_dir: Path) -> dict:
             "load_bound": load_bound}
 
 
+def dash_cpu(port: int, seconds: float, log_dir: Path, refresh: float = 10.0) -> float:
+    """Percent of one core used by ``fleet dash`` (in a pseudo-terminal, 10 refreshes a
+    second) watching a realtime fleet of 10 agents."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+    ep = f"tcp/127.0.0.1:{port}"
+    kids = Children(log_dir)
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 45, 150, 0, 0))
+    drain = threading.Event()
+
+    def reader() -> None:  # keep the terminal's buffer empty, as a real terminal would
+        while not drain.is_set():
+            try:
+                os.read(master, 65536)
+            except OSError:
+                return
+
+    try:
+        _start_fleet(kids, ep, 10, "ring", "realtime", None)
+        with zenoh.open(make_config(connect=[ep])) as session:
+            time.sleep(3.0)
+            _publish_scenario(session, "ring", 10)
+        env = {k: v for k, v in os.environ.items() if k != "CI"}
+        env["TERM"] = "xterm-256color"
+        dash = subprocess.Popen(py("tools.cli") + ["dash", "--refresh", str(refresh), "-e", ep],
+                                stdin=slave,
+                                stdout=slave, stderr=slave, env=env, start_new_session=True)
+        kids.procs["dash"] = dash
+        threading.Thread(target=reader, daemon=True).start()
+        time.sleep(3.0)  # startup (imports, first fetch) is not the steady cost
+        c0, w0 = _cpu_s(dash.pid), time.monotonic()
+        time.sleep(seconds)
+        c1, w1 = _cpu_s(dash.pid), time.monotonic()
+        return 100.0 * (c1 - c0) / (w1 - w0)
+    finally:
+        drain.set()
+        kids.stop()
+        os.close(slave)
+        os.close(master)
+
+
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def _rss_mb(pid: int) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
         if line.startswith("VmRSS:"):
@@ -300,7 +349,7 @@ def run_bench(args: argparse.Namespace) -> int:
     port = args.port_base
     res: dict = {}
     with Progress(console=console, transient=True) as prog:
-        task = prog.add_task("benchmarks", total=5)
+        task = prog.add_task("benchmarks", total=6)
         prog.update(task, description="control step")
         res["step"] = control_step_us()
         prog.advance(task)
@@ -315,6 +364,9 @@ def run_bench(args: argparse.Namespace) -> int:
         prog.advance(task)
         prog.update(task, description="recorder under synthetic load")
         res["rec"] = recorder_figures(port + 3, 5.0 if args.quick else 10.0, log_dir)
+        prog.advance(task)
+        prog.update(task, description="dashboard CPU, 10 agents")
+        res["dash"] = dash_cpu(port + 20, 5.0 if args.quick else 10.0, log_dir)
         prog.advance(task)
     text = render(res, sim_s, rt_s)
     Path(args.output).write_text(text)
@@ -346,6 +398,8 @@ def render(res: dict, sim_s: float, rt_s: float) -> str:
         ("resident memory per agent process (max of 3)", f"{rss:.1f} MB", "<= 40 MB",
          _mark(rss <= 40)),
     ]
+    rows.append(("fleet dash CPU, 10 agents, 10 refreshes/s", f"{res['dash']:.1f} % of a core",
+                 "<= 10 %", _mark(res["dash"] <= 10)))
     rec = res["rec"]
     rec_ratio = rec["best"] / rec["plain"]
     rows += [

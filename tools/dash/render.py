@@ -8,7 +8,6 @@ import math
 from rich.console import RenderableType
 from rich.layout import Layout
 from rich.panel import Panel
-from rich.table import Table
 from rich.text import Text
 
 from tools.dash.model import STALE_AGE, FleetModel
@@ -20,17 +19,25 @@ def _f(v: float, fmt: str = "{:.2f}", none: str = "-") -> str:
     return none if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
 
-def fleet_table(m: FleetModel, now: float) -> Table:
-    t = Table(expand=True, box=None, header_style="bold", pad_edge=False)
-    for col in ("id", "mode", "x", "y", "z", "speed", "tilt", "form err", "age", "in-loss",
-                "loop", "jitter"):
-        t.add_column(col, justify="left" if col in ("id", "mode") else "right")
+FLEET_COLS = (("id", 3), ("mode", 8), ("x", 7), ("y", 7), ("z", 5), ("speed", 6),
+              ("tilt", 6), ("form err", 10), ("age", 8), ("in-loss", 8), ("loop", 7),
+              ("jitter", 8))
+
+
+def fleet_table(m: FleetModel, now: float) -> Text:
+    """One fixed-width line per agent (plain Text: a rich Table costs ~10x more to render,
+    and the dashboard redraws ten times a second)."""
+    out = Text()
+    out.append(" ".join(f"{name:<{w}}" if k < 2 else f"{name:>{w}}"
+                        for k, (name, w) in enumerate(FLEET_COLS)), "bold")
     for i in sorted(m.agents):
         a = m.agents[i]
         mode = a.mode(now)
+        out.append("\n")
+        out.append(f"{i:<3} ")
+        out.append(f"{mode:<8}", MODE_STYLE[mode])
         st = a.state
         if st is None:
-            t.add_row(str(i), Text(mode, MODE_STYLE[mode]), *["-"] * 10)
             continue
         speed = math.sqrt(sum(v * v for v in st.vel))
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(st.att[0])
@@ -38,42 +45,40 @@ def fleet_table(m: FleetModel, now: float) -> Table:
         rate, jitter = a.loop_rate()
         loss = a.link_loss()
         err = m.formation_error(i)
-        t.add_row(str(i), Text(mode, MODE_STYLE[mode]), f"{st.pos[0]:+.2f}", f"{st.pos[1]:+.2f}",
-                  f"{st.pos[2]:.2f}", f"{speed:.2f}", f"{tilt:.1f}°",
-                  _f(err * 100 if err == err else err, "{:.2f} cm"),
-                  f"{(now - a.seen) * 1e3:.0f} ms",
-                  Text(_f(loss * 100 if loss == loss else loss, "{:.0f} %"),
-                       "red" if loss == loss and loss > 0.1 else ""),
-                  _f(rate, "{:.0f} Hz"), _f(jitter, "{:.1f} ms"))
-    return t
+        out.append(f" {st.pos[0]:>+7.2f} {st.pos[1]:>+7.2f} {st.pos[2]:>5.2f} {speed:>6.2f} "
+                   f"{tilt:>5.1f}° {_f(err * 100, '{:.2f} cm'):>10} "
+                   f"{(now - a.seen) * 1e3:>5.0f} ms ")
+        out.append(f"{_f(loss * 100, '{:.0f} %'):>8}",
+                   "red" if loss == loss and loss > 0.1 else "")
+        out.append(f" {_f(rate, '{:.0f} Hz'):>7} {_f(jitter, '{:.1f} ms'):>8}")
+    return out
 
 
-def link_matrix(m: FleetModel) -> Table:
+def link_matrix(m: FleetModel) -> Text:
+    """Receivers i down, senders j across; each edge shows the age of the data i used."""
     topo = m.active("topology")
     ids = sorted(m.agents)
-    title = f"{topo.name} v{topo.version}" if topo else "no topology yet"
-    t = Table(title=f"links j→i  ({title})", box=None, header_style="bold", pad_edge=False)
-    t.add_column("i\\j", justify="right")
-    for j in ids:
-        t.add_column(str(j), justify="center")
+    out = Text()
+    out.append(f"links j->i ({topo.name} v{topo.version})" if topo else "no topology yet",
+               "bold")
+    out.append("\n i\\j" + "".join(f"{j:>6}" for j in ids), "bold")
     edges = set(topo.edges) if topo else set()
     for i in ids:
-        cells = []
+        pin = topo.pinned.get(i) if topo else None
+        out.append(f"\n{i:>3}{'*' if pin else ' '} ")
         for j in ids:
             if (j, i) not in edges:
-                cells.append(Text("·", "dim"))
+                out.append(f"{'·':>6}", "dim")
                 continue
             age, loss = m.link(j, i)
             if age is None:
-                cells.append(Text("LOST", "bold red"))
+                out.append(f"{'LOST':>6}", "bold red")
             elif age > STALE_AGE or (loss == loss and loss > 0.5):
-                cells.append(Text(f"{age * 1e3:.0f}ms", "bold yellow"))
+                out.append(f"{age * 1e3:>4.0f}ms", "bold yellow")
             else:
-                style = "yellow" if loss == loss and loss > 0.05 else "green"
-                cells.append(Text(f"{age * 1e3:.0f}ms", style))
-        pin = topo.pinned.get(i) if topo else None
-        t.add_row(f"{i}{'*' if pin else ''}", *cells)
-    return t
+                out.append(f"{age * 1e3:>4.0f}ms",
+                           "yellow" if loss == loss and loss > 0.05 else "green")
+    return out
 
 
 def fleet_map(m: FleetModel, width: int = 38, height: int = 12) -> Text:
