@@ -20,6 +20,7 @@ from agentd.control.backstepping import (
 )
 from agentd.control.consensus import consensus_acceleration, tanh_velocity
 from agentd.control.reference import ReferenceError, check_reference, evaluate
+from bus.faults import FaultyLink
 from bus.messages import (
     Command,
     ConfigMessage,
@@ -95,6 +96,41 @@ class ConfigBook:
         return out
 
 
+class NeighbourInbox:
+    """In-neighbour states after the link layer (bus/faults.py): what the controller may use.
+
+    A state sent at t with link delay D is usable from tick time t + D + one tick (data is
+    at least a tick old, as in lockstep); the newest usable state of each neighbour is kept.
+    """
+
+    def __init__(self, agent_id: int, control_hz: float) -> None:
+        self.id = agent_id
+        self.dt = 1.0 / control_hz
+        self.links: dict[int, FaultyLink] = {}
+        self.newest: dict[int, State] = {}
+
+    def receive(self, st: State, faults: Faults | None) -> None:
+        link = self.links.get(st.id)
+        if link is None:
+            link = self.links[st.id] = FaultyLink("state", st.id, self.id)
+        link.offer(st, st.seq, st.t, faults)
+
+    def view(self, t: float) -> dict[int, State]:
+        for j, link in self.links.items():
+            for st in link.due(t - self.dt):
+                cur = self.newest.get(j)
+                if cur is None or st.tick > cur.tick or st.seq < cur.seq:  # newer, or restarted
+                    self.newest[j] = st
+        return self.newest
+
+    def forget(self, j: int) -> None:
+        self.links.pop(j, None)
+        self.newest.pop(j, None)
+
+    def lost(self) -> dict[int, int]:
+        return {j: link.lost for j, link in self.links.items() if link.lost}
+
+
 @dataclass
 class StepInfo:
     """What one control step decided, for status and tests."""
@@ -162,9 +198,14 @@ class AgentCore:
             if age > self.gains.stale_after:
                 continue
             info.used[j] = NeighbourUse(seq=st.seq, age=age)
-            xj.append(st.pos)
+            g = self.gains
+            if g.predict_neighbours:
+                xj.append((st.pos[0] + st.vel[0] * age, st.pos[1] + st.vel[1] * age))
+            else:
+                xj.append(st.pos)
+            fresh = age <= g.fresh_acc_ticks / self.control_hz + 1e-9
+            aj.append(st.acc if fresh or not g.latency_compensation else (0.0, 0.0))
             vj.append(st.vel)
-            aj.append(st.acc)
             dj.append(form.offsets[j])
         if not xj and b_i == 0.0:
             info.mode = "holding"  # hears nobody and does not see the reference

@@ -12,13 +12,12 @@ import queue
 import threading
 import time
 import tomllib
-from collections import deque
 
 import msgspec
 import zenoh
 
 from agentd.control.backstepping import Gains
-from agentd.core import AgentCore
+from agentd.core import AgentCore, NeighbourInbox
 from bus import keys
 from bus.messages import DecodeError, Sensor, State, decode, encode
 from bus.node import (
@@ -35,7 +34,6 @@ from bus.session import add_zenoh_args, config_from_args, meeting_point
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
-HISTORY = 4  # neighbour states kept per neighbour (lockstep picks tick k-1 among them)
 
 
 def parse_gains(files: list[str], items: list[str]) -> Gains:
@@ -67,7 +65,8 @@ class AgentDaemon:
         self.meeting = meeting_point(args)
         self.lock = threading.Condition()
         self.sensors: queue.SimpleQueue[Sensor] = queue.SimpleQueue()
-        self.neigh: dict[int, deque[State]] = {}
+        self.inbox = NeighbourInbox(self.id, args.control_hz)
+        self.raw_tick: dict[int, int] = {}  # last tick received per neighbour (before faults)
         self.neigh_seq: dict[int, int] = {}
         self.live: set[int] = set()
         self.simd_live = False
@@ -94,7 +93,7 @@ class AgentDaemon:
         self.sensors.put(s)
 
     def _take_state(self, j: int, sample: zenoh.Sample) -> None:
-        """Validate one neighbour state and keep it (caller holds the lock)."""
+        """Validate one neighbour state and pass it through the link layer (lock held)."""
         key = str(sample.key_expr)
         try:
             st = decode(sample.payload.to_bytes(), State)
@@ -105,7 +104,8 @@ class AgentDaemon:
         if st.seq <= self.neigh_seq.get(j, 0):
             return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
         self.neigh_seq[j] = st.seq
-        self.neigh.setdefault(j, deque(maxlen=HISTORY)).append(st)
+        self.raw_tick[j] = st.tick
+        self.inbox.receive(st, self.core.book.active("faults", self._t))
 
     def _drain_states(self) -> None:
         """Move what the neighbour channels hold into the history (caller holds the lock).
@@ -167,33 +167,26 @@ class AgentDaemon:
         for j in set(self.state_subs) - wanted:
             self.state_subs.pop(j).undeclare()
             with self.lock:
-                self.neigh.pop(j, None)
+                self.inbox.forget(j)
+                self.raw_tick.pop(j, None)
             self.log.info("stopped listening to agent %d", j)
 
     def _neighbour_view(self, s: Sensor) -> dict[int, State]:
-        """Lockstep: every participating neighbour's state of tick k-1 (waiting for it);
-        realtime: the newest state of each."""
+        """The in-neighbour states usable at this tick. Lockstep first waits (bounded) for
+        the tick k-1 state of every live neighbour that took part in tick k-2."""
         with self.lock:
             self._drain_states()
-            if not s.lockstep:
-                return {j: hist[-1] for j, hist in self.neigh.items() if hist}
-            k = s.tick
+            if s.lockstep:
+                k = s.tick
 
-            def missing() -> bool:
-                # live, took part in tick k-2, but its tick k-1 has not arrived yet
-                return any(j in self.live and hist and hist[-1].tick == k - 2
-                           for j, hist in self.neigh.items())
+                def missing() -> bool:
+                    return any(j in self.live and tk == k - 2 for j, tk in self.raw_tick.items())
 
-            deadline = time.monotonic() + LOCKSTEP_WAIT
-            while missing() and time.monotonic() < deadline:
-                self.lock.wait(0.0002)
-                self._drain_states()
-            view = {}
-            for j, hist in self.neigh.items():
-                older = [st for st in hist if st.tick <= k - 1]
-                if older:
-                    view[j] = older[-1]
-            return view
+                deadline = time.monotonic() + LOCKSTEP_WAIT
+                while missing() and time.monotonic() < deadline:
+                    self.lock.wait(0.0002)
+                    self._drain_states()
+            return dict(self.inbox.view(s.t))
 
     def run(self) -> int:
         sess = self.session
@@ -250,6 +243,7 @@ class AgentDaemon:
             cmd, st = self.core.step(s, view, stamp=time.time_ns())
         if self.rejects.counts:
             st.rejected = self.rejects.as_dict()
+        st.lost = self.inbox.lost()
         # command first: it closes the vehicle's loop; neighbours wait for the state if needed
         self._pub_cmd.put(encode(cmd))
         self._pub_state.put(encode(st))

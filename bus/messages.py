@@ -81,6 +81,7 @@ class State(Struct, kw_only=True):
     target: Vec2 = (0.0, 0.0)  # this agent's formation target (r + delta_i if pinned)
     u: Vec4 = (0.0, 0.0, 0.0, 0.0)
     rejected: dict[str, int] = {}  # malformed or out-of-order inputs dropped, per key
+    lost: dict[Id, int] = {}  # neighbour states lost on the link so far, per neighbour
 
 
 class Topology(Struct, kw_only=True):
@@ -125,24 +126,38 @@ class Reference(Struct, kw_only=True):
     t_apply: Finite = 0.0
 
 
-class FaultRule(Struct, kw_only=True):
-    """One fault rule on a directed link (issue 4 fills in the behaviour)."""
+Prob = Annotated[float, Meta(ge=0.0, le=1.0)]
+LinkKind = Literal["state", "sensor", "cmd"]
 
-    src: Id | None = None  # None = any
+
+class FaultRule(Struct, kw_only=True, forbid_unknown_fields=True):
+    """Faults on the directed links it matches (bus/faults.py applies them).
+
+    ``link="state"``: agent src -> agent dst; ``"sensor"``: simd -> agent dst;
+    ``"cmd"``: agent src -> simd. None matches any id. Times are sim time."""
+
+    link: LinkKind = "state"
+    src: Id | None = None
     dst: Id | None = None
-    loss: Annotated[float, Meta(ge=0.0, le=1.0)] = 0.0
-    delay_ms: NonNeg = 0.0
-    jitter_ms: NonNeg = 0.0
+    loss: Prob = 0.0  # independent loss probability (the Gilbert-Elliott good state's)
+    burst_enter: Prob = 0.0  # Gilbert-Elliott: P(good -> bad) per message
+    burst_leave: Prob = 1.0  # P(bad -> good) per message
+    burst_loss: Prob = 1.0  # loss probability in the bad state
+    delay_ms: Annotated[float, Meta(ge=0.0, le=60_000.0)] = 0.0
+    jitter_ms: Annotated[float, Meta(ge=0.0, le=60_000.0)] = 0.0  # uniform +-jitter
+    duplicate: Prob = 0.0
+    outages: list[tuple[Finite, Finite]] = []  # [t0, t1) windows: everything lost
 
 
 class Faults(Struct, kw_only=True):
-    """``fleet/faults``: active link-fault rules, versioned."""
+    """``fleet/faults``: active link-fault rules, versioned (the last matching rule wins)."""
 
     seq: Seq
     t: Finite
     stamp: int
     version: Seq
     rules: list[FaultRule] = []
+    seed: int = 0  # with the link and the message's seq, decides every random draw
     t_apply: Finite = 0.0
 
 

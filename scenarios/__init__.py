@@ -17,7 +17,7 @@ import msgspec
 
 from agentd.control.backstepping import Gains
 from agentd.control.reference import ReferenceError, check_reference
-from bus.messages import ConfigMessage, Formation, Reference, Topology
+from bus.messages import ConfigMessage, FaultRule, Faults, Formation, Reference, Topology
 from topology.formations import check_offsets, formation_offsets
 from topology.graph import Graph, TopologyError
 from topology.named import named_topology, pinning
@@ -39,6 +39,8 @@ class Event(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     spacing: float = 1.0
     altitude: float | None = None
     reference: dict[str, Any] | None = None  # {kind = "...", <params>}
+    faults: list[dict[str, Any]] | None = None  # FaultRule tables; [] clears
+    fault_seed: int = 0
 
 
 class FleetSpec(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
@@ -166,6 +168,14 @@ def timeline(sc: Scenario, n: int, t0: float = 0.0, base_version: int = 0,
                 version += 1
                 out.append(Reference(seq=0, t=t0, stamp=stamp, version=version, kind=kind,
                                      params=full, t_apply=t_apply))
+            if ev.faults is not None:
+                try:
+                    rules = [msgspec.convert(r, FaultRule) for r in ev.faults]
+                except msgspec.ValidationError as exc:
+                    raise ScenarioError(f"event at t={ev.t}: bad fault rule: {exc}") from None
+                version += 1
+                out.append(Faults(seq=0, t=t0, stamp=stamp, version=version, rules=rules,
+                                  seed=ev.fault_seed, t_apply=t_apply))
         except (TopologyError, ReferenceError) as exc:
             raise ScenarioError(f"scenario {sc.name!r}, event at t={ev.t}: {exc}") from None
     return out

@@ -18,12 +18,20 @@ from collections import deque
 import numpy as np
 import zenoh
 
+from agentd.core import ConfigBook
 from bus import keys
 from bus.messages import Command, DecodeError, SimStatus, decode, encode
-from bus.node import Rejects, Stopper, cli_main, setup_logging
+from bus.node import (
+    Rejects,
+    Stopper,
+    cli_main,
+    decode_config,
+    fetch_configs,
+    setup_logging,
+)
 from bus.session import add_zenoh_args, config_from_args, meeting_point
 from scenarios import ScenarioError, load
-from simd.physics import Physics, spawn_from
+from simd.physics import CommandLinks, Physics, spawn_from
 
 STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
 
@@ -43,6 +51,9 @@ class SimDaemon:
         self.rejects = Rejects(self.log)
         self.stopper = Stopper()
         self.session = zenoh.open(config_from_args(args))
+        self.book = ConfigBook()  # simd only uses the faults of it (command links)
+        self.book_lock = threading.Lock()
+        self.cmd_links = CommandLinks(args.n, self.phys.control_hz)
         self._status_seq = 0
         self.sent = [(0, 0)] * args.n  # per vehicle: (seq, perf ns) of the last sensor sent
         self.latency_us: deque[float] = deque(maxlen=100_000)
@@ -108,17 +119,38 @@ class SimDaemon:
             failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
             landed=[int(v) for v in p.landed.nonzero()[0]])))
 
+    def _faults(self):
+        with self.book_lock:
+            return self.book.active("faults", self.phys.t)
+
+    def _take(self, c: Command) -> None:
+        """A command received: through its link, then held from when it is due."""
+        self.cmd_links.offer(c, self._faults())
+        for due in self.cmd_links.due(self.phys.t):
+            self.phys.apply(due)
+
+    def _on_faults(self, sample: zenoh.Sample) -> None:
+        try:
+            msg = decode_config("faults", sample.payload.to_bytes())
+        except DecodeError as exc:
+            return self.rejects.reject(str(sample.key_expr), str(exc))
+        with self.book_lock:
+            self.book.add(msg)
+
     def _apply_queued(self, tick: int | None = None) -> set[int]:
-        """Apply waiting commands (in lockstep only those for ``tick``); ids answered."""
+        """Take waiting commands (in lockstep only those for ``tick``); ids answered."""
         got: set[int] = set()
         while True:
             try:
                 c = self.cmds.get_nowait()
             except queue.Empty:
-                return got
+                break
             if tick is None or c.tick == tick:
-                self.phys.apply(c)
+                self._take(c)
                 got.add(c.id)
+        for due in self.cmd_links.due(self.phys.t):  # delayed ones falling due now
+            self.phys.apply(due)
+        return got
 
     def _gather_lockstep(self, tick: int) -> None:
         got: set[int] = set()
@@ -141,10 +173,10 @@ class SimDaemon:
             except queue.Empty:
                 continue
             if c.tick == tick:
-                self.phys.apply(c)
+                self._take(c)
                 got.add(c.id)
             elif c.id in self.unresponsive:
-                self.phys.apply(c)  # a late answer: it is back, wait for it from now on
+                self._take(c)  # a late answer: it is back, wait for it from now on
                 self.unresponsive.discard(c.id)
 
     def run(self) -> int:
@@ -153,6 +185,7 @@ class SimDaemon:
         self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
         self._subs = [
             sess.declare_subscriber(keys.ALL_CMDS, self._on_cmd),
+            sess.declare_subscriber(keys.FAULTS, self._on_faults),
             sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
         ]
         sensor_pubs = [sess.declare_publisher(keys.sensor(v), express=True,
@@ -160,6 +193,8 @@ class SimDaemon:
                                               congestion_control=zenoh.CongestionControl.BLOCK)
                        for v in range(self.phys.n)]
         status_pub = sess.declare_publisher(keys.SIM_STATUS)
+        for m in fetch_configs(sess, ["faults"], timeout=0.5)["faults"]:  # late join
+            self.book.add(m)
         p = self.phys
         self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
                       p.n, args.clock, p.control_hz, p.physics_hz, meeting_point(args))

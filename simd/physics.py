@@ -11,7 +11,8 @@ from collections.abc import Iterable, Mapping
 import numpy as np
 
 from agentd.control.backstepping import Gains, altitude_thrust, attitude_torques
-from bus.messages import Command, Sensor
+from bus.faults import FaultyLink
+from bus.messages import Command, Faults, Sensor
 from simd.model import accelerations, rk4_hold
 from simd.params import PH, PS, STATE_SIZE, TH, VZ, R, VehicleParams, X, Z
 
@@ -99,6 +100,30 @@ class Physics:
 
     def positions(self) -> np.ndarray:
         return self.states[:, X:Z + 1].copy()
+
+
+class CommandLinks:
+    """The command links agent v -> simd through the link layer (bus/faults.py): a lost
+    command leaves the vehicle on its previous input, a delayed one applies when due."""
+
+    def __init__(self, n: int, control_hz: float) -> None:
+        self.links = [FaultyLink("cmd", v, None) for v in range(n)]
+        self.dt = 1.0 / control_hz
+
+    def offer(self, cmd: Command, faults: Faults | None) -> None:
+        if 0 <= cmd.id < len(self.links):
+            self.links[cmd.id].offer(cmd, cmd.seq, cmd.t, faults)
+
+    def due(self, t: float) -> list[Command]:
+        """Commands to hold from sim time t on (a command answers the tick it was computed
+        for: without faults it is due at once)."""
+        out: list[Command] = []
+        for link in self.links:
+            out.extend(link.due(t))
+        return out
+
+    def lost(self) -> dict[int, int]:
+        return {v: link.lost for v, link in enumerate(self.links) if link.lost}
 
 
 def random_spawn(n: int, seed: int, area: float) -> np.ndarray:

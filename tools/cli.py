@@ -10,7 +10,7 @@ import zenoh
 
 from agentd.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from agentd.control.reference import ReferenceError, check_reference
-from bus.messages import Formation, Reference, Topology
+from bus.messages import FaultRule, Faults, Formation, Reference, Topology
 from bus.node import Stopper, cli_main, fetch_configs, setup_logging
 from bus.session import MEETING_POINT, add_zenoh_args, config_from_args, make_config
 from scenarios import Scenario, ScenarioError, builtin_names, load, timeline
@@ -143,6 +143,77 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         return 130 if stopper.stopped else 0
 
 
+def _prob(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"a probability is between 0 and 1, got {v}")
+    return v
+
+
+def _nonneg(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not (v >= 0.0 and v < 1e6):
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def _window(text: str) -> tuple[float, float]:
+    a, sep, b = text.partition(":")
+    try:
+        t0, t1 = float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an outage is T0:T1 in sim seconds, got {text!r}") \
+            from None
+    if not sep or not t1 > t0:
+        raise argparse.ArgumentTypeError(f"an outage is T0:T1 with T1 > T0, got {text!r}")
+    return t0, t1
+
+
+def _burst(text: str) -> tuple[float, float, float]:
+    parts = text.split(":")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3) or not all(0.0 <= v <= 1.0 for v in vals):
+        raise argparse.ArgumentTypeError("--burst is ENTER:LEAVE[:LOSS], probabilities "
+                                         f"(Gilbert-Elliott), got {text!r}")
+    return vals[0], vals[1], vals[2] if len(vals) == 3 else 1.0
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    """Set or clear link-fault rules on a running fleet (a new fleet/faults version)."""
+    with zenoh.open(config_from_args(args)) as session:
+        client = FleetClient(session)
+        known = fetch_configs(session)
+        version = max((m.version for ms in known.values() for m in ms), default=0) + 1
+        current = known.get("faults", [])
+        rules = list(current[-1].rules) if current and args.action == "set" and not \
+            args.replace else []
+        seed = current[-1].seed if current else 0
+        if args.action == "set":
+            enter, leave, bloss = args.burst or (0.0, 1.0, 1.0)
+            rules.append(FaultRule(link=args.link, src=args.src, dst=args.dst, loss=args.loss,
+                                   burst_enter=enter, burst_leave=leave, burst_loss=bloss,
+                                   delay_ms=args.delay, jitter_ms=args.jitter,
+                                   duplicate=args.duplicate, outages=args.outage or []))
+        if args.seed is not None:
+            seed = args.seed
+        t_apply = args.at if args.at is not None else client.sim_time() + APPLY_LEAD
+        msg = Faults(seq=0, t=t_apply, stamp=0, version=version, rules=rules, seed=seed,
+                     t_apply=t_apply)
+        client.publish([msg])
+        time.sleep(0.2)
+        print(f"faults version {version}: {len(rules)} rule(s), applies at t={t_apply:.2f} s")
+    return 0
+
+
 def _pin_arg(pin: str):
     if pin in ("leader", "all", "none"):
         return pin
@@ -243,6 +314,13 @@ def build_parser() -> argparse.ArgumentParser:
                    help="s to wait for the agents to come up (default 30)")
     u.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record every message of the run (started before the fleet)")
+    u.add_argument("--loss", type=_prob, default=0.0, metavar="P",
+                   help="loss probability on every agent-to-agent link from the start")
+    u.add_argument("--delay", type=_nonneg, default=0.0, metavar="MS",
+                   help="delay on every agent-to-agent link, ms of sim time")
+    u.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS",
+                   help="uniform +-jitter on that delay, ms")
+    u.add_argument("--fault-seed", type=int, default=0, help="seed of the link faults")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     u.set_defaults(func=cmd_up)
@@ -275,6 +353,35 @@ def build_parser() -> argparse.ArgumentParser:
     rf.add_argument("params", nargs="*", metavar="NAME=VALUE",
                     help="parameters, e.g. radius=2 period=20 (t0 defaults to when it applies)")
     rf.set_defaults(func=cmd_reference)
+
+    fl = sub.add_parser("faults", help="inject link faults into a running fleet",
+                        description="Set (added to the active rules, or --replace) or clear "
+                                    "link-fault rules. Links: state (agent J -> agent I), "
+                                    "sensor (simd -> agent I), cmd (agent J -> simd).")
+    fls = fl.add_subparsers(dest="action", required=True, metavar="ACTION")
+    fs = fls.add_parser("set", help="add a fault rule")
+    fs.add_argument("--from", dest="src", type=int, default=None, metavar="J",
+                    help="sending agent (default: any)")
+    fs.add_argument("--to", dest="dst", type=int, default=None, metavar="I",
+                    help="receiving agent (default: any)")
+    fs.add_argument("--link", choices=["state", "sensor", "cmd"], default="state")
+    fs.add_argument("--loss", type=_prob, default=0.0, metavar="P")
+    fs.add_argument("--burst", type=_burst, default=None, metavar="ENTER:LEAVE[:LOSS]",
+                    help="Gilbert-Elliott burst loss: P(good->bad), P(bad->good), loss when bad")
+    fs.add_argument("--delay", type=_nonneg, default=0.0, metavar="MS")
+    fs.add_argument("--jitter", type=_nonneg, default=0.0, metavar="MS")
+    fs.add_argument("--duplicate", type=_prob, default=0.0, metavar="P")
+    fs.add_argument("--outage", type=_window, action="append", metavar="T0:T1",
+                    help="lose everything between these sim times (repeatable)")
+    fs.add_argument("--replace", action="store_true", help="drop the rules active so far")
+    fs.add_argument("--seed", type=int, default=None, help="seed of every random draw")
+    fs.add_argument("--at", type=float, default=None, metavar="T")
+    add_zenoh_args(fs)
+    fc = fls.add_parser("clear", help="remove every fault rule")
+    fc.add_argument("--seed", type=int, default=None)
+    fc.add_argument("--at", type=float, default=None, metavar="T")
+    add_zenoh_args(fc)
+    fl.set_defaults(func=cmd_faults)
 
     s = sub.add_parser("scenario", help="drive a running fleet through a scenario",
                        description="Publish a scenario's timeline to a running fleet, starting "

@@ -27,7 +27,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from rich.table import Table
 
 from bus import keys
-from bus.messages import Formation
+from bus.messages import FaultRule, Faults, Formation
 from bus.node import Stopper, serve_configs, setup_logging
 from bus.session import make_config
 from scenarios import Scenario, ScenarioError, load, timeline
@@ -98,6 +98,10 @@ def run_up(args: argparse.Namespace) -> int:
         n = sc.n_agents(args.n)
         msgs = timeline(sc, n)
         sc.gain_set()
+        if args.loss or args.delay or args.jitter:
+            rule = FaultRule(loss=args.loss, delay_ms=args.delay, jitter_ms=args.jitter)
+            msgs.append(Faults(seq=0, t=0.0, stamp=0, version=max(m.version for m in msgs) + 1,
+                               rules=[rule], seed=args.fault_seed, t_apply=0.0))
     except ScenarioError as exc:
         raise ValueError(str(exc)) from None
     duration = args.duration or sc.duration

@@ -7,16 +7,15 @@ benchmark; a lockstep run over Zenoh must produce the same numbers.
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
 from agentd.control.backstepping import Gains
-from agentd.core import AgentCore
+from agentd.core import AgentCore, NeighbourInbox
 from bus.messages import Formation, Reference, State
 from scenarios import Scenario, timeline
-from simd.physics import Physics, spawn_from
+from simd.physics import CommandLinks, Physics, spawn_from
 from topology.formations import formation_error
 
 
@@ -40,33 +39,41 @@ class Trace:
         return float(np.max(self.formation_error[a:b]))
 
 
-StateHook = Callable[[int, dict[int, State]], dict[int, State]]
-
-
 def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
-        gains: Gains | None = None, neighbour_view: StateHook | None = None) -> Trace:
-    """Fly ``sc`` in-process. ``neighbour_view(tick, states)`` may alter the previous tick's
-    states each agent gets (fault experiments); by default they pass unchanged."""
+        gains: Gains | None = None, extra: list | None = None) -> Trace:
+    """Fly ``sc`` in-process, its faults (and any ``extra`` configuration messages, e.g. a
+    Faults) applied by the same link layer the daemons use."""
     n = sc.n_agents(n)
     gains = gains or sc.gain_set()
     phys = Physics(spawn_from(sc.spawn(), n, sc.fleet.seed, sc.fleet.area),
                    control_hz=sc.control_hz, physics_hz=sc.physics_hz)
     agents = [AgentCore(i, gains, phys.params, sc.control_hz) for i in range(n)]
-    for msg in timeline(sc, n):
+    for msg in [*timeline(sc, n), *(extra or [])]:
         for a in agents:
-            assert a.book.add(msg) is None
+            why = a.book.add(msg)
+            assert why is None, why
+    inboxes = [NeighbourInbox(i, sc.control_hz) for i in range(n)]
+    cmd_links = CommandLinks(n, sc.control_hz)
     ticks = round((duration if duration is not None else sc.duration) * sc.control_hz)
     T = ticks
     ts, pos, att, us = np.zeros(T), np.zeros((T, n, 3)), np.zeros((T, n, 3)), np.zeros((T, n, 4))
     ferr, lerr, modes = np.zeros(T), np.zeros(T), []
     prev: dict[int, State] = {}
     for k in range(ticks):
-        view = neighbour_view(k, prev) if neighbour_view else prev
         states: dict[int, State] = {}
         for a in agents:
-            cmd, st = a.step(phys.sensor(a.id), view)
-            phys.apply(cmd)
+            # what agent i's subscriptions would have delivered since the last tick
+            box = inboxes[a.id]
+            faults = a.book.active("faults", phys.t)
+            for j in sorted(a.book.wanted_neighbours(a.id, phys.t)):
+                if j in prev:
+                    box.receive(prev[j], faults)
+            cmd, st = a.step(phys.sensor(a.id), box.view(phys.t))
+            st.lost = box.lost()
+            cmd_links.offer(cmd, faults)
             states[a.id] = st
+        for due in cmd_links.due(phys.t):
+            phys.apply(due)
         ts[k] = phys.t
         pos[k] = phys.positions()
         att[k] = phys.states[:, 6:9]

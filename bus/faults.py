@@ -1,0 +1,98 @@
+"""Link faults: loss, Gilbert-Elliott burst loss, delay, jitter, duplication and outage
+windows on a directed link, applied where a message is received.
+
+Every random draw is a function of (seed, link, message seq) alone, so a lockstep run with
+faults is reproducible message for message, whatever the arrival order of other traffic.
+Times are sim time: a message sent at t with delay D becomes usable at t + D (the receiver
+uses data at least one control tick old, as without faults).
+"""
+
+from __future__ import annotations
+
+import heapq
+import random
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+
+from bus.messages import FaultRule, Faults
+
+
+def matching_rule(rules: Iterable[FaultRule], kind: str, src: int | None, dst: int | None
+                  ) -> FaultRule | None:
+    """The last rule that matches the link (later rules override earlier ones)."""
+    found = None
+    for r in rules:
+        if r.link == kind and (r.src is None or r.src == src) and \
+                (r.dst is None or r.dst == dst):
+            found = r
+    return found
+
+
+@dataclass(order=True)
+class _Pending:
+    due: float
+    order: int
+    item: object = field(compare=False)
+
+
+class FaultyLink:
+    """One directed link: messages go in with their seq and send time, come out when due."""
+
+    def __init__(self, kind: str, src: int | None, dst: int | None) -> None:
+        self.kind, self.src, self.dst = kind, src, dst
+        self._queue: list[_Pending] = []
+        self._order = 0
+        self._ge_seq = 0  # Gilbert-Elliott chain: evaluated up to this seq
+        self._bad = False
+        self.lost = 0
+        self.duplicated = 0
+
+    def _draws(self, seed: int, seq: int) -> random.Random:
+        return random.Random(f"{seed}/{self.kind}/{self.src}/{self.dst}/{seq}")
+
+    def _burst_bad(self, rule: FaultRule, seed: int, seq: int) -> bool:
+        if rule.burst_enter <= 0.0:
+            return False
+        if seq <= self._ge_seq:  # out of order or duplicate: no new transition
+            return self._bad
+        for q in range(max(self._ge_seq + 1, seq - 10_000), seq + 1):
+            u = random.Random(f"{seed}/{self.kind}/{self.src}/{self.dst}/{q}/ge").random()
+            self._bad = (u >= rule.burst_leave) if self._bad else (u < rule.burst_enter)
+        self._ge_seq = seq
+        return self._bad
+
+    def offer(self, item: object, seq: int, t_sent: float, faults: Faults | None) -> None:
+        rule = matching_rule(faults.rules, self.kind, self.src, self.dst) if faults else None
+        if rule is None:
+            self._push(t_sent, item)
+            return
+        seed = faults.seed
+        rng = self._draws(seed, seq)
+        u_loss, u_jit, u_dup = rng.random(), rng.random(), rng.random()
+        if any(a <= t_sent < b for a, b in rule.outages):
+            self.lost += 1
+            return
+        p_loss = rule.burst_loss if self._burst_bad(rule, seed, seq) else rule.loss
+        if u_loss < p_loss:
+            self.lost += 1
+            return
+        delay = rule.delay_ms + (2.0 * u_jit - 1.0) * rule.jitter_ms
+        due = t_sent + max(delay, 0.0) / 1e3
+        self._push(due, item)
+        if u_dup < rule.duplicate:
+            self.duplicated += 1
+            self._push(due, item)
+
+    def _push(self, due: float, item: object) -> None:
+        self._order += 1
+        heapq.heappush(self._queue, _Pending(due, self._order, item))
+
+    def due(self, t: float) -> list:
+        """Messages usable at sim time t, in the order they became due."""
+        out = []
+        while self._queue and self._queue[0].due <= t + 1e-9:
+            out.append(heapq.heappop(self._queue).item)
+        return out
+
+    def clear(self) -> None:
+        self._queue.clear()
