@@ -124,10 +124,13 @@ def phase_rows(run: Run) -> tuple[Series, np.ndarray, np.ndarray, list[dict]]:
 
 
 def link_rows(run: Run) -> list[dict]:
-    """Per directed link j -> i active in the topology: data used, lost, and its age."""
+    """Per directed link j -> i of any topology flown: ticks i used j's data, ticks it had
+    none to use, states lost on the link (the link layer's count, from i's state), and the
+    age of the data used."""
     s = series(run)
     used: dict[tuple[int, int], list[float]] = {}
-    lost: dict[tuple[int, int], int] = {}
+    unused: dict[tuple[int, int], int] = {}
+    ticks: dict[tuple[int, int], int] = {}
     for k, row in enumerate(s.rows):
         topo = _active(run.topologies, s.t[k])
         if topo is None:
@@ -136,17 +139,21 @@ def link_rows(run: Run) -> list[dict]:
             st = row.get(i)
             if st is None or st.mode in ("waiting", "landed"):
                 continue
+            ticks[(j, i)] = ticks.get((j, i), 0) + 1
             u = st.neighbours.get(j)
             if u is None:
-                lost[(j, i)] = lost.get((j, i), 0) + 1
+                unused[(j, i)] = unused.get((j, i), 0) + 1
             else:
                 used.setdefault((j, i), []).append(u.age)
+    last = s.rows[-1] if s.rows else {}
     out = []
-    for link in sorted(set(used) | set(lost), key=lambda e: (e[1], e[0])):
+    for link in sorted(ticks, key=lambda e: (e[1], e[0])):
+        j, i = link
         ages = np.array(used.get(link, []))
-        n_used, n_lost = len(ages), lost.get(link, 0)
-        out.append({"link": f"{link[0]}->{link[1]}", "used": n_used, "lost": n_lost,
-                    "loss_rate": n_lost / max(n_used + n_lost, 1),
-                    "age_p50_ms": float(np.percentile(ages, 50) * 1e3) if n_used else None,
-                    "age_p99_ms": float(np.percentile(ages, 99) * 1e3) if n_used else None})
+        lost = last[i].lost.get(j, 0) if i in last else 0
+        out.append({"link": f"{j}->{i}", "ticks": ticks[link], "used": len(ages),
+                    "unused": unused.get(link, 0), "lost": lost,
+                    "loss_rate": lost / max(ticks[link], 1),
+                    "age_p50_ms": float(np.percentile(ages, 50) * 1e3) if len(ages) else None,
+                    "age_p99_ms": float(np.percentile(ages, 99) * 1e3) if len(ages) else None})
     return out

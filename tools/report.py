@@ -27,6 +27,16 @@ def report(path: str) -> dict:
             "metadata": metadata(path).get("fleetform", {})}
 
 
+def _rule(r: dict) -> str:
+    who = f"{r['link']} {'*' if r['src'] is None else r['src']}->" \
+          f"{'*' if r['dst'] is None else r['dst']}"
+    parts = [f"{k}={r[k]}" for k in ("loss", "delay_ms", "jitter_ms", "duplicate", "burst_enter")
+             if r.get(k)]
+    if r.get("outages"):
+        parts.append(f"outages={r['outages']}")
+    return f"{who}: {', '.join(parts) or 'nothing'}"
+
+
 def _fmt(v, unit="", scale=1.0, digits=2) -> str:
     return "-" if v is None else f"{v * scale:.{digits}f}{unit}"
 
@@ -46,11 +56,16 @@ def run_report(args) -> int:
                   _fmt(r["leader_rms"], " cm", 100, 3), f"{r['max_tilt_deg']:.1f} deg")
     con.print(t)
     lt = Table(title="links j -> i (data the controller of i used from j)")
-    for col in ("link", "used", "lost", "loss", "age p50", "age p99"):
+    for col in ("link", "ticks", "used", "none to use", "lost on link", "loss", "age p50",
+                "age p99"):
         lt.add_column(col, justify="right")
     for r in rep["links"]:
-        lt.add_row(r["link"], str(r["used"]), str(r["lost"]), f"{r['loss_rate'] * 100:.1f} %",
-                   _fmt(r["age_p50_ms"], " ms", digits=1), _fmt(r["age_p99_ms"], " ms", digits=1))
+        lt.add_row(r["link"], str(r["ticks"]), str(r["used"]), str(r["unused"]), str(r["lost"]),
+                   f"{r['loss_rate'] * 100:.1f} %", _fmt(r["age_p50_ms"], " ms", digits=1),
+                   _fmt(r["age_p99_ms"], " ms", digits=1))
+    for f in rep["faults"]:
+        con.print(f"faults v{f['version']} from t={f['t_apply']:.1f} s: "
+                  + ("; ".join(_rule(r) for r in f["rules"]) or "cleared"))
     con.print(lt)
     if rep["undecodable"]:
         con.print(f"undecodable payloads: {rep['undecodable']}")

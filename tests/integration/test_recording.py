@@ -93,7 +93,7 @@ def test_report_matches_raw_messages(lockstep_recording):
     links = {row["link"]: row for row in rep["links"]}
     assert set(links) == {"1->0", "2->1", "0->2", "2->0", "0->1", "1->2"}
     used_1_0 = sum(1 for k in states if 1 in states[k][0].neighbours)
-    assert links["1->0"]["used"] == used_1_0
+    assert links["1->0"]["used"] == used_1_0 and links["1->0"]["lost"] == 0
 
 
 def test_plot_writes_a_figure(lockstep_recording, tmp_path):

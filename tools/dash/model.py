@@ -25,6 +25,7 @@ class AgentView:
     alive: bool | None = None  # liveliness: None = unknown
     stamps: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # state stamps, s
     used: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (expected, used) sets
+    losses: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (tick, lost counts)
 
     def mode(self, now: float) -> str:
         if self.alive is False or self.state is None or now - self.seen > LOST_AFTER:
@@ -48,7 +49,14 @@ class AgentView:
         return 1.0 / mean, math.sqrt(var) * 1e3
 
     def link_loss(self, j: int | None = None) -> float:
-        """Fraction of recent ticks where an expected in-neighbour's data was not used."""
+        """Recent loss rate on incoming links: states the link layer lost per tick (from the
+        agent's own ``lost`` counters), else the fraction of ticks with nothing to use."""
+        if len(self.losses) >= 2:
+            (k0, l0), (k1, l1) = self.losses[0], self.losses[-1]
+            if k1 > k0 and (l0 or l1):
+                ids = [j] if j is not None else sorted(set(l0) | set(l1))
+                lost = sum(l1.get(k, 0) - l0.get(k, 0) for k in ids)
+                return lost / ((k1 - k0) * max(len(ids), 1))
         exp = used = 0
         for expected, got in self.used:
             for k in expected:
@@ -96,6 +104,7 @@ class FleetModel:
         prev_mode = a.state.mode if a.state else None
         a.state, a.seen = st, now
         a.stamps.append(st.stamp / 1e9)
+        a.losses.append((st.tick, dict(st.lost)))
         topo = self.active("topology", st.t)
         if topo is not None:
             expected = {j for j, i in topo.edges if i == st.id}
