@@ -178,6 +178,7 @@ class SimStatus(Struct, kw_only=True):
     cmd_latency_p99_ms: NonNeg = 0.0
     failsafe: list[Id] = []
     landed: list[Id] = []
+    rejected: dict[str, int] = {}  # malformed or out-of-order commands dropped, per key
 
 
 class Liveliness(Struct, kw_only=True):

@@ -117,7 +117,7 @@ class SimDaemon:
             vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
             cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1],
             failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
-            landed=[int(v) for v in p.landed.nonzero()[0]])))
+            landed=[int(v) for v in p.landed.nonzero()[0]], rejected=self.rejects.as_dict())))
 
     def _faults(self):
         with self.book_lock:

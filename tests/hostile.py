@@ -1,0 +1,90 @@
+"""A hostile publisher for tests: floods every key a fleet subscribes with malformed input
+(bad JSON, wrong types and shapes, NaN, inf, absurd magnitudes, unknown ids, stale seq,
+replayed duplicates) for a bounded time, then stops. Loopback only (the endpoint given).
+
+    python -m tests.hostile ENDPOINT SECONDS RATE N_AGENTS
+"""
+
+from __future__ import annotations
+
+import json
+import random
+import sys
+import time
+
+import zenoh
+
+from bus.session import make_config
+
+GOOD_STATE = {"seq": 1, "t": 0.0, "stamp": 1, "id": 0, "tick": 0, "pos": [0.0, 0.0, 1.0],
+              "vel": [0.0, 0.0, 0.0], "acc": [0.0, 0.0, 0.0], "att": [0.0, 0.0, 0.0],
+              "topology_version": 1, "formation_version": 2}
+
+
+def garbage(key: str, i: int, rng: random.Random) -> bytes:
+    base = dict(GOOD_STATE, id=i)
+    if key.endswith("/sensor"):
+        base.update(rate=[0.0, 0.0, 0.0])
+    if key.endswith("/cmd"):
+        base = {"seq": 1, "t": 0.0, "stamp": 1, "id": i, "sensor_seq": 1, "tick": 0,
+                "u": [2.0, 0.0, 0.0, 0.0]}
+    choice = rng.randrange(9)
+    if choice == 0:
+        return b"{not json at all"
+    if choice == 1:
+        return b"\xff\xfe\x00garbage"
+    if choice == 2:
+        return json.dumps({**base, "pos": "up"}).encode()  # wrong type
+    if choice == 3:
+        return json.dumps({**base, "pos": [1.0, 2.0]}).encode()  # wrong shape
+    if choice == 4:
+        return json.dumps(base).replace('"t": 0.0', '"t": NaN').encode()  # NaN
+    if choice == 5:
+        return json.dumps(base).replace('"t": 0.0', '"t": 1e999').encode()  # inf
+    if choice == 6:
+        return json.dumps({**base, "pos": [1e12, 0.0, 0.0], "u": [1e12, 0, 0, 0]}).encode()
+    if choice == 7:
+        return json.dumps({**base, "id": 9999 if rng.random() < 0.5 else -1}).encode()
+    return json.dumps(base).encode()  # seq 1 again: stale / duplicate
+
+
+CONFIG_GARBAGE = [
+    b'{"seq":1,"t":0,"stamp":1,"version":1000000,"name":"x","n":3,"edges":[[0,0]]}',  # loop
+    b'{"seq":1,"t":0,"stamp":1,"version":1000001,"name":"x","n":3,"edges":[[0,7]]}',  # id
+    b'{"seq":1,"t":0,"stamp":1,"version":1000002,"name":"x","offsets":{"0":[NaN,0]},'
+    b'"altitude":1}',
+    b'{"seq":1,"t":0,"stamp":1,"version":1000003,"kind":"spiral"}',
+    b'{"seq":1,"t":0,"stamp":1,"version":1000004,"kind":"circle","params":{"period":0}}',
+    b'{"seq":1,"t":0,"stamp":1,"version":1000005,"rules":[{"loss":7}]}',
+    b"[1,2,3]",
+]
+CONFIG_KEYS = ["fleet/topology", "fleet/topology", "fleet/formation", "fleet/reference",
+               "fleet/reference", "fleet/faults", "fleet/formation"]
+
+
+def main() -> int:
+    endpoint, seconds, rate, n = sys.argv[1], float(sys.argv[2]), float(sys.argv[3]), \
+        int(sys.argv[4])
+    rng = random.Random(5)
+    keys = [(f"fleet/{i}/{kind}", i) for i in range(n) for kind in ("sensor", "cmd", "state")]
+    sent = 0
+    with zenoh.open(make_config(connect=[endpoint])) as s:
+        pubs = {k: s.declare_publisher(k) for k, _ in keys}
+        cpubs = {k: s.declare_publisher(k) for k in set(CONFIG_KEYS)}
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < seconds:
+            for _ in range(max(int(rate / 100), 1)):
+                if rng.random() < 0.1:
+                    k = rng.randrange(len(CONFIG_KEYS))
+                    cpubs[CONFIG_KEYS[k]].put(CONFIG_GARBAGE[k])
+                else:
+                    key, i = keys[rng.randrange(len(keys))]
+                    pubs[key].put(garbage(key, i, rng))
+                sent += 1
+            time.sleep(0.01)
+    print(sent)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,54 @@
+"""A flight under a flood of malformed input on every key the fleet subscribes: it flies
+exactly as without it (bit for bit, in lockstep), every daemon stays up, and the rejections
+are counted in the daemons' status."""
+
+
+import numpy as np
+import pytest
+
+import scenarios
+from bus.messages import DecodeError, State, decode
+from tests.conftest import free_port
+from tools.mcapio import records
+from tools.offline import fly
+
+pytestmark = pytest.mark.integration
+
+
+def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("router", "tools.cli", "router", "-l", ep)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    rec = tmp_path / "hostile.mcap"
+    fleet = procs.start("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
+                        "--duration", "30", "--meeting", ep, "--record", str(rec))
+    w.wait_for(lambda: w.status is not None and w.status.t > 0.5, 60, "the fleet flying")
+    flood = procs.start("hostile", "tests.hostile", ep, "60", "1500", "3")
+    assert fleet.wait(300) == 0, procs.log("fleet")
+    procs.kill("hostile")
+    status = w.status
+    states = {}
+    for r in records(rec):
+        if r.topic.endswith("/state"):
+            try:
+                st = decode(r.data, State)
+            except DecodeError:
+                continue  # the garbage was recorded too, bytes as received
+            if st.stamp > 1 and r.topic == f"fleet/{st.id}/state":  # the agents' own
+                states.setdefault(st.tick, {})[st.id] = st
+    ticks = sorted(k for k, row in states.items() if len(row) == 3)
+    assert ticks == list(range(3000))  # every agent answered every tick: all stayed up
+    pos = np.array([[states[k][i].pos for i in range(3)] for k in ticks])
+    ref = fly(scenarios.load("paper"), duration=30.0)
+    assert np.array_equal(pos, ref.pos)  # no garbage reached any control input
+    rejected = {}
+    for row in (states[ticks[-1]][i].rejected for i in range(3)):
+        for k, v in row.items():
+            rejected[k] = rejected.get(k, 0) + v
+    assert any(k.endswith("/sensor") for k in rejected)
+    assert any(k.endswith("/state") for k in rejected)
+    assert any(k in ("fleet/topology", "fleet/formation", "fleet/reference", "fleet/faults")
+               for k in rejected)
+    assert status is not None and any(k.endswith("/cmd") for k in status.rejected)
+    assert flood.returncode is not None
