@@ -8,6 +8,7 @@ over; the control step runs in the main thread.
 from __future__ import annotations
 
 import argparse
+import logging
 import queue
 import threading
 import time
@@ -69,6 +70,7 @@ class AgentDaemon:
         self.raw_tick: dict[int, int] = {}  # last tick received per neighbour (before faults)
         self.neigh_seq: dict[int, int] = {}
         self.live: set[int] = set()
+        self.gone: set[int] = set()  # agents whose liveliness token disappeared
         self.simd_live = False
         self.last_sensor_seq = 0
         self.rejects = Rejects(self.log)
@@ -101,6 +103,8 @@ class AgentDaemon:
             return self.rejects.reject(key, str(exc))
         if st.id != j:
             return self.rejects.reject(key, f"state of id {st.id} on {key}")
+        if j in self.gone:
+            return  # sent before it died, drained after: its data already left the sums
         if st.seq <= self.neigh_seq.get(j, 0):
             return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
         self.neigh_seq[j] = st.seq
@@ -136,6 +140,10 @@ class AgentDaemon:
         alive = sample.kind == zenoh.SampleKind.PUT
         with self.lock:
             if key == keys.SIMD_ALIVE:
+                if alive != self.simd_live:
+                    self.log.log(logging.INFO if alive else logging.WARNING,
+                                 "simd is %s", "up" if alive else
+                                 "gone: holding on, waiting for simd to come back")
                 self.simd_live = alive
                 if alive:
                     self.last_sensor_seq = 0  # a restarted simd counts from 1 again
@@ -145,9 +153,15 @@ class AgentDaemon:
                 return
             if alive:
                 self.live.add(j)
+                self.gone.discard(j)
                 self.neigh_seq.pop(j, None)  # a restarted neighbour counts from 1 again
             else:
                 self.live.discard(j)
+                self.gone.add(j)
+                # a dead neighbour's last data leaves the sums at once, not when it goes stale
+                self.inbox.forget(j)
+                self.raw_tick.pop(j, None)
+                self.log.warning("agent %d is gone (liveliness)", j)
             self.lock.notify_all()
 
     # -- main loop -----------------------------------------------------------------------
@@ -206,12 +220,12 @@ class AgentDaemon:
         pub_cmd = sess.declare_publisher(keys.cmd(self.id), express=True,
                                          priority=zenoh.Priority.REAL_TIME,
                                          congestion_control=zenoh.CongestionControl.BLOCK)
-        for kind, msgs in fetch_configs(sess, timeout=0.5).items():
-            with self.lock:
-                for m in msgs:
-                    self.core.book.add(m)
-            if msgs:
-                self.log.info("late join: got %s up to version %d", kind, msgs[-1].version)
+        deadline = time.monotonic() + 3.0  # ask peers only once linked to some
+        while not (list(sess.info.routers_zid()) or list(sess.info.peers_zid())) \
+                and time.monotonic() < deadline and not self.stopper.stopped:
+            time.sleep(0.02)
+        self._late_join()
+        threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
         self.log.info("agent %d up (meeting point %s)", self.id, self.meeting)
         self._pub_state, self._pub_cmd = pub_state, pub_cmd
         self._t = 0.0
@@ -247,6 +261,30 @@ class AgentDaemon:
         # command first: it closes the vehicle's loop; neighbours wait for the state if needed
         self._pub_cmd.put(encode(cmd))
         self._pub_state.put(encode(st))
+
+    def _late_join(self) -> None:
+        """Fetch the configuration the fleet already agreed on from its peers."""
+        for kind, msgs in fetch_configs(self.session, timeout=0.5).items():
+            with self.lock:
+                before = self.core.book.changes
+                for m in msgs:
+                    self.core.book.add(m)
+                new = self.core.book.changes > before
+            if new:
+                self.log.info("late join: got %s up to version %d", kind, msgs[-1].version)
+
+    def _refetch_loop(self) -> None:
+        """While topology or formation is still unknown (peers not linked yet at start, or
+        nobody running), ask again every second; off the control thread."""
+        while not self.stopper.event.wait(1.0):
+            with self.lock:
+                missing = self.core.book.active("topology", 1e9) is None or \
+                    self.core.book.active("formation", 1e9) is None
+            if missing:
+                try:
+                    self._late_join()
+                except zenoh.ZError:
+                    return  # session closed
 
     def _known(self, kind: str) -> list:
         with self.lock:

@@ -1,0 +1,138 @@
+"""Processes killed in flight (realtime, real processes): what the fleet does, read from
+its own messages. Bounds are generous: the machine may be loaded."""
+
+import time
+
+import numpy as np
+import pytest
+
+from tests.conftest import free_port
+from topology.formations import formation_error, formation_offsets
+
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
+
+HOLD = """name = "hold"
+duration = 600.0
+[fleet]
+n = 3
+seed = 7
+[[events]]
+t = 0.0
+topology = "biring"
+pinned = "leader"
+formation = "hline"
+altitude = 1.0
+reference = { kind = "hold", x = 0.0, y = 0.0 }
+"""
+
+
+def start_fleet(procs, tmp_path, ep):
+    sc = tmp_path / "hold.toml"
+    sc.write_text(HOLD)
+    procs.start("router", "tools.cli", "router", "-l", ep)
+    for i in range(3):
+        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+    procs.start("simd", "simd.daemon", "--scenario", str(sc), "-e", ep)
+    return sc
+
+
+def hline_error(w):
+    with w.lock:
+        latest = dict(w.latest)
+    if len(latest) < 3:
+        return float("inf")
+    pos = np.array([latest[i].pos for i in range(3)])
+    return formation_error(pos, np.array(list(formation_offsets("hline", 3).values())))
+
+
+def publish_scenario(ep, sc):
+    import subprocess
+    import sys
+    r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", str(sc), "--no-wait",
+                        "-e", ep], capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+
+
+def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed")
+    kill_ns = time.time_ns()
+    procs.kill("agent2")
+    # neighbours notice (liveliness) within 100 ms: their states stop using agent 2
+    def noticed():
+        with w.lock:
+            return [s for s in (w.latest.get(0), w.latest.get(1)) if s is not None
+                    and s.stamp > kill_ns and 2 not in s.neighbours]
+    w.wait_for(lambda: len(noticed()) == 2, 10, "agents 0 and 1 dropping agent 2")
+    first = {}
+    with w.lock:
+        for tick in sorted(w.states):
+            for i in (0, 1):
+                s = w.states[tick].get(i)
+                if s is not None and s.stamp > kill_ns and 2 not in s.neighbours:
+                    first.setdefault(i, s.stamp)
+    delays = {i: (first[i] - kill_ns) / 1e9 for i in (0, 1)}
+    assert all(d < 0.1 for d in delays.values()), delays
+    # the orphan is landed by simd's failsafe; the others stay where they were
+    w.wait_for(lambda: w.status is not None and 2 in w.status.landed, 15, "vehicle 2 landed")
+    with w.lock:
+        p0, p1 = np.array(w.latest[0].pos), np.array(w.latest[1].pos)
+    assert np.linalg.norm(p0[:2] - (0.0, 0.0)) < 0.05 and np.linalg.norm(p1[:2] - (1, 0)) < 0.05
+    # restarted, it takes its vehicle back and rejoins the formation
+    t_restart = time.monotonic()
+    procs.start("agent2b", "agentd.daemon", "--id", "2", "-e", ep)
+    w.wait_for(lambda: w.status is not None and 2 not in w.status.failsafe
+               and 2 not in w.status.landed, 20, "vehicle 2 flying again")
+    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed again")
+    reconverged = time.monotonic() - t_restart
+    assert reconverged < 40
+    assert "late join: got topology" in procs.log("agent2b")
+
+
+def test_simd_killed_and_restarted(procs, watcher_factory, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed")
+    procs.kill("simd")
+    time.sleep(1.0)
+    for i in range(3):
+        assert procs.procs[f"agent{i}"].poll() is None  # agents stay alive...
+    w.wait_for(lambda: all("simd is gone" in procs.log(f"agent{i}") for i in range(3)), 10,
+               "agents saying simd is gone")  # ...and say what they wait for
+    with w.lock:
+        w.latest.clear()
+    procs.start("simd2", "simd.daemon", "--scenario", str(sc), "-e", ep)
+    w.wait_for(lambda: len(w.latest) == 3, 20, "states flowing again")
+    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the fleet flying its formation again")
+
+
+def test_meeting_point_holder_killed(procs, watcher_factory, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed")
+    time.sleep(1.0)  # peers have linked directly by now
+    procs.kill("router")
+    with w.lock:
+        w.latest.clear()
+        n0 = len(w.states)
+    time.sleep(3.0)
+    with w.lock:
+        n1 = len(w.states)
+    assert n1 - n0 > 150  # states keep flowing between peers without the router
+    assert hline_error(w) < 0.01
+    # a newcomer waits for the meeting point; when a router is back it sees the fleet
+    late = watcher_factory(ep)
+    time.sleep(1.0)
+    assert not late.latest
+    procs.start("router2", "tools.cli", "router", "-l", ep)
+    late.wait_for(lambda: len(late.latest) == 3, 20, "the fleet, seen through the new router")
