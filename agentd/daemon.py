@@ -187,14 +187,17 @@ class AgentDaemon:
 
     def _neighbour_view(self, s: Sensor) -> dict[int, State]:
         """The in-neighbour states usable at this tick. Lockstep first waits (bounded) for
-        the tick k-1 state of every live neighbour that took part in tick k-2."""
+        the tick k-1 state of every live neighbour that simd says answered tick k-1."""
         with self.lock:
             self._drain_states()
             if s.lockstep:
                 k = s.tick
 
+                expect = set(s.answered) & set(self.state_subs)  # they published tick k-1
+
                 def missing() -> bool:
-                    return any(j in self.live and tk == k - 2 for j, tk in self.raw_tick.items())
+                    return any(j in self.live and self.raw_tick.get(j, -1) < k - 1
+                               for j in expect)
 
                 deadline = time.monotonic() + LOCKSTEP_WAIT
                 while missing() and time.monotonic() < deadline:

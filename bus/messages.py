@@ -40,6 +40,7 @@ class Sensor(Struct, kw_only=True):
     landed: bool = False
     failsafe: bool = False
     lockstep: bool = False  # simd's clock: agents then use neighbour states of tick - 1
+    answered: list[Id] = []  # lockstep: agents that answered tick - 1 (their state exists)
 
 
 class Command(Struct, kw_only=True):

@@ -20,7 +20,7 @@ import zenoh
 
 from agentd.core import ConfigBook
 from bus import keys
-from bus.messages import Command, DecodeError, SimStatus, decode, encode
+from bus.messages import Command, DecodeError, Sensor, SimStatus, decode, encode
 from bus.node import (
     Rejects,
     Stopper,
@@ -31,7 +31,7 @@ from bus.node import (
 )
 from bus.session import add_zenoh_args, config_from_args, meeting_point
 from scenarios import ScenarioError, load
-from simd.physics import CommandLinks, Physics, spawn_from
+from simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
 
 STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
 
@@ -54,6 +54,9 @@ class SimDaemon:
         self.book = ConfigBook()  # simd only uses the faults of it (command links)
         self.book_lock = threading.Lock()
         self.cmd_links = CommandLinks(args.n, self.phys.control_hz)
+        self.sensor_links = SensorLinks(args.n)
+        self.expected: dict[int, Sensor] = {}  # sensors sent this tick, by vehicle
+        self.answered_prev: set[int] = set()
         self._status_seq = 0
         self.sent = [(0, 0)] * args.n  # per vehicle: (seq, perf ns) of the last sensor sent
         self.latency_us: deque[float] = deque(maxlen=100_000)
@@ -91,12 +94,19 @@ class SimDaemon:
             return {j for j in self.live if 0 <= j < self.phys.n}
 
     def _publish_sensors(self, pubs: list[zenoh.Publisher]) -> None:
+        """This tick's sensors through their links; remember what each agent must answer."""
         stamp = time.time_ns()
-        for v, pub in enumerate(pubs):
+        fresh = []
+        for v in range(self.phys.n):
             s = self.phys.sensor(v, stamp)
             s.lockstep = self.lockstep
-            self.sent[v] = (s.seq, time.perf_counter_ns())
-            pub.put(encode(s))
+            s.answered = sorted(self.answered_prev)
+            fresh.append(s)
+        self.expected = {}
+        for s in self.sensor_links.send(fresh, self._faults(), self.phys.t):
+            self.expected[s.id] = s
+            self.sent[s.id] = (s.seq, time.perf_counter_ns())
+            pubs[s.id].put(encode(s))
 
     def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
         """p50, p99 of the last ``last`` sensor-to-command latencies, ms."""
@@ -137,47 +147,51 @@ class SimDaemon:
         with self.book_lock:
             self.book.add(msg)
 
-    def _apply_queued(self, tick: int | None = None) -> set[int]:
-        """Take waiting commands (in lockstep only those for ``tick``); ids answered."""
+    def _apply_queued(self) -> set[int]:
+        """Take every waiting command; the ids that answered a sensor sent this tick."""
         got: set[int] = set()
         while True:
             try:
                 c = self.cmds.get_nowait()
             except queue.Empty:
                 break
-            if tick is None or c.tick == tick:
-                self._take(c)
-                got.add(c.id)
+            got |= self._answer(c)
         for due in self.cmd_links.due(self.phys.t):  # delayed ones falling due now
             self.phys.apply(due)
         return got
 
-    def _gather_lockstep(self, tick: int) -> None:
+    def _answer(self, c: Command) -> set[int]:
+        self._take(c)
+        s = self.expected.get(c.id)
+        if s is not None and c.sensor_seq == s.seq:
+            self.unresponsive.discard(c.id)
+            return {c.id}
+        return set()
+
+    def _gather_lockstep(self) -> set[int]:
+        """Wait until every live agent sent a sensor this tick answered it (or timed out).
+        Returns the agents that answered a sensor of this very tick."""
         got: set[int] = set()
         deadline = time.monotonic() + self.args.lockstep_timeout
         while not self.stopper.stopped:
-            live = self._live_agents() - self.unresponsive
-            got |= self._apply_queued(tick)
-            self.unresponsive -= got
-            if live <= got:
-                return
+            waiting = (self._live_agents() & set(self.expected)) - self.unresponsive
+            got |= self._apply_queued()
+            if waiting <= got:
+                break
             left = deadline - time.monotonic()
             if left <= 0:
-                self.unresponsive |= live - got
+                self.unresponsive |= waiting - got
                 self.log.warning("tick %d: no command from %s within %.1f s; not waiting "
-                                 "for them until they answer", tick, sorted(live - got),
-                                 self.args.lockstep_timeout)
-                return
+                                 "for them until they answer", self.phys.tick,
+                                 sorted(waiting - got), self.args.lockstep_timeout)
+                break
             try:
                 c = self.cmds.get(timeout=min(left, 0.05))
             except queue.Empty:
                 continue
-            if c.tick == tick:
-                self._take(c)
-                got.add(c.id)
-            elif c.id in self.unresponsive:
-                self._take(c)  # a late answer: it is back, wait for it from now on
-                self.unresponsive.discard(c.id)
+            got |= self._answer(c)
+        tick = self.phys.tick
+        return {v for v in got if self.expected[v].tick == tick}
 
     def run(self) -> int:
         sess = self.session
@@ -230,7 +244,7 @@ class SimDaemon:
                 self._publish_status(status_pub, rtf)
                 status_at, status_tick, status_wall = now + STATUS_PERIOD, p.tick, now
             if self.lockstep:
-                self._gather_lockstep(p.tick)
+                self.answered_prev = self._gather_lockstep()
             else:
                 next_tick += period
                 delay = next_tick - time.monotonic()

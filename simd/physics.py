@@ -102,6 +102,26 @@ class Physics:
         return self.states[:, X:Z + 1].copy()
 
 
+class SensorLinks:
+    """The sensor links simd -> agent v through the link layer: a lost sensor never reaches
+    its agent, a delayed one is published when it falls due (with its own, older tick)."""
+
+    def __init__(self, n: int) -> None:
+        self.links = [FaultyLink("sensor", None, v) for v in range(n)]
+
+    def send(self, sensors: list[Sensor], faults: Faults | None, t: float) -> list[Sensor]:
+        """Offer this tick's sensors; return every sensor due now, vehicle by vehicle."""
+        out: list[Sensor] = []
+        for s in sensors:
+            self.links[s.id].offer(s, s.seq, s.t, faults)
+        for link in self.links:
+            out.extend(link.due(t))
+        return out
+
+    def lost(self) -> dict[int, int]:
+        return {v: link.lost for v, link in enumerate(self.links) if link.lost}
+
+
 class CommandLinks:
     """The command links agent v -> simd through the link layer (bus/faults.py): a lost
     command leaves the vehicle on its previous input, a delayed one applies when due."""

@@ -15,7 +15,7 @@ from agentd.control.backstepping import Gains
 from agentd.core import AgentCore, NeighbourInbox
 from bus.messages import Formation, Reference, State
 from scenarios import Scenario, timeline
-from simd.physics import CommandLinks, Physics, spawn_from
+from simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
 from topology.formations import formation_error
 
 
@@ -42,7 +42,8 @@ class Trace:
 def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
         gains: Gains | None = None, extra: list | None = None) -> Trace:
     """Fly ``sc`` in-process, its faults (and any ``extra`` configuration messages, e.g. a
-    Faults) applied by the same link layer the daemons use."""
+    Faults) applied by the same link layer the daemons use: sensor links (simd -> agent),
+    state links (agent -> agent), command links (agent -> simd)."""
     n = sc.n_agents(n)
     gains = gains or sc.gain_set()
     phys = Physics(spawn_from(sc.spawn(), n, sc.fleet.seed, sc.fleet.area),
@@ -54,24 +55,35 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
             assert why is None, why
     inboxes = [NeighbourInbox(i, sc.control_hz) for i in range(n)]
     cmd_links = CommandLinks(n, sc.control_hz)
+    sensor_links = SensorLinks(n)
     ticks = round((duration if duration is not None else sc.duration) * sc.control_hz)
     T = ticks
     ts, pos, att, us = np.zeros(T), np.zeros((T, n, 3)), np.zeros((T, n, 3)), np.zeros((T, n, 4))
     ferr, lerr, modes = np.zeros(T), np.zeros(T), []
-    prev: dict[int, State] = {}
+    pending: list[list[State]] = [[] for _ in range(n)]  # published, not yet drained
+    last_seq = [0] * n
     for k in range(ticks):
         states: dict[int, State] = {}
-        for a in agents:
-            # what agent i's subscriptions would have delivered since the last tick
-            box = inboxes[a.id]
-            faults = a.book.active("faults", phys.t)
-            for j in sorted(a.book.wanted_neighbours(a.id, phys.t)):
-                if j in prev:
-                    box.receive(prev[j], faults)
-            cmd, st = a.step(phys.sensor(a.id), box.view(phys.t))
+        sim_faults = agents[0].book.active("faults", phys.t)  # simd's copy is the same
+        fresh = [phys.sensor(v) for v in range(n)]
+        for s in sensor_links.send(fresh, sim_faults, phys.t):
+            if s.seq <= last_seq[s.id]:
+                continue  # a sensor overtaken by a newer one: the agent rejects it
+            last_seq[s.id] = s.seq
+            a, box = agents[s.id], inboxes[s.id]
+            # what agent i's subscriptions delivered since it last ran
+            faults = a.book.active("faults", s.t)
+            wanted = a.book.wanted_neighbours(a.id, s.t)
+            for st in pending[a.id]:
+                if st.id in wanted:
+                    box.receive(st, faults)
+            pending[a.id] = []
+            cmd, st = a.step(s, box.view(s.t))
             st.lost = box.lost()
-            cmd_links.offer(cmd, faults)
+            cmd_links.offer(cmd, sim_faults)
             states[a.id] = st
+        for i in range(n):
+            pending[i].extend(states[j] for j in sorted(states) if j != i)
         for due in cmd_links.due(phys.t):
             phys.apply(due)
         ts[k] = phys.t
@@ -84,8 +96,8 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
             offs = np.array([form.offsets[i] for i in range(n)])
             ferr[k] = formation_error(pos[k], offs)
             if isinstance(ref, Reference):
-                lerr[k] = float(np.linalg.norm(np.array(states[0].target) - pos[k, 0, :2]))
-        modes.append([states[i].mode for i in range(n)])
-        prev = states
+                if 0 in states:
+                    lerr[k] = float(np.linalg.norm(np.array(states[0].target) - pos[k, 0, :2]))
+        modes.append([states[i].mode if i in states else "no sensor" for i in range(n)])
         phys.advance()
     return Trace(ts, pos, att, us, ferr, lerr, modes)

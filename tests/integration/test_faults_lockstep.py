@@ -9,12 +9,48 @@ import numpy as np
 import pytest
 
 import scenarios
-from bus.messages import FaultRule, Faults, State, decode
+from bus.messages import FaultRule, Faults, Sensor, State, decode
 from tests.conftest import Procs, free_port
 from tools.mcapio import records
 from tools.offline import fly
 
 pytestmark = pytest.mark.integration
+
+
+FAULTS = ('faults = [{loss = 0.3, delay_ms = 50.0, jitter_ms = 10.0}, '
+          '{link = "sensor", loss = 0.1, delay_ms = 20.0}, '
+          '{link = "cmd", loss = 0.1, delay_ms = 20.0}]\nfault_seed = 4\n')
+
+
+def test_every_kind_of_link_fault_from_a_scenario_matches_in_process(tmp_path):
+    paper = (scenarios.HERE / "paper.toml").read_text()
+    first = 'reference = { kind = "hold", x = 0.0, y = 0.0 }\n'
+    sc_file = tmp_path / "faulty.toml"
+    sc_file.write_text(paper.replace(first, first + FAULTS, 1).replace('name = "paper"',
+                                                                      'name = "faulty"'))
+    ps = Procs(tmp_path)
+    out = tmp_path / "all.mcap"
+    try:
+        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration", "20",
+                     "--scenario", str(sc_file), "--meeting", f"tcp/127.0.0.1:{free_port()}",
+                     "--record", str(out))
+        assert p.wait(300) == 0, ps.log("fleet")
+    finally:
+        ps.stop_all()
+    sensors = {}
+    for r in records(out):
+        if r.topic.endswith("/sensor"):
+            s = decode(r.data, Sensor)
+            sensors.setdefault(s.tick, {})[s.id] = s
+    ref = fly(scenarios.load(str(sc_file)), duration=20.0)
+    # the physics saw exactly the same inputs: every vehicle state simd published matches
+    for k in (100, 1000, 1999):
+        for i in range(3):
+            if i in sensors.get(k, {}):
+                assert np.array_equal(sensors[k][i].pos, ref.pos[k, i]), (k, i)
+    n_sent = sum(len(row) for row in sensors.values())
+    assert 0.8 * 6000 < n_sent < 0.95 * 6000  # about 10 % of the sensors were lost
+    assert ref.formation_error[ref.at(14.99)] < 0.05  # and the line still forms (2.2 cm)
 
 
 def test_lockstep_with_loss_and_delay_matches_in_process(tmp_path):
