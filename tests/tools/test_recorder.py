@@ -75,3 +75,22 @@ def test_recover_keeps_every_flushed_message(tmp_path):
         seqs = [m.sequence for _, c, m in make_reader(f).iter_messages()
                 if c.topic == "fleet/0/state"]
     assert n >= 300 and seqs[:300] == list(range(1, 301))  # nothing flushed was lost
+
+
+def test_memory_stays_flat_however_long_it_records(tmp_path):
+    import tracemalloc
+
+    payloads = [encode(state(i, 1, 1)) for i in range(50)]
+    with open(tmp_path / "long.mcap", "wb") as f:
+        sink = McapSink(f, {})
+        tracemalloc.start()
+        for k in range(150_000):
+            sink.write(f"fleet/{k % 50}/state", payloads[k % 50], 10**18 + k)
+            if k == 50_000:
+                early = tracemalloc.get_traced_memory()[0]
+            if k % 20_000 == 0:
+                sink.flush()
+        late = tracemalloc.get_traced_memory()[0]
+        tracemalloc.stop()
+        sink.finish()
+    assert late - early < 1_000_000  # 100k more messages, under 1 MB more (chunk indexes)
