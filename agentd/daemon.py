@@ -24,9 +24,9 @@ from bus.messages import DecodeError, Sensor, State, decode, encode
 from bus.node import (
     Rejects,
     Stopper,
-    cli_main,
     decode_config,
     fetch_configs,
+    run_daemon,
     serve_configs,
     setup_logging,
 )
@@ -331,20 +331,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _run(args: argparse.Namespace) -> int:
+def _make(args: argparse.Namespace) -> AgentDaemon:
     if args.id < 0:
         raise ValueError(f"--id must be >= 0, got {args.id}")
     if args.control_hz <= 0:
         raise ValueError("--control-hz must be > 0")
-    d = AgentDaemon(args)
-    try:
-        return d.run()
-    finally:
-        d.close()
+    return AgentDaemon(args)
 
 
 def main(argv: list[str] | None = None) -> int:
-    return cli_main(_run, build_parser(), argv)
+    return run_daemon(_make, build_parser(), argv)
 
 
 if __name__ == "__main__":

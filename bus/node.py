@@ -116,3 +116,15 @@ def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.Argument
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+def run_daemon(make: Callable[[argparse.Namespace], object], parser: argparse.ArgumentParser,
+               argv: list[str] | None = None) -> int:
+    """main() of a daemon: build it from the parsed args, run it, always close its session."""
+    def _run(args: argparse.Namespace) -> int:
+        d = make(args)
+        try:
+            return d.run()
+        finally:
+            d.close()
+    return cli_main(_run, parser, argv)

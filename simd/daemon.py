@@ -24,9 +24,9 @@ from bus.messages import Command, DecodeError, Sensor, SimStatus, decode, encode
 from bus.node import (
     Rejects,
     Stopper,
-    cli_main,
     decode_config,
     fetch_configs,
+    run_daemon,
     setup_logging,
 )
 from bus.session import add_zenoh_args, config_from_args, meeting_point
@@ -318,16 +318,8 @@ def resolve(args: argparse.Namespace) -> argparse.Namespace:
     return args
 
 
-def _run(args: argparse.Namespace) -> int:
-    d = SimDaemon(resolve(args))
-    try:
-        return d.run()
-    finally:
-        d.close()
-
-
 def main(argv: list[str] | None = None) -> int:
-    return cli_main(_run, build_parser(), argv)
+    return run_daemon(lambda args: SimDaemon(resolve(args)), build_parser(), argv)
 
 
 if __name__ == "__main__":
