@@ -147,7 +147,9 @@ def phase_table(t: np.ndarray, err: np.ndarray, phases: list[tuple[str, float]],
     """Per phase: formation error at its end, max over its last 5 s, time to reach 1 cm."""
     rows = []
     for k, (name, t0) in enumerate(phases):
-        t1 = phases[k + 1][1] if k + 1 < len(phases) else end
+        if t0 >= end:
+            break  # a shortened run did not reach it
+        t1 = min(phases[k + 1][1] if k + 1 < len(phases) else end, end)
         sel = (t >= t0) & (t < t1) & np.isfinite(err)
         if not sel.any():
             rows.append({"phase": name, "start": t0, "end_error": float("nan"),
