@@ -77,3 +77,15 @@ def test_agentd_alone_says_what_it_waits_for(tmp_path):
         if p.poll() is None:
             os.killpg(p.pid, signal.SIGKILL)
             p.wait()
+
+
+def test_dash_without_a_terminal_refuses_in_one_line():
+    r = run("tools.cli", "dash", "-e", f"tcp/127.0.0.1:{free_port()}")
+    assert r.returncode == 2 and "needs a terminal" in r.stderr and "--plain" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
+def test_dash_plain_mode_says_it_waits_for_the_fleet():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    r = run("tools.cli", "dash", "--plain", "--plain-every", "0.5", "--duration", "1.5", "-e", ep)
+    assert r.returncode == 0 and f"waiting for fleet at {ep}" in r.stdout
