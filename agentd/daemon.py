@@ -76,6 +76,9 @@ class AgentDaemon:
         self.rejects = Rejects(self.log)
         self.state_subs: dict[int, zenoh.Subscriber] = {}
         self._subs_key: tuple | None = None
+        self._last_tick_wall: float | None = None
+        self._period: float | None = None
+        self._period_var = 0.0
         self.stopper = Stopper()
         self.session = zenoh.open(config_from_args(args))
 
@@ -251,8 +254,24 @@ class AgentDaemon:
             self._tick(s)
         return 0
 
+    def _loop_timing(self) -> tuple[float, float]:
+        """EWMA of the loop period and its variance (wall clock), as (Hz, jitter ms)."""
+        now = time.perf_counter()
+        last, self._last_tick_wall = self._last_tick_wall, now
+        if last is None:
+            return 0.0, 0.0
+        dt = now - last
+        if self._period is None:
+            self._period, self._period_var = dt, 0.0
+        else:
+            d = dt - self._period
+            self._period += 0.05 * d
+            self._period_var = 0.95 * (self._period_var + 0.05 * d * d)
+        return 1.0 / max(self._period, 1e-6), self._period_var ** 0.5 * 1e3
+
     def _tick(self, s: Sensor) -> None:
         """One control tick: choose neighbour data, step the core, publish state then cmd."""
+        loop_hz, jitter_ms = self._loop_timing()
         self._t = s.t
         self._sync_subscriptions(s.t)
         view = self._neighbour_view(s)
@@ -261,6 +280,7 @@ class AgentDaemon:
         if self.rejects.counts:
             st.rejected = self.rejects.as_dict()
         st.lost = self.inbox.lost()
+        st.loop_hz, st.loop_jitter_ms = min(loop_hz, 1e6), min(jitter_ms, 1e6)
         # command first: it closes the vehicle's loop; neighbours wait for the state if needed
         self._pub_cmd.put(encode(cmd))
         self._pub_state.put(encode(st))

@@ -83,6 +83,8 @@ class State(Struct, kw_only=True):
     u: Vec4 = (0.0, 0.0, 0.0, 0.0)
     rejected: dict[str, int] = {}  # malformed or out-of-order inputs dropped, per key
     lost: dict[Id, int] = {}  # neighbour states lost on the link so far, per neighbour
+    loop_hz: NonNeg = 0.0  # this agent's control loop rate, from its wall clock (EWMA)
+    loop_jitter_ms: NonNeg = 0.0  # standard deviation of its loop period (EWMA)
 
 
 class Topology(Struct, kw_only=True):

@@ -74,6 +74,23 @@ class DashFeed:
                 m.on_alive(i, alive, now)
 
 
+MAX_VIEWED = 64  # agents whose state stream is thinned for the dashboard
+
+
+def viewer_config(args: argparse.Namespace, rate_hz: float):
+    """The dashboard's session: each agent's state stream thinned to ``rate_hz`` by zenoh
+    itself (ingress downsampling, one rule per key: a rule's rate is shared by every key it
+    matches), so 100 Hz agents cost the viewer what it draws, not what they send."""
+    import json as _json
+    conf = config_from_args(args)
+    if rate_hz > 0:
+        rules = [{"key_expr": f"{args.prefix}fleet/{i}/state", "freq": rate_hz}
+                 for i in range(MAX_VIEWED)]
+        conf.insert_json5("downsampling", _json.dumps(
+            [{"flows": ["ingress"], "messages": ["put"], "rules": rules}]))
+    return conf
+
+
 def run_dash(args: argparse.Namespace) -> int:
     console = Console(record=bool(args.svg))
     if not console.is_terminal and not args.plain and not args.svg:
@@ -84,7 +101,7 @@ def run_dash(args: argparse.Namespace) -> int:
     stopper = Stopper()
     model = FleetModel(meeting_point(args), "replay " + args.prefix if args.prefix else "live")
     start = time.monotonic()
-    with zenoh.open(config_from_args(args)) as session:
+    with zenoh.open(viewer_config(args, args.state_rate)) as session:
         feed = DashFeed(session, model, args.prefix)
         period = 1.0 / args.refresh
         if args.plain or not console.is_terminal:

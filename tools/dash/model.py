@@ -37,7 +37,10 @@ class AgentView:
         return "flying"
 
     def loop_rate(self) -> tuple[float, float]:
-        """Control loop rate (Hz) and jitter (ms, std of the period) from state stamps."""
+        """Control loop rate (Hz) and jitter (ms): as the agent measures it, or else from
+        the stamps of the states received (exact only when every state is received)."""
+        if self.state is not None and self.state.loop_hz > 0:
+            return self.state.loop_hz, self.state.loop_jitter_ms
         if len(self.stamps) < 3:
             return float("nan"), float("nan")
         s = list(self.stamps)

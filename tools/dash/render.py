@@ -27,7 +27,7 @@ FLEET_COLS = (("id", 3), ("mode", 8), ("x", 7), ("y", 7), ("z", 5), ("speed", 6)
 def fleet_table(m: FleetModel, now: float) -> Text:
     """One fixed-width line per agent (plain Text: a rich Table costs ~10x more to render,
     and the dashboard redraws ten times a second)."""
-    out = Text()
+    out = Text(no_wrap=True, overflow="crop")
     out.append(" ".join(f"{name:<{w}}" if k < 2 else f"{name:>{w}}"
                         for k, (name, w) in enumerate(FLEET_COLS)), "bold")
     for i in sorted(m.agents):
@@ -58,7 +58,7 @@ def link_matrix(m: FleetModel) -> Text:
     """Receivers i down, senders j across; each edge shows the age of the data i used."""
     topo = m.active("topology")
     ids = sorted(m.agents)
-    out = Text()
+    out = Text(no_wrap=True, overflow="crop")
     out.append(f"links j->i ({topo.name} v{topo.version})" if topo else "no topology yet",
                "bold")
     out.append("\n i\\j" + "".join(f"{j:>6}" for j in ids), "bold")
@@ -100,25 +100,24 @@ def fleet_map(m: FleetModel, width: int = 38, height: int = 12) -> Text:
     sx = (width - 1) / span
     sy = sx / 2  # terminal cells are about twice as tall as wide
     grid = [[" "] * width for _ in range(height)]
-    styles: dict[tuple[int, int], str] = {}
+    marks: list[tuple[int, int, str]] = []
 
     def put(p, ch, style):
         c = int(round((p[0] - cx) * sx + (width - 1) / 2))
         r = int(round((height - 1) / 2 - (p[1] - cy) * sy))
         if 0 <= r < height and 0 <= c < width:
             grid[r][c] = ch
-            styles[(r, c)] = style
+            marks.append((r, c, style))
 
     for p in targets.values():
         put(p, "+", "dim")
     for i, p in pts.items():
-        put(p, str(i % 10), MODE_STYLE.get("flying"))
-    out = Text()
-    for r in range(height):
-        for c in range(width):
-            out.append(grid[r][c], styles.get((r, c), ""))
-        if r < height - 1:
-            out.append("\n")
+        put(p, str(i % 10), MODE_STYLE["flying"])
+    # one string, styled by span: a Text.append per cell costs more than the whole frame
+    out = Text("\n".join("".join(row) for row in grid), no_wrap=True, overflow="crop")
+    for r, c, style in marks:
+        k = r * (width + 1) + c
+        out.stylize(style, k, k + 1)
     out.append(f"\n{span:.1f} m across", "dim")
     return out
 
