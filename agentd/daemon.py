@@ -34,6 +34,7 @@ from bus.session import add_zenoh_args, config_from_args, meeting_point
 
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
+SUB_SETTLE = 0.25  # s for a new subscription to reach its publisher
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 
 
@@ -76,6 +77,7 @@ class AgentDaemon:
         self.rejects = Rejects(self.log)
         self.state_subs: dict[int, zenoh.Subscriber] = {}
         self._subs_key: tuple | None = None
+        self.sub_since: dict[int, float] = {}  # when each state subscription was declared
         self._last_tick_wall: float | None = None
         self._period: float | None = None
         self._period_var = 0.0
@@ -180,6 +182,7 @@ class AgentDaemon:
         for j in wanted - set(self.state_subs):
             self.state_subs[j] = self.session.declare_subscriber(
                 keys.state(j), zenoh.handlers.RingChannel(RING))
+            self.sub_since[j] = time.monotonic()
             self.log.info("listening to agent %d", j)
         for j in set(self.state_subs) - wanted:
             self.state_subs.pop(j).undeclare()
@@ -196,7 +199,11 @@ class AgentDaemon:
             if s.lockstep:
                 k = s.tick
 
-                expect = set(s.answered) & set(self.state_subs)  # they published tick k-1
+                # they published tick k-1; but a neighbour subscribed a moment ago may have
+                # published it before our subscription reached it: not waited for until heard
+                now = time.monotonic()
+                expect = {j for j in set(s.answered) & set(self.state_subs)
+                          if j in self.raw_tick or now - self.sub_since.get(j, now) > SUB_SETTLE}
 
                 def missing() -> bool:
                     return any(j in self.live and self.raw_tick.get(j, -1) < k - 1
@@ -248,9 +255,10 @@ class AgentDaemon:
                     self.log.info("waiting for %s", self._waiting_for())
                 self._sync_subscriptions(self._t)
                 continue
-            if not s.lockstep:
-                while not self.sensors.empty():  # realtime: act on the newest sensor only
-                    s = self.sensors.get_nowait()
+            # act on the newest sensor only: in realtime older ones are late; in lockstep
+            # there is one at a time unless simd stopped waiting for us, and then we catch up
+            while not self.sensors.empty():
+                s = self.sensors.get_nowait()
             self._tick(s)
         return 0
 
