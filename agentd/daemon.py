@@ -255,10 +255,12 @@ class AgentDaemon:
                     self.log.info("waiting for %s", self._waiting_for())
                 self._sync_subscriptions(self._t)
                 continue
-            # act on the newest sensor only: in realtime older ones are late; in lockstep
-            # there is one at a time unless simd stopped waiting for us, and then we catch up
-            while not self.sensors.empty():
-                s = self.sensors.get_nowait()
+            if not s.lockstep:
+                # realtime: act on the newest sensor only (older ones are late). Lockstep
+                # answers every sensor in order: simd may send two in one tick (a delayed one
+                # falling due) and waits for both.
+                while not self.sensors.empty():
+                    s = self.sensors.get_nowait()
             self._tick(s)
         return 0
 
