@@ -33,7 +33,9 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     yaw_a1: float = 20.0
     yaw_a2: float = 20.0
     pos_a1: float = 5.0  # consensus backstepping, eq. 31 and 38
-    pos_a2: float = 5.0
+    # a2 = 3, not 5: same no-fault figures, and the only value we measured that keeps the
+    # holds below a millimetre under 100 ms delay + 30 % loss (docs/faults.md)
+    pos_a2: float = 3.0
     rate_feedforward: bool = True  # eta_d' in the attitude loop (finite-differenced)
     rate_ff_max: float = 2.0  # rad/s: clamp on that finite difference (tilt overshoot
     # after a switch: 57 deg unclamped, 48 deg at 2 rad/s, same convergence)
