@@ -199,7 +199,7 @@ class AgentCore:
                 continue
             info.used[j] = NeighbourUse(seq=st.seq, age=age)
             g = self.gains
-            if g.predict_neighbours:
+            if g.predict_neighbours and age <= g.predict_max_ticks / self.control_hz + 1e-9:
                 xj.append((st.pos[0] + st.vel[0] * age, st.pos[1] + st.vel[1] * age))
             else:
                 xj.append(st.pos)

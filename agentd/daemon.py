@@ -193,21 +193,21 @@ class AgentDaemon:
 
     def _neighbour_view(self, s: Sensor) -> dict[int, State]:
         """The in-neighbour states usable at this tick. Lockstep first waits (bounded) for
-        the tick k-1 state of every live neighbour that simd says answered tick k-1."""
+        every state a live neighbour published during the previous tick (simd says which)."""
         with self.lock:
             self._drain_states()
             if s.lockstep:
-                k = s.tick
 
-                # they published tick k-1; but a neighbour subscribed a moment ago may have
-                # published it before our subscription reached it: not waited for until heard
+                # neighbour j published its state of seq answered[j] before the command simd
+                # got; but one subscribed a moment ago may have published it before our
+                # subscription reached it: not waited for until heard
                 now = time.monotonic()
-                expect = {j for j in set(s.answered) & set(self.state_subs)
-                          if j in self.raw_tick or now - self.sub_since.get(j, now) > SUB_SETTLE}
+                expect = {j: seq for j, seq in s.answered.items() if j in self.state_subs
+                          and (j in self.raw_tick or now - self.sub_since.get(j, now) > SUB_SETTLE)}
 
                 def missing() -> bool:
-                    return any(j in self.live and self.raw_tick.get(j, -1) < k - 1
-                               for j in expect)
+                    return any(j in self.live and self.neigh_seq.get(j, 0) < seq
+                               for j, seq in expect.items())
 
                 deadline = time.monotonic() + LOCKSTEP_WAIT
                 while missing() and time.monotonic() < deadline:

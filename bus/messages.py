@@ -40,7 +40,9 @@ class Sensor(Struct, kw_only=True):
     landed: bool = False
     failsafe: bool = False
     lockstep: bool = False  # simd's clock: agents then use neighbour states of tick - 1
-    answered: list[Id] = []  # lockstep: agents that answered tick - 1 (their state exists)
+    # lockstep: per agent, the seq of the last command simd received from it during the
+    # previous tick; its state of the same seq was published before that command
+    answered: dict[Id, Seq] = {}
 
 
 class Command(Struct, kw_only=True):

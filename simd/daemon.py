@@ -56,7 +56,8 @@ class SimDaemon:
         self.cmd_links = CommandLinks(args.n, self.phys.control_hz)
         self.sensor_links = SensorLinks(args.n)
         self.expected: dict[int, Sensor] = {}  # sensors sent this tick, by vehicle
-        self.answered_prev: set[int] = set()
+        self.answered_prev: dict[int, int] = {}  # told to agents: who answered, up to seq
+        self.answered_now: dict[int, int] = {}
         self._status_seq = 0
         self.sent = [(0, 0)] * args.n  # per vehicle: (seq, perf ns) of the last sensor sent
         self.latency_us: deque[float] = deque(maxlen=100_000)
@@ -100,7 +101,7 @@ class SimDaemon:
         for v in range(self.phys.n):
             s = self.phys.sensor(v, stamp)
             s.lockstep = self.lockstep
-            s.answered = sorted(self.answered_prev)
+            s.answered = self.answered_prev
             fresh.append(s)
         self.expected = {}
         for s in self.sensor_links.send(fresh, self._faults(), self.phys.t):
@@ -162,15 +163,16 @@ class SimDaemon:
 
     def _answer(self, c: Command) -> set[int]:
         self._take(c)
+        self.answered_now[c.id] = max(self.answered_now.get(c.id, 0), c.seq)
         s = self.expected.get(c.id)
         if s is not None and c.sensor_seq == s.seq:
             self.unresponsive.discard(c.id)
             return {c.id}
         return set()
 
-    def _gather_lockstep(self) -> set[int]:
+    def _gather_lockstep(self) -> dict[int, int]:
         """Wait until every live agent sent a sensor this tick answered it (or timed out).
-        Returns the agents that answered a sensor of this very tick."""
+        Returns, per agent heard this tick, the seq of its last command."""
         got: set[int] = set()
         deadline = time.monotonic() + self.args.lockstep_timeout
         while not self.stopper.stopped:
@@ -190,8 +192,8 @@ class SimDaemon:
             except queue.Empty:
                 continue
             got |= self._answer(c)
-        tick = self.phys.tick
-        return {v for v in got if self.expected[v].tick == tick}
+        answered, self.answered_now = self.answered_now, {}
+        return answered
 
     def run(self) -> int:
         sess = self.session

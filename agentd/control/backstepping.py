@@ -46,16 +46,16 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     tanh_kv: float = 3.0  # tanh protocol: velocity-loop gain, 1/s
     neighbour_acc: bool = True  # the S_a term of eq. 38
     stale_after: float = 0.5  # s: older neighbour data leaves the sums
-    # Latency compensation (control.md section 7, docs/faults.md for our measurements): use
-    # a neighbour's acceleration (the S_a term of eq. 38) only from data at most
-    # ``fresh_acc_ticks`` control ticks old; delayed accelerations fed forward close a loop
-    # with too little phase margin.
+    # Latency compensation (control.md section 7; our measurements in docs/faults.md):
+    # a neighbour's acceleration enters S_a (eq. 38) only from data at most
+    # ``fresh_acc_ticks`` old (delayed accelerations fed forward close a loop with too little
+    # phase margin), and a neighbour's position is predicted to now, p + v tau, only from
+    # data at most ``predict_max_ticks`` old (it removes the error of loss and short delays;
+    # predicting 100 ms-old data destabilises the holds).
     latency_compensation: bool = True
-    fresh_acc_ticks: float = 1.5
-    # Also predict each neighbour's position to now, p + v tau (tau = age of its data).
-    # Off by default: measured here it removes most of the circle's error without delay but
-    # destabilises the holds under 100 ms of delay.
-    predict_neighbours: bool = False
+    fresh_acc_ticks: float = 2.5
+    predict_neighbours: bool = True
+    predict_max_ticks: float = 6.5
 
     def check(self) -> Gains:
         for name in self.__struct_fields__:

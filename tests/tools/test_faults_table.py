@@ -9,6 +9,8 @@ from agentd.control.backstepping import Gains
 from bus.messages import FaultRule, Faults
 from tools.offline import fly
 
+NAIVE = Gains(latency_compensation=False, predict_neighbours=False)  # eq. 38 as received
+
 
 def run(rule, gains=None):
     f = Faults(seq=1, t=0, stamp=0, version=100, rules=[rule], seed=1, t_apply=0.0)
@@ -25,20 +27,19 @@ def circle(tr):
 
 @pytest.fixture(scope="module")
 def delay100():
-    return run(FaultRule(delay_ms=100)), run(FaultRule(delay_ms=100),
-                                             Gains(latency_compensation=False))
+    return run(FaultRule(delay_ms=100)), run(FaultRule(delay_ms=100), NAIVE)
 
 
 def test_half_the_messages_lost():
     tr = run(FaultRule(loss=0.5))
     assert holds(tr) < 1e-3  # reference: < 1 mm
-    assert circle(tr) < 0.03  # reference: about 1 cm; measured here 2.8 cm
+    assert circle(tr) < 0.015  # reference: about 1 cm (measured here: 0.96 cm)
 
 
 def test_50ms_delay():
     tr = run(FaultRule(delay_ms=50))
     assert holds(tr) < 0.015  # reference: about 1.5 cm
-    assert circle(tr) < 0.04  # reference: about 3.5 cm
+    assert circle(tr) < 0.035  # reference: about 3.5 cm (measured here: 1.9 cm)
 
 
 def test_100ms_delay_and_30_percent_loss():
