@@ -31,6 +31,7 @@ from bus.messages import (
     Sensor,
     State,
     Topology,
+    active_at,
 )
 from simd.params import VehicleParams
 from topology.graph import Graph, TopologyError
@@ -75,15 +76,7 @@ class ConfigBook:
         return None
 
     def active(self, kind: str, t: float) -> ConfigMessage | None:
-        best = None
-        for m in self.messages[kind]:
-            if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
-                best = m
-        return best
-
-    def latest_version(self, kind: str) -> int:
-        known = self.messages[kind]
-        return known[-1].version if known else 0
+        return active_at(self.messages[kind], t)
 
     def wanted_neighbours(self, agent_id: int, t: float) -> set[int]:
         """In-neighbours of the active topology and of every pending one (subscribe early,

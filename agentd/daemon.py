@@ -20,7 +20,7 @@ import zenoh
 from agentd.control.backstepping import Gains
 from agentd.core import AgentCore, NeighbourInbox
 from bus import keys
-from bus.messages import DecodeError, Sensor, State, decode, encode
+from bus.messages import DecodeError, Faults, Sensor, State, decode, encode
 from bus.node import (
     Rejects,
     Stopper,
@@ -29,6 +29,7 @@ from bus.node import (
     run_daemon,
     serve_configs,
     setup_logging,
+    wait_linked,
 )
 from bus.session import add_zenoh_args, config_from_args, meeting_point
 
@@ -99,7 +100,7 @@ class AgentDaemon:
             self.last_sensor_seq = s.seq
         self.sensors.put(s)
 
-    def _take_state(self, j: int, sample: zenoh.Sample) -> None:
+    def _take_state(self, j: int, sample: zenoh.Sample, faults: Faults | None) -> None:
         """Validate one neighbour state and pass it through the link layer (lock held)."""
         key = str(sample.key_expr)
         try:
@@ -114,16 +115,17 @@ class AgentDaemon:
             return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
         self.neigh_seq[j] = st.seq
         self.raw_tick[j] = st.tick
-        self.inbox.receive(st, self.core.book.active("faults", self._t))
+        self.inbox.receive(st, faults)
 
     def _drain_states(self) -> None:
         """Move what the neighbour channels hold into the history (caller holds the lock).
 
         Neighbour states wait in zenoh's ring channels, not Python callbacks: a callback costs
         a thread wake-up per message, and that, not the control law, bounds lockstep speed."""
+        faults = self.core.book.active("faults", self._t)
         for j, sub in self.state_subs.items():
             while (sample := sub.try_recv()) is not None:
-                self._take_state(j, sample)
+                self._take_state(j, sample, faults)
 
     def _on_config(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -233,10 +235,7 @@ class AgentDaemon:
         pub_cmd = sess.declare_publisher(keys.cmd(self.id), express=True,
                                          priority=zenoh.Priority.REAL_TIME,
                                          congestion_control=zenoh.CongestionControl.BLOCK)
-        deadline = time.monotonic() + 3.0  # ask peers only once linked to some
-        while not (list(sess.info.routers_zid()) or list(sess.info.peers_zid())) \
-                and time.monotonic() < deadline and not self.stopper.stopped:
-            time.sleep(0.02)
+        wait_linked(sess, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
         self._late_join()
         threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
         self.log.info("agent %d up (meeting point %s)", self.id, self.meeting)

@@ -239,6 +239,16 @@ CONFIG_TYPES = {"topology": Topology, "formation": Formation, "reference": Refer
                 "faults": Faults}
 ConfigMessage = Topology | Formation | Reference | Faults
 
+
+def active_at(msgs, t: float):
+    """The configuration in force at sim time t: the highest version with t_apply <= t
+    (the one rule every agent, simd, tool and report applies), or None."""
+    best = None
+    for m in msgs:
+        if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
+            best = m
+    return best
+
 encode = msgspec.json.Encoder().encode
 
 

@@ -105,6 +105,23 @@ def serve_configs(session: zenoh.Session,
     return qs
 
 
+def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
+                timeout: float | None = None, on_wait: Callable[[], None] | None = None,
+                every: float = 5.0) -> bool:
+    """Wait until the session is linked to a router or a peer (True), ``timeout`` s pass or
+    ``should_stop()``; ``on_wait`` is called every ``every`` s of waiting (to say so)."""
+    start = last = time.monotonic()
+    while not (list(session.info.routers_zid()) or list(session.info.peers_zid())):
+        now = time.monotonic()
+        if should_stop() or (timeout is not None and now - start >= timeout):
+            return False
+        if on_wait is not None and now - last >= every:
+            last = now
+            on_wait()
+        time.sleep(0.02)
+    return True
+
+
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
     """Parse, run, and turn expected errors into one line on stderr and exit status 2."""

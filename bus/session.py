@@ -61,21 +61,5 @@ def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     return make_config(args.connect, args.listen, args.mode, args.cfg, args.zenoh_config)
 
 
-def zenoh_argv(args: argparse.Namespace) -> list[str]:
-    """The session flags of ``args`` as argv, to hand on to child processes."""
-    out: list[str] = []
-    for ep in args.connect or []:
-        out += ["-e", ep]
-    for ep in args.listen or []:
-        out += ["-l", ep]
-    if args.mode:
-        out += ["-m", args.mode]
-    for item in args.cfg:
-        out += ["--cfg", item]
-    if args.zenoh_config:
-        out += ["-c", args.zenoh_config]
-    return out
-
-
 def meeting_point(args: argparse.Namespace) -> str:
     return (args.connect or [MEETING_POINT])[0]

@@ -28,6 +28,7 @@ from bus.node import (
     fetch_configs,
     run_daemon,
     setup_logging,
+    wait_linked,
 )
 from bus.session import add_zenoh_args, config_from_args, meeting_point
 from scenarios import ScenarioError, load
@@ -216,13 +217,8 @@ class SimDaemon:
                       p.n, args.clock, p.control_hz, p.physics_hz, meeting_point(args))
         # Publish nothing before the fleet's interest has reached us: a subscriber (recorder,
         # agent) already running must see tick 0 too.
-        last_log = 0.0
-        while not self.stopper.stopped and not (list(sess.info.routers_zid())
-                                                or list(sess.info.peers_zid())):
-            if time.monotonic() - last_log > 5.0:
-                last_log = time.monotonic()
-                self.log.info("waiting for the meeting point %s", meeting_point(args))
-            time.sleep(0.02)
+        wait_linked(sess, lambda: self.stopper.stopped, on_wait=lambda: self.log.info(
+            "waiting for the meeting point %s", meeting_point(args)))
         time.sleep(0.5)
         if self.lockstep:
             # Start deterministically: every vehicle's agent is there before tick 0.

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bus.messages import Formation, State, Topology
+from bus.messages import Formation, State, Topology, active_at
 from tools.mcapio import Run
 from topology.formations import formation_error
 
@@ -34,20 +34,14 @@ def series(run: Run) -> Series:
     return Series(ticks, t, pos, att, ids, rows)
 
 
-def _active(msgs, t: float):
-    best = None
-    for m in msgs:
-        if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
-            best = m
-    return best
-
-
-def formation_errors(s: Series, formations: list[Formation]) -> np.ndarray:
-    err = np.full(len(s.t), np.nan)
-    for k, tk in enumerate(s.t):
-        f = _active(formations, tk)
-        if f is not None and all(i in f.offsets for i in s.ids):
-            err[k] = formation_error(s.pos[k], np.array([f.offsets[i] for i in s.ids]))
+def formation_errors(t: np.ndarray, pos: np.ndarray, ids: list[int],
+                     formations: list[Formation]) -> np.ndarray:
+    """Formation error at each time under the formation in force then (NaN before one)."""
+    err = np.full(len(t), np.nan)
+    for k, tk in enumerate(t):
+        f = active_at(formations, tk)
+        if f is not None and all(i in f.offsets for i in ids):
+            err[k] = formation_error(pos[k], np.array([f.offsets[i] for i in ids]))
     return err
 
 
@@ -55,7 +49,7 @@ def leader_errors(s: Series, topologies: list[Topology]) -> np.ndarray:
     """|p - target| of the pinned agents (mean over them), per tick."""
     out = np.full(len(s.t), np.nan)
     for k, row in enumerate(s.rows):
-        topo = _active(topologies, s.t[k])
+        topo = active_at(topologies, s.t[k])
         if topo is None or not topo.pinned:
             continue
         errs = [math.dist(row[i].pos[:2], row[i].target) for i in topo.pinned if i in row]
@@ -83,8 +77,8 @@ def phases(run: Run, end: float) -> list[Phase]:
     out = []
     for k, t0 in enumerate(starts):
         t1 = starts[k + 1] if k + 1 < len(starts) else end
-        f, g = _active(run.formations, t0), _active(run.topologies, t0)
-        r = _active(run.references, t0)
+        f, g = active_at(run.formations, t0), active_at(run.topologies, t0)
+        r = active_at(run.references, t0)
         name = " / ".join(x for x in (f.name if f else "", g.name if g else "",
                                       r.kind if r else "") if x)
         out.append(Phase(t0, t1, name))
@@ -98,7 +92,7 @@ def first_below(t: np.ndarray, err: np.ndarray, bound: float, t0: float) -> floa
 
 def phase_rows(run: Run) -> tuple[Series, np.ndarray, np.ndarray, list[dict]]:
     s = series(run)
-    err = formation_errors(s, run.formations)
+    err = formation_errors(s.t, s.pos, s.ids, run.formations)
     lead = leader_errors(s, run.topologies)
     til = tilt(s.att)
     end = float(s.t[-1]) + 1e-9 if len(s.t) else 0.0
@@ -132,7 +126,7 @@ def link_rows(run: Run) -> list[dict]:
     unused: dict[tuple[int, int], int] = {}
     ticks: dict[tuple[int, int], int] = {}
     for k, row in enumerate(s.rows):
-        topo = _active(run.topologies, s.t[k])
+        topo = active_at(run.topologies, s.t[k])
         if topo is None:
             continue
         for j, i in topo.edges:

@@ -14,14 +14,11 @@ from bus import keys
 from bus.messages import (
     ConfigMessage,
     DecodeError,
-    Formation,
     SimStatus,
     State,
     decode,
     encode,
 )
-from bus.node import fetch_configs
-from topology.formations import formation_error
 
 KEY_OF = {"Topology": keys.TOPOLOGY, "Formation": keys.FORMATION, "Reference": keys.REFERENCE,
           "Faults": keys.FAULTS}
@@ -55,10 +52,6 @@ class FleetClient:
             raise ValueError(f"no fleet answers (no sim/status within {timeout:.0f} s): start "
                              "one with 'fleet up', or check --connect")
         return st.t
-
-    def next_version(self) -> int:
-        known = fetch_configs(self.session)
-        return max((m.version for msgs in known.values() for m in msgs), default=0) + 1
 
     def publish(self, msgs: Iterable[ConfigMessage]) -> None:
         for m in msgs:
@@ -124,22 +117,6 @@ class StateLog:
         pos = np.array([[row[i].pos for i in range(self.n)] for row in rows]).reshape(-1,
                                                                                       self.n, 3)
         return t, pos, rows
-
-
-def formation_error_series(t: np.ndarray, pos: np.ndarray,
-                           formations: list[Formation]) -> np.ndarray:
-    """Formation error at each time under the formation active then (by t_apply, version)."""
-    err = np.full(len(t), np.nan)
-    forms = sorted(formations, key=lambda f: (f.t_apply, f.version))
-    for k, tk in enumerate(t):
-        active = [f for f in forms if f.t_apply <= tk + 1e-9]
-        if not active:
-            continue
-        f = active[-1]
-        n = pos.shape[1]
-        if all(i in f.offsets for i in range(n)):
-            err[k] = formation_error(pos[k], np.array([f.offsets[i] for i in range(n)]))
-    return err
 
 
 def phase_table(t: np.ndarray, err: np.ndarray, phases: list[tuple[str, float]],

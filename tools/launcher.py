@@ -31,7 +31,8 @@ from bus.messages import FaultRule, Faults, Formation
 from bus.node import Stopper, serve_configs, setup_logging
 from bus.session import make_config
 from scenarios import Scenario, ScenarioError, load, timeline
-from tools.client import FleetClient, StateLog, formation_error_series, phase_table
+from tools.analysis import formation_errors
+from tools.client import FleetClient, StateLog, phase_table
 
 
 def endpoint_port(endpoint: str) -> tuple[str, int]:
@@ -168,7 +169,7 @@ def run_up(args: argparse.Namespace) -> int:
             return 130 if stopper.stopped else 1
         t, pos, _ = states.series()
         forms = [m for m in msgs if isinstance(m, Formation)]
-        err = formation_error_series(t, pos, forms)
+        err = formation_errors(t, pos, list(range(n)), forms)
         rows = phase_table(t, err, sc.phase_starts(), duration)
         _print_summary(console, sc, rows, n, args.clock)
         return 0

@@ -13,6 +13,7 @@ from agentd.control.backstepping import (
     lyapunov_rate,
 )
 from simd.params import VehicleParams
+from tests.integrate import rk4_step
 
 P = VehicleParams()
 
@@ -33,11 +34,7 @@ def closed_loop(f_of, h, a1, a2, x0, T=5.0, dt=2e-4):
         d, dd, ddd = eta_d(t)
         _, e1, e2 = backstepping_input(d, dd, ddd, x[0], x[1], f_of(x), h, a1, a2)
         out.append((t, 0.5 * (e1 * e1 + e2 * e2), lyapunov_rate(e1, e2, a1, a2)))
-        k1 = rhs(t, x)
-        k2 = rhs(t + dt / 2, x + dt / 2 * k1)
-        k3 = rhs(t + dt / 2, x + dt / 2 * k2)
-        k4 = rhs(t + dt, x + dt * k3)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        x = rk4_step(rhs, t, x, dt)
         t += dt
     return np.array(out)
 

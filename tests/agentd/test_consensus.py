@@ -6,6 +6,7 @@ import pytest
 
 from agentd.control.consensus import consensus_acceleration, tanh_velocity
 from agentd.control.reference import evaluate
+from tests.integrate import rk4_step
 
 
 def neighbours(t):
@@ -46,11 +47,7 @@ def test_lyapunov_of_consensus_error_decreases(b_i):
         _, e1, e2 = (np.array(v) for v in law(t, s[:2], s[2:], b_i, a1, a2))
         Vs.append(0.5 * (e1 @ e1 + e2 @ e2))
         Vdots.append(-a1 * e1 @ e1 - a2 * e2 @ e2)
-        k1 = rhs(t, s)
-        k2 = rhs(t + dt / 2, s + dt / 2 * k1)
-        k3 = rhs(t + dt / 2, s + dt / 2 * k2)
-        k4 = rhs(t + dt, s + dt * k3)
-        s = s + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+        s = rk4_step(rhs, t, s, dt)
         t += dt
     Vs = np.array(Vs)
     assert np.all(np.diff(Vs) <= 1e-10)

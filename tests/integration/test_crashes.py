@@ -53,13 +53,20 @@ def publish_scenario(ep, sc):
     assert r.returncode == 0, r.stderr
 
 
-def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
+def flying_line(procs, watcher_factory, tmp_path):
+    """A realtime fleet of 3 holding the line, and a watcher on it: (endpoint, scenario,
+    watcher)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     sc = start_fleet(procs, tmp_path, ep)
     w = watcher_factory(ep)
     w.wait_connected()
     publish_scenario(ep, sc)
     w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed")
+    return ep, sc, w
+
+
+def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
+    ep, sc, w = flying_line(procs, watcher_factory, tmp_path)
     kill_ns = time.time_ns()
     procs.kill("agent2")
     # neighbours notice (liveliness) within 100 ms: their states stop using agent 2
@@ -94,12 +101,7 @@ def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
 
 
 def test_simd_killed_and_restarted(procs, watcher_factory, tmp_path):
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    sc = start_fleet(procs, tmp_path, ep)
-    w = watcher_factory(ep)
-    w.wait_connected()
-    publish_scenario(ep, sc)
-    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed")
+    ep, sc, w = flying_line(procs, watcher_factory, tmp_path)
     procs.kill("simd")
     time.sleep(1.0)
     for i in range(3):
@@ -114,12 +116,7 @@ def test_simd_killed_and_restarted(procs, watcher_factory, tmp_path):
 
 
 def test_meeting_point_holder_killed(procs, watcher_factory, tmp_path):
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    sc = start_fleet(procs, tmp_path, ep)
-    w = watcher_factory(ep)
-    w.wait_connected()
-    publish_scenario(ep, sc)
-    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed")
+    ep, sc, w = flying_line(procs, watcher_factory, tmp_path)
     time.sleep(1.0)  # peers have linked directly by now
     procs.kill("router")
     with w.lock:

@@ -17,6 +17,29 @@ from tools.offline import fly
 pytestmark = pytest.mark.integration
 
 
+def fly_recorded(tmp_path, *args):
+    """A 20 s lockstep `fleet up ... --record`; the recording's path."""
+    out = tmp_path / "run.mcap"
+    ps = Procs(tmp_path)
+    try:
+        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration", "20",
+                     "--meeting", f"tcp/127.0.0.1:{free_port()}", "--record", str(out), *args)
+        assert p.wait(300) == 0, ps.log("fleet")
+    finally:
+        ps.stop_all()
+    return out
+
+
+def by_tick(path, suffix, kind):
+    """Recorded messages of ``kind`` on keys ending in ``suffix``, by tick and id."""
+    out = {}
+    for r in records(path):
+        if r.topic.endswith(suffix):
+            m = decode(r.data, kind)
+            out.setdefault(m.tick, {})[m.id] = m
+    return out
+
+
 FAULTS = ('faults = [{loss = 0.3, delay_ms = 50.0, jitter_ms = 10.0}, '
           '{link = "sensor", loss = 0.1, delay_ms = 20.0}, '
           '{link = "cmd", loss = 0.1, delay_ms = 20.0}]\nfault_seed = 4\n')
@@ -28,20 +51,8 @@ def test_every_kind_of_link_fault_from_a_scenario_matches_in_process(tmp_path):
     sc_file = tmp_path / "faulty.toml"
     sc_file.write_text(paper.replace(first, first + FAULTS, 1).replace('name = "paper"',
                                                                       'name = "faulty"'))
-    ps = Procs(tmp_path)
-    out = tmp_path / "all.mcap"
-    try:
-        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration", "20",
-                     "--scenario", str(sc_file), "--meeting", f"tcp/127.0.0.1:{free_port()}",
-                     "--record", str(out))
-        assert p.wait(300) == 0, ps.log("fleet")
-    finally:
-        ps.stop_all()
-    sensors = {}
-    for r in records(out):
-        if r.topic.endswith("/sensor"):
-            s = decode(r.data, Sensor)
-            sensors.setdefault(s.tick, {})[s.id] = s
+    out = fly_recorded(tmp_path, "--scenario", str(sc_file))
+    sensors = by_tick(out, "/sensor", Sensor)
     ref = fly(scenarios.load(str(sc_file)), duration=20.0)
     # the physics saw exactly the same inputs: every vehicle state simd published matches
     for k in (100, 1000, 1999):
@@ -54,20 +65,9 @@ def test_every_kind_of_link_fault_from_a_scenario_matches_in_process(tmp_path):
 
 
 def test_lockstep_with_loss_and_delay_matches_in_process(tmp_path):
-    out = tmp_path / "faulty.mcap"
-    ps = Procs(tmp_path)
-    try:
-        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration", "20",
-                     "--loss", "0.3", "--delay", "50", "--jitter", "10", "--fault-seed", "4",
-                     "--meeting", f"tcp/127.0.0.1:{free_port()}", "--record", str(out))
-        assert p.wait(300) == 0, ps.log("fleet")
-    finally:
-        ps.stop_all()
-    states = {}
-    for r in records(out):
-        if r.topic.endswith("/state"):
-            s = decode(r.data, State)
-            states.setdefault(s.tick, {})[s.id] = s
+    out = fly_recorded(tmp_path, "--loss", "0.3", "--delay", "50", "--jitter", "10",
+                       "--fault-seed", "4")
+    states = by_tick(out, "/state", State)
     pos = np.array([[states[k][i].pos for i in range(3)] for k in sorted(states)])
     f = Faults(seq=0, t=0.0, stamp=0, version=9, t_apply=0.0, seed=4,
                rules=[FaultRule(loss=0.3, delay_ms=50.0, jitter_ms=10.0)])

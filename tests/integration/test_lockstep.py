@@ -7,7 +7,7 @@ import scenarios
 from bus.messages import Formation
 from scenarios import timeline
 from tests.conftest import free_port
-from tools.client import formation_error_series
+from tools.analysis import formation_errors
 from tools.offline import fly
 from topology.named import named_topology
 
@@ -54,7 +54,7 @@ def test_formation_bounds(paper_run):
     _, t, pos = series(states)
     sc = scenarios.load("paper")
     forms = [m for m in timeline(sc, 3) if isinstance(m, Formation)]
-    err = formation_error_series(t, pos, forms)
+    err = formation_errors(t, pos, [0, 1, 2], forms)
     at = lambda s: int(np.searchsorted(t, s - 1e-9))  # noqa: E731
     assert err[at(14.99)] < 0.01 and err[at(24.99)] < 0.01  # end of each hold: < 1 cm
     assert np.nanmax(err[at(30.0):]) < 0.03  # circle: < 3 cm

@@ -10,7 +10,7 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from bus.messages import Faults, Formation, Reference, SimStatus, State, Topology
+from bus.messages import Faults, Formation, Reference, SimStatus, State, Topology, active_at
 
 LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
 STALE_AGE = 0.1  # s: a link whose data is older than this is stale
@@ -153,12 +153,7 @@ class FleetModel:
     def active(self, kind: str, t: float | None = None):
         store = {"topology": self.topologies, "formation": self.formations,
                  "reference": self.references, "faults": self.faults}[kind]
-        t = self.sim_time() if t is None else t
-        best = None
-        for m in store.values():
-            if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
-                best = m
-        return best
+        return active_at(store.values(), self.sim_time() if t is None else t)
 
     def formation_error(self, i: int) -> float:
         """|(p_i - delta_i) - mean_k(p_k - delta_k)|: this agent's part of the error."""
