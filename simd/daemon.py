@@ -210,8 +210,6 @@ class SimDaemon:
                                               congestion_control=zenoh.CongestionControl.BLOCK)
                        for v in range(self.phys.n)]
         status_pub = sess.declare_publisher(keys.SIM_STATUS)
-        for m in fetch_configs(sess, ["faults"], timeout=0.5)["faults"]:  # late join
-            self.book.add(m)
         p = self.phys
         self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
                       p.n, args.clock, p.control_hz, p.physics_hz, meeting_point(args))
@@ -219,6 +217,11 @@ class SimDaemon:
         # agent) already running must see tick 0 too.
         wait_linked(sess, lambda: self.stopper.stopped, on_wait=lambda: self.log.info(
             "waiting for the meeting point %s", meeting_point(args)))
+        # late join: the fault rules already agreed on (asked only once linked to peers, or
+        # nobody answers and the command and sensor links would fly without their faults)
+        for m in fetch_configs(sess, ["faults"], timeout=0.5)["faults"]:
+            with self.book_lock:
+                self.book.add(m)
         time.sleep(0.5)
         if self.lockstep:
             # Start deterministically: every vehicle's agent is there before tick 0.
