@@ -100,6 +100,11 @@ class SimDaemon:
         stamp = time.time_ns()
         fresh = []
         for v in range(self.phys.n):
+            if v in self.unresponsive:
+                # no backlog for a stalled agent: once it answers its last sensor it gets the
+                # vehicle's state as it is then (meanwhile its vehicle is in failsafe), not a
+                # queue of old ticks it could never catch up with while simd runs on
+                continue
             s = self.phys.sensor(v, stamp)
             s.lockstep = self.lockstep
             s.answered = self.answered_prev
@@ -167,8 +172,10 @@ class SimDaemon:
         self.answered_now[c.id] = max(self.answered_now.get(c.id, 0), c.seq)
         s = self.expected.get(c.id)
         if s is not None and c.sensor_seq == s.seq:
-            self.unresponsive.discard(c.id)
             return {c.id}
+        if c.id in self.unresponsive and c.sensor_seq == self.sent[c.id][0]:
+            self.unresponsive.discard(c.id)  # sensors again from the next tick
+            self.log.info("tick %d: agent %d answers again", self.phys.tick, c.id)
         return set()
 
     def _gather_lockstep(self) -> dict[int, int]:
@@ -185,7 +192,8 @@ class SimDaemon:
             if left <= 0:
                 self.unresponsive |= waiting - got
                 self.log.warning("tick %d: no command from %s within %.1f s; not waiting "
-                                 "for them until they answer", self.phys.tick,
+                                 "for them (their vehicles get no sensor, so go to failsafe) "
+                                 "until they answer", self.phys.tick,
                                  sorted(waiting - got), self.args.lockstep_timeout)
                 break
             try:

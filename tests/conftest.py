@@ -4,6 +4,7 @@ killed by PID at teardown), and a Zenoh session that watches a fleet."""
 from __future__ import annotations
 
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -19,11 +20,34 @@ from bus import keys
 from bus.messages import DecodeError, SimStatus, State, decode
 from bus.session import make_config
 
+_GIVEN: set[int] = set()
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A free loopback port for a fleet's meeting point, chosen below the kernel's ephemeral
+    range: every fleetform peer listens on port 0, so a port the kernel handed out once
+    (bind to 0) can be handed to one of them before the test's router binds it, and the
+    test would then meet another fleet. Random, so parallel runs rarely pick the same."""
+    low = _ephemeral_low()
+    for _ in range(500):
+        port = random.randrange(max(1024, low - 12000), low)
+        if port in _GIVEN:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _GIVEN.add(port)
+        return port
+    raise RuntimeError("no free loopback port below the ephemeral range")
 
 
 class Procs:

@@ -1,5 +1,7 @@
 """The paper scenario flown by real processes (router, simd, 3 agents) in lockstep."""
 
+import signal
+
 import numpy as np
 import pytest
 
@@ -7,6 +9,7 @@ import scenarios
 from bus.messages import Formation
 from scenarios import timeline
 from tests.conftest import free_port
+from tests.integration.test_crashes import HOLD, hline_error, publish_scenario
 from tools.analysis import formation_errors
 from tools.offline import fly
 from topology.named import named_topology
@@ -77,3 +80,36 @@ def test_topology_switch_misses_no_tick(paper_run):
             used = states[k][i].neighbours
             assert set(used) == set(graph.in_neighbours(i)), (k, i, used)
             assert all(abs(u.age - 0.01) < 1e-9 for u in used.values())  # one tick old
+
+
+def test_stalled_agent_gets_its_vehicle_back_at_the_current_tick(procs, watcher_factory,
+                                                                  tmp_path):
+    """An agent stopped (SIGSTOP) past --lockstep-timeout: simd runs on without it (its
+    vehicle gets no sensor and goes to failsafe), and once it resumes it flies from the
+    current tick, not through a queue of old sensors it could never catch up with."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = tmp_path / "hold.toml"
+    sc.write_text(HOLD)
+    procs.start("router", "tools.cli", "router", "-l", ep)
+    for i in range(3):
+        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+    procs.start("simd", "simd.daemon", "--scenario", str(sc), "--clock", "lockstep",
+                "--lockstep-timeout", "0.5", "-e", ep)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line formed")
+    try:
+        procs.kill("agent1", signal.SIGSTOP)
+        tick0 = w.status.tick
+        w.wait_for(lambda: w.status.tick > tick0 + 300, 60, "simd running on without agent 1")
+    finally:
+        procs.kill("agent1", signal.SIGCONT)
+
+    def lag():
+        with w.lock:
+            ticks = {i: s.tick for i, s in w.latest.items()}
+        return max(ticks.values()) - ticks.get(1, -10**9)
+    w.wait_for(lambda: lag() <= 5, 30, "agent 1 answering the current tick")
+    w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line formed again")
+    assert "agent 1 answers again" in procs.log("simd")
