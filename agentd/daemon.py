@@ -1,8 +1,8 @@
 """``agentd --id K``: one agent as its own process.
 
 Receive (sensor, neighbour states, configuration) -> ``AgentCore.step`` -> publish
-(``fleet/K/state`` then ``fleet/K/cmd``). Zenoh callbacks only decode, validate and hand
-over; the control step runs in the main thread.
+(``fleet/K/cmd`` then ``fleet/K/state``; every k-th state also on ``fleet/K/view``). Zenoh
+callbacks only decode, validate and hand over; the control step runs in the main thread.
 """
 
 from __future__ import annotations
@@ -82,6 +82,8 @@ class AgentDaemon:
         self._last_tick_wall: float | None = None
         self._period: float | None = None
         self._period_var = 0.0
+        self.view_every = args.view_every
+        self._view_seq = 0
         self.stopper = Stopper()
         self.session = zenoh.open(config_from_args(args))
 
@@ -235,6 +237,11 @@ class AgentDaemon:
         pub_cmd = sess.declare_publisher(keys.cmd(self.id), express=True,
                                          priority=zenoh.Priority.REAL_TIME,
                                          congestion_control=zenoh.CongestionControl.BLOCK)
+        # the view stream is a convenience copy: it yields to everything else and is
+        # dropped rather than ever holding up the control loop
+        self._pub_view = sess.declare_publisher(keys.view(self.id),
+                                                priority=zenoh.Priority.DATA_LOW,
+                                                congestion_control=zenoh.CongestionControl.DROP)
         wait_linked(sess, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
         self._late_join()
         threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
@@ -293,6 +300,10 @@ class AgentDaemon:
         # command first: it closes the vehicle's loop; neighbours wait for the state if needed
         self._pub_cmd.put(encode(cmd))
         self._pub_state.put(encode(st))
+        if self.view_every and st.tick % self.view_every == 0:
+            # by tick, not wall time, so lockstep recordings stay the same run after run
+            self._view_seq += 1
+            self._pub_view.put(encode(msgspec.structs.replace(st, seq=self._view_seq)))
 
     def _late_join(self) -> None:
         """Fetch the configuration the fleet already agreed on from its peers."""
@@ -347,7 +358,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="One fleetform agent: reads fleet/<id>/sensor, listens to its "
                     "in-neighbours' fleet/<j>/state (edges j -> id of fleet/topology), runs "
                     "the backstepping consensus controller and publishes fleet/<id>/cmd and "
-                    "fleet/<id>/state.")
+                    "fleet/<id>/state (and every 10th state on fleet/<id>/view).")
     p.add_argument("--id", type=int, required=True, help="this agent's id (0, 1, ...)")
     p.add_argument("--control-hz", type=float, default=100.0,
                    help="control rate used for the desired-angle rate (default 100)")
@@ -355,6 +366,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="gains file (see agentd.control.backstepping.Gains)")
     p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
                    help="override one gain, e.g. --gain att_a1=20 (repeatable)")
+    p.add_argument("--view-every", type=int, default=10, metavar="TICKS",
+                   help="also publish every TICKS-th state on fleet/<id>/view for viewers "
+                        "such as fleet dash (default 10: 10 Hz at 100 Hz control; 0 = off)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
     add_zenoh_args(p)
     return p
@@ -365,6 +379,8 @@ def _make(args: argparse.Namespace) -> AgentDaemon:
         raise ValueError(f"--id must be >= 0, got {args.id}")
     if args.control_hz <= 0:
         raise ValueError("--control-hz must be > 0")
+    if args.view_every < 0:
+        raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
     return AgentDaemon(args)
 
 

@@ -12,6 +12,7 @@ CONFIG_KEYS = {"topology": TOPOLOGY, "formation": FORMATION, "reference": REFERE
                "faults": FAULTS}
 
 ALL_STATES = "fleet/*/state"
+ALL_VIEWS = "fleet/*/view"
 ALL_CMDS = "fleet/*/cmd"
 AGENT_ALIVE = "fleet/alive/agent/*"
 SIMD_ALIVE = "fleet/alive/simd"
@@ -25,7 +26,8 @@ def message_type_name(key: str) -> str | None:
     """Which message (by Struct name in bus.messages) a key carries, None if unknown."""
     parts = str(key).split("/")
     if len(parts) == 3 and parts[0] == "fleet" and parts[1].isdigit():
-        return {"sensor": "Sensor", "cmd": "Command", "state": "State"}.get(parts[2])
+        return {"sensor": "Sensor", "cmd": "Command", "state": "State",
+                "view": "State"}.get(parts[2])
     if key == SIM_STATUS:
         return "SimStatus"
     for kind, k in CONFIG_KEYS.items():
@@ -46,6 +48,12 @@ def cmd(agent_id: int) -> str:
 
 def state(agent_id: int) -> str:
     return f"fleet/{agent_id}/state"
+
+
+def view(agent_id: int) -> str:
+    """Every k-th state of an agent, for viewers (the dashboard): same State fields, its own
+    seq. A viewer drawing 10 frames a second need not receive 100 states a second."""
+    return f"fleet/{agent_id}/view"
 
 
 def agent_alive(agent_id: int) -> str:

@@ -436,9 +436,12 @@ def build_parser() -> argparse.ArgumentParser:
                                    "running fleet or a 'fleet replay' (--prefix).")
     d.add_argument("--refresh", type=float, default=10.0, help="frames per second (default 10)")
     d.add_argument("--prefix", default="", help="watch keys under this prefix (a replay's)")
+    d.add_argument("--full-states", action="store_true",
+                   help="watch every agent's fleet/<id>/state instead of its 10 Hz "
+                        "fleet/<id>/view (done by itself when agents publish no view)")
     d.add_argument("--state-rate", type=float, default=20.0, metavar="HZ",
-                   help="states per second taken from each agent (zenoh downsampling; "
-                        "0 = all; default 20)")
+                   help="with full states: states per second taken from each agent (zenoh "
+                        "downsampling; 0 = all; default 20)")
     d.add_argument("--plain", action="store_true",
                    help="no TTY needed: print a text table periodically")
     d.add_argument("--plain-every", type=float, default=2.0, metavar="S",

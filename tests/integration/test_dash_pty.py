@@ -20,9 +20,12 @@ pytestmark = pytest.mark.integration
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>]")
 
 
-def read_for(fd, seconds):
+def read_for(fd, seconds, until=None):
+    """What the terminal showed for ``seconds`` (or until ``until(screen text)`` holds,
+    checked on what arrived so far: a loaded machine takes longer to take off)."""
     out = b""
     end = time.monotonic() + seconds
+    checked = time.monotonic()
     while time.monotonic() < end:
         r, _, _ = select.select([fd], [], [], 0.1)
         if r:
@@ -30,7 +33,15 @@ def read_for(fd, seconds):
                 out += os.read(fd, 65536)
             except OSError:
                 break
+        if until is not None and time.monotonic() - checked > 0.5:
+            checked = time.monotonic()
+            if until(ANSI.sub(b"", out[-20000:]).decode(errors="replace")):
+                break
     return ANSI.sub(b"", out).decode(errors="replace")
+
+
+def all_flying(text):
+    return all(re.search(rf"│ {i}\s+flying", text) for i in range(3))
 
 
 def test_dash_shows_fleet_and_a_lost_link(procs):
@@ -52,9 +63,10 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
                             start_new_session=True)
     os.close(slave)
     try:
-        first = read_for(master, 6.0)
-        for i in range(3):
-            assert re.search(rf"│ {i}\s+flying", first), first[-3000:]
+        first = read_for(master, 40.0, until=all_flying)
+        first += read_for(master, 2.0)
+        assert all_flying(first[-20000:]), first[-3000:]
+        assert "no fleet/<id>/view" not in first  # it watched the 10 Hz view stream
         times = [float(x) for x in re.findall(r"t=\s*([0-9.]+) s", first)]
         assert len(set(times)) > 3 and max(times) > min(times)  # numbers change live
         assert "L1 v" in first or "L2 v" in first

@@ -7,6 +7,7 @@ import subprocess
 import sys
 import time
 
+import msgspec
 import numpy as np
 import pytest
 import zenoh
@@ -56,6 +57,21 @@ def test_lockstep_run_recorded_without_loss(lockstep_recording):
         assert len(by_key[key]) == 4500, key  # every tick of the 45 s scenario
     assert "sim/status" in by_key and "fleet/topology" in by_key
     assert any(k.startswith("fleet/alive/agent/") for k in by_key)  # liveliness changes
+
+
+def test_view_stream_is_every_tenth_state(lockstep_recording):
+    """fleet/<id>/view: the state of every 10th tick, field for field, with its own seq."""
+    states, views = {}, {}
+    for r in records(lockstep_recording):
+        if r.topic.endswith("/state") or r.topic.endswith("/view"):
+            s = decode(r.data, State)
+            (views if r.topic.endswith("/view") else states)[(s.id, s.tick)] = s
+    for i in range(3):
+        ticks = sorted(k for j, k in views if j == i)
+        assert ticks == list(range(0, 4500, 10)), i
+        assert [views[i, k].seq for k in ticks] == list(range(1, 451))
+        for k in ticks:
+            assert views[i, k] == msgspec.structs.replace(states[i, k], seq=views[i, k].seq)
 
 
 def test_metadata_and_foxglove_channel(lockstep_recording):

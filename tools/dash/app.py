@@ -1,7 +1,11 @@
 """``fleet dash``: attach to a running fleet (or a ``fleet replay``) and show it live.
 
-Subscriptions are ring channels drained at each refresh (no callback per message), so the
-dashboard costs the fleet nothing and itself little (measured in ``fleet bench``)."""
+It watches each agent's ``fleet/<id>/view`` (every 10th state: 10 per second, as many as
+it draws) rather than the 100 Hz ``fleet/<id>/state``: on this 2-core machine zenoh costs
+about 70 us of CPU per received message, so 10 agents' full streams alone would take 7 % of
+a core. Without views (agents run with ``--view-every 0``, or an older recording) it falls
+back to the state streams, thinned by zenoh. Subscriptions are ring channels drained at
+each refresh (no callback per message). Its cost is measured in ``fleet bench``."""
 
 from __future__ import annotations
 
@@ -18,18 +22,26 @@ from bus import keys
 from bus.messages import CONFIG_TYPES, DecodeError, SimStatus, State, decode
 from bus.node import Stopper, fetch_configs
 from bus.session import config_from_args, meeting_point
-from tools.dash.model import FleetModel
+from tools.dash.model import Event, FleetModel
 from tools.dash.render import fleet_table, render, sim_line
+
+FALLBACK_TICKS = 100  # sim ticks without a view (10 would be expected): take the states
 
 
 class DashFeed:
     """Zenoh side of the dashboard: drains what arrived into a FleetModel."""
 
-    def __init__(self, session: zenoh.Session, model: FleetModel, prefix: str = "") -> None:
+    def __init__(self, session: zenoh.Session, model: FleetModel, prefix: str = "",
+                 full_states: bool = False) -> None:
         self.model = model
         self.prefix = prefix
         ring = zenoh.handlers.RingChannel
-        self.states = session.declare_subscriber(prefix + keys.ALL_STATES, ring(20_000))
+        self.states = session.declare_subscriber(prefix + keys.ALL_STATES, ring(20_000)) \
+            if full_states else None
+        self.views = None if full_states else \
+            session.declare_subscriber(prefix + keys.ALL_VIEWS, ring(4096))
+        self._viewed = False
+        self._first_tick: int | None = None  # simd's tick when the dashboard first heard it
         self.status = session.declare_subscriber(prefix + keys.SIM_STATUS, ring(64))
         self.configs = {kind: session.declare_subscriber(prefix + key, ring(256))
                         for kind, key in keys.CONFIG_KEYS.items()}
@@ -47,16 +59,43 @@ class DashFeed:
             for msg in msgs:
                 self.model.on_config(msg, now)
 
+    def _drain_states(self, sub: zenoh.Subscriber, now: float) -> int:
+        m, n = self.model, 0
+        while (s := sub.try_recv()) is not None:
+            try:
+                m.on_state(decode(s.payload.to_bytes(), State), now)
+                n += 1
+            except DecodeError:
+                m.rejected["dash:" + str(s.key_expr)] = m.rejected.get(
+                    "dash:" + str(s.key_expr), 0) + 1
+        return n
+
+    def _maybe_fall_back(self, now: float) -> None:
+        """The fleet is flying (simd's clock has moved on by FALLBACK_TICKS) but nothing came
+        on the view keys: watch the full state streams instead, and say so."""
+        m = self.model
+        if m.status is None:
+            return
+        if self._first_tick is None:
+            self._first_tick = m.status.tick
+        elif m.status.tick - self._first_tick >= FALLBACK_TICKS:
+            self.views.undeclare()
+            self.views = None
+            self.states = self.session.declare_subscriber(
+                self.prefix + keys.ALL_STATES, zenoh.handlers.RingChannel(20_000))
+            m.events.append(Event(now, "no fleet/<id>/view from the agents: watching their "
+                                       "full state streams", "warn"))
+
     def drain(self, now: float) -> None:
         m = self.model
         if not self.prefix and not m.topologies and time.monotonic() - self._fetched > 2.0:
             self._fetch(now)
-        while (s := self.states.try_recv()) is not None:
-            try:
-                m.on_state(decode(s.payload.to_bytes(), State), now)
-            except DecodeError:
-                m.rejected["dash:" + str(s.key_expr)] = m.rejected.get(
-                    "dash:" + str(s.key_expr), 0) + 1
+        if self.views is not None:
+            self._viewed |= self._drain_states(self.views, now) > 0
+            if not self._viewed:
+                self._maybe_fall_back(now)
+        if self.states is not None:
+            self._drain_states(self.states, now)
         while (s := self.status.try_recv()) is not None:
             try:
                 m.on_status(decode(s.payload.to_bytes(), SimStatus), now)
@@ -78,9 +117,10 @@ MAX_VIEWED = 64  # agents whose state stream is thinned for the dashboard
 
 
 def viewer_config(args: argparse.Namespace, rate_hz: float):
-    """The dashboard's session: each agent's state stream thinned to ``rate_hz`` by zenoh
-    itself (ingress downsampling, one rule per key: a rule's rate is shared by every key it
-    matches), so 100 Hz agents cost the viewer what it draws, not what they send."""
+    """The dashboard's session: should it watch full state streams, each is thinned to
+    ``rate_hz`` by zenoh itself (ingress downsampling, one rule per key: a rule's rate is
+    shared by every key it matches). That saves decoding and drawing, not zenoh's own
+    receiving, which is why the view stream exists."""
     import json as _json
     conf = config_from_args(args)
     if rate_hz > 0:
@@ -102,7 +142,7 @@ def run_dash(args: argparse.Namespace) -> int:
     model = FleetModel(meeting_point(args), "replay " + args.prefix if args.prefix else "live")
     start = time.monotonic()
     with zenoh.open(viewer_config(args, args.state_rate)) as session:
-        feed = DashFeed(session, model, args.prefix)
+        feed = DashFeed(session, model, args.prefix, full_states=args.full_states)
         period = 1.0 / args.refresh
         if args.plain or not console.is_terminal:
             last = 0.0

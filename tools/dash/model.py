@@ -23,7 +23,7 @@ class AgentView:
     state: State | None = None
     seen: float = 0.0  # wall time of the last state
     alive: bool | None = None  # liveliness: None = unknown
-    stamps: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # state stamps, s
+    stamps: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (tick, stamp s)
     used: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (expected, used) sets
     losses: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (tick, lost counts)
 
@@ -38,18 +38,22 @@ class AgentView:
 
     def loop_rate(self) -> tuple[float, float]:
         """Control loop rate (Hz) and jitter (ms): as the agent measures it, or else from
-        the stamps of the states received (exact only when every state is received)."""
+        the ticks and stamps of the states received (jitter only from consecutive ticks,
+        so none from a thinned view stream)."""
         if self.state is not None and self.state.loop_hz > 0:
             return self.state.loop_hz, self.state.loop_jitter_ms
         if len(self.stamps) < 3:
             return float("nan"), float("nan")
-        s = list(self.stamps)
-        d = [b - a for a, b in zip(s, s[1:], strict=False) if b > a]
-        if not d:
+        (k0, s0), (k1, s1) = self.stamps[0], self.stamps[-1]
+        if k1 <= k0 or s1 <= s0:
             return float("nan"), float("nan")
-        mean = sum(d) / len(d)
-        var = sum((x - mean) ** 2 for x in d) / len(d)
-        return 1.0 / mean, math.sqrt(var) * 1e3
+        s = list(self.stamps)
+        d = [b[1] - a[1] for a, b in zip(s, s[1:], strict=False) if b[0] == a[0] + 1]
+        jitter = float("nan")
+        if len(d) >= 2:
+            mean = sum(d) / len(d)
+            jitter = math.sqrt(sum((x - mean) ** 2 for x in d) / len(d)) * 1e3
+        return (k1 - k0) / (s1 - s0), jitter
 
     def link_loss(self, j: int | None = None) -> float:
         """Recent loss rate on incoming links: states the link layer lost per tick (from the
@@ -106,7 +110,7 @@ class FleetModel:
             self.events.append(Event(now, f"agent {st.id} {what}"))
         prev_mode = a.state.mode if a.state else None
         a.state, a.seen = st, now
-        a.stamps.append(st.stamp / 1e9)
+        a.stamps.append((st.tick, st.stamp / 1e9))
         a.losses.append((st.tick, dict(st.lost)))
         topo = self.active("topology", st.t)
         if topo is not None:

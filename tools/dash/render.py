@@ -5,11 +5,10 @@ from __future__ import annotations
 
 import math
 
-from rich.console import RenderableType
-from rich.layout import Layout
-from rich.panel import Panel
+from rich.console import Console, ConsoleOptions, RenderableType, RenderResult
 from rich.text import Text
 
+from tools.dash.frame import Frame, Line, beside, box
 from tools.dash.model import STALE_AGE, FleetModel
 
 MODE_STYLE = {"flying": "green", "holding": "yellow", "lost": "bold red", "landed": "blue"}
@@ -54,30 +53,37 @@ def fleet_table(m: FleetModel, now: float) -> Text:
     return out
 
 
-def link_matrix(m: FleetModel) -> Text:
-    """Receivers i down, senders j across; each edge shows the age of the data i used."""
+def link_matrix(m: FleetModel, width: int = 80) -> Text:
+    """Receivers i down, senders j across; each edge shows the age of the data i used.
+    Cells narrow (ages without the unit) when the fleet is too wide for ``width``."""
     topo = m.active("topology")
     ids = sorted(m.agents)
+    cell = max(3, min(6, (width - 5) // max(len(ids), 1)))
+    unit = "ms" if cell >= 6 else ""
+    lost = "LOST" if cell >= 5 else "--"
     out = Text(no_wrap=True, overflow="crop")
     out.append(f"links j->i ({topo.name} v{topo.version})" if topo else "no topology yet",
                "bold")
-    out.append("\n i\\j" + "".join(f"{j:>6}" for j in ids), "bold")
+    out.append("\n i\\j" + "".join(f"{j:>{cell}}" for j in ids), "bold")
     edges = set(topo.edges) if topo else set()
     for i in ids:
         pin = topo.pinned.get(i) if topo else None
         out.append(f"\n{i:>3}{'*' if pin else ' '} ")
         for j in ids:
             if (j, i) not in edges:
-                out.append(f"{'·':>6}", "dim")
+                out.append(f"{'·':>{cell}}", "dim")
                 continue
             age, loss = m.link(j, i)
             if age is None:
-                out.append(f"{'LOST':>6}", "bold red")
-            elif age > STALE_AGE or (loss == loss and loss > 0.5):
-                out.append(f"{age * 1e3:>4.0f}ms", "bold yellow")
+                out.append(f"{lost:>{cell}}", "bold red")
+                continue
+            text = f"{age * 1e3:>{cell - len(unit)}.0f}{unit}"
+            if age > STALE_AGE or (loss == loss and loss > 0.5):
+                out.append(text, "bold yellow")
             else:
-                out.append(f"{age * 1e3:>4.0f}ms",
-                           "yellow" if loss == loss and loss > 0.05 else "green")
+                out.append(text, "yellow" if loss == loss and loss > 0.05 else "green")
+    if not unit:
+        out.append(f"\nages in ms, {lost} = nothing to use", "dim")
     return out
 
 
@@ -174,24 +180,39 @@ def event_log(m: FleetModel, now: float, lines: int = 8) -> Text:
     return t if m.events else Text("(nothing yet)", "dim")
 
 
+class Screenful:
+    """The dashboard at whatever size the console has when it is drawn (so a resized
+    terminal gets a re-laid-out screen on the next refresh)."""
+
+    def __init__(self, m: FleetModel, now: float) -> None:
+        self.m, self.now = m, now
+
+    def __rich_console__(self, console: Console, options: ConsoleOptions) -> RenderResult:
+        height = options.height or options.size.height
+        yield Frame(compose(self.m, self.now, options.max_width, height))
+
+
 def render(m: FleetModel, now: float) -> RenderableType:
     """The whole screen: header, fleet table, then graph + config, map, events."""
+    return Screenful(m, now)
+
+
+def compose(m: FleetModel, now: float, width: int, height: int) -> list[Line]:
+    """``height`` lines of ``width`` cells: the boxes of the dashboard, laid out."""
     header = Text()
     header.append("fleetform ", "bold cyan")
     header.append(f"[{m.source}] ")
     header.append_text(sim_line(m, now))
-    layout = Layout()
-    layout.split_column(
-        Layout(Panel(header, padding=(0, 1)), name="head", size=3),
-        Layout(Panel(fleet_table(m, now), title="fleet"), name="table",
-               size=min(max(len(m.agents), 1) + 3, 16)),
-        Layout(name="body"))
-    layout["body"].split_row(Layout(name="left", ratio=2), Layout(name="map", ratio=2),
-                             Layout(name="log", ratio=2))
-    layout["left"].split_column(
-        Layout(Panel(link_matrix(m), title="graph"), name="links", ratio=3),
-        Layout(Panel(config_panel(m), title="formation / reference / faults"), name="cfg",
-               ratio=2))
-    layout["map"].update(Panel(fleet_map(m), title="map (+ = target)"))
-    layout["log"].update(Panel(event_log(m, now), title="events"))
-    return layout
+    table_h = min(max(len(m.agents), 1) + 3, 16)
+    body_h = max(height - 3 - table_h, 0)
+    lines = box(header, "", width, 3) + box(fleet_table(m, now), "fleet", width, table_h)
+    if body_h < 3:
+        return lines[:height]
+    cols = [width // 3, width // 3, width - 2 * (width // 3)]
+    links_h = (body_h * 3 + 2) // 5
+    left = box(link_matrix(m, cols[0] - 4), "graph", cols[0], links_h) + \
+        box(config_panel(m), "formation / reference / faults", cols[0], body_h - links_h)
+    mid = box(fleet_map(m, max(cols[1] - 4, 8), max(body_h - 3, 3)), "map (+ = target)",
+              cols[1], body_h)
+    right = box(event_log(m, now, max(body_h - 2, 1)), "events", cols[2], body_h)
+    return (lines + beside(left, mid, right))[:height]

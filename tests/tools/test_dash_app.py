@@ -1,0 +1,66 @@
+"""The dashboard's zenoh side: it watches the agents' view stream, and falls back to their
+full state streams when a flying fleet publishes no views (agents run with --view-every 0)."""
+
+import time
+
+import zenoh
+
+from bus import keys
+from bus.messages import SimStatus, State, encode
+from bus.session import make_config
+from tests.conftest import free_port
+from tools.dash.app import FALLBACK_TICKS, DashFeed
+from tools.dash.model import FleetModel
+
+
+def state(i, tick, seq):
+    return State(seq=seq, t=tick / 100, stamp=time.time_ns(), id=i, tick=tick,
+                 pos=(float(i), 0.0, 1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                 att=(0.0, 0.0, 0.0), topology_version=0, formation_version=0)
+
+
+def status(tick, seq):
+    return SimStatus(seq=seq, t=tick / 100, stamp=time.time_ns(), clock="lockstep", tick=tick,
+                     physics_hz=1000, control_hz=100, rtf=1.0, vehicles=[0], live_agents=[0])
+
+
+def fly(views: bool, ticks: int):
+    """A fake fleet of one agent publishing states (and every 10th as a view, if asked) and
+    sim status, watched by a DashFeed; returns the model and the feed."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
+            zenoh.open(make_config(connect=[ep])) as viewer:
+        model = FleetModel(ep)
+        feed = DashFeed(viewer, model)
+        feed._fetched = time.monotonic() + 1e9  # no configuration queries: nobody serves them
+        pub_state, pub_view = fleet.declare_publisher(keys.state(0)), \
+            fleet.declare_publisher(keys.view(0))
+        pub_status = fleet.declare_publisher(keys.SIM_STATUS)
+        time.sleep(0.5)  # subscriptions reach the publisher
+        for tick in range(ticks):
+            pub_state.put(encode(state(0, tick, tick + 1)))
+            if views and tick % 10 == 0:
+                pub_view.put(encode(state(0, tick, tick // 10 + 1)))
+            if tick % 10 == 0:
+                pub_status.put(encode(status(tick, tick // 10 + 1)))
+                time.sleep(0.02)
+                feed.drain(time.time())
+        time.sleep(0.3)
+        feed.drain(time.time())
+        return model, feed
+
+
+def test_watches_the_view_stream():
+    model, feed = fly(views=True, ticks=3 * FALLBACK_TICKS)
+    a = model.agents[0]
+    assert feed.states is None and feed.views is not None
+    assert a.state is not None and a.state.tick % 10 == 0
+    assert not any("no fleet/<id>/view" in e.text for e in model.events)
+
+
+def test_falls_back_to_full_states_without_views():
+    model, feed = fly(views=False, ticks=3 * FALLBACK_TICKS)
+    assert feed.views is None and feed.states is not None
+    assert any("no fleet/<id>/view" in e.text for e in model.events)
+    # after the switch, every state arrives (not only every 10th)
+    assert model.agents[0].state.tick == 3 * FALLBACK_TICKS - 1
