@@ -48,6 +48,7 @@ class SimDaemon:
         self.last_cmd_seq = [0] * args.n
         self.live: set[int] = set()
         self.unresponsive: set[int] = set()  # live agents that missed a lockstep deadline
+        self.readmitted = False  # one of them answered again during this tick's wait
         self.live_lock = threading.Lock()
         self.rejects = Rejects(self.log)
         self.stopper = Stopper()
@@ -175,6 +176,7 @@ class SimDaemon:
             return {c.id}
         if c.id in self.unresponsive and c.sensor_seq == self.sent[c.id][0]:
             self.unresponsive.discard(c.id)  # sensors again from the next tick
+            self.readmitted = True
             self.log.info("tick %d: agent %d answers again", self.phys.tick, c.id)
         return set()
 
@@ -182,13 +184,24 @@ class SimDaemon:
         """Wait until every live agent sent a sensor this tick answered it (or timed out).
         Returns, per agent heard this tick, the seq of its last command."""
         got: set[int] = set()
+        self.readmitted = False
         deadline = time.monotonic() + self.args.lockstep_timeout
         while not self.stopper.stopped:
-            waiting = (self._live_agents() & set(self.expected)) - self.unresponsive
+            live = self._live_agents()
+            waiting = (live & set(self.expected)) - self.unresponsive
             got |= self._apply_queued()
-            if waiting <= got:
+            # done when all answered; with nobody to wait for but stalled agents alive, wait
+            # for one of them to answer again rather than run on for nobody
+            if waiting <= got and (waiting or self.readmitted
+                                   or not (live & self.unresponsive)):
                 break
             left = deadline - time.monotonic()
+            if left <= 0 and not (got or self.readmitted):
+                # nobody answers: the clock pauses rather than fly physics for nobody
+                self.log.warning("tick %d: no agent answers (waiting for %s); the clock is "
+                                 "paused", self.phys.tick, sorted(waiting - got))
+                deadline = time.monotonic() + self.args.lockstep_timeout
+                continue
             if left <= 0:
                 self.unresponsive |= waiting - got
                 self.log.warning("tick %d: no command from %s within %.1f s; not waiting "

@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import signal
 import subprocess
 import sys
 import threading
@@ -272,26 +273,17 @@ def recorder_figures(port: int, seconds: float, log_dir: Path) -> dict:
             "load_bound": load_bound}
 
 
-def dash_cpu(port: int, seconds: float, log_dir: Path, refresh: float = 10.0) -> float:
-    """Percent of one core used by ``fleet dash`` (in a pseudo-terminal, 10 refreshes a
-    second) watching a realtime fleet of 10 agents."""
+def dash_cpu(port: int, seconds: float, log_dir: Path,
+             variants: dict[str, list[str]]) -> dict[str, float]:
+    """Percent of one core used by ``fleet dash`` (in a 150x45 pseudo-terminal) watching a
+    realtime fleet of 10 agents, once per variant (extra dash arguments) on the same fleet."""
     import fcntl
     import pty
     import struct
     import termios
     ep = f"tcp/127.0.0.1:{port}"
     kids = Children(log_dir)
-    master, slave = pty.openpty()
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 45, 150, 0, 0))
-    drain = threading.Event()
-
-    def reader() -> None:  # keep the terminal's buffer empty, as a real terminal would
-        while not drain.is_set():
-            try:
-                os.read(master, 65536)
-            except OSError:
-                return
-
+    out: dict[str, float] = {}
     try:
         _start_fleet(kids, ep, 10, "ring", "realtime", None)
         with zenoh.open(make_config(connect=[ep])) as session:
@@ -299,21 +291,38 @@ def dash_cpu(port: int, seconds: float, log_dir: Path, refresh: float = 10.0) ->
             _publish_scenario(session, "ring", 10)
         env = {k: v for k, v in os.environ.items() if k != "CI"}
         env["TERM"] = "xterm-256color"
-        dash = subprocess.Popen(py("tools.cli") + ["dash", "--refresh", str(refresh), "-e", ep],
-                                stdin=slave,
-                                stdout=slave, stderr=slave, env=env, start_new_session=True)
-        kids.procs["dash"] = dash
-        threading.Thread(target=reader, daemon=True).start()
-        time.sleep(3.0)  # startup (imports, first fetch) is not the steady cost
-        c0, w0 = _cpu_s(dash.pid), time.monotonic()
-        time.sleep(seconds)
-        c1, w1 = _cpu_s(dash.pid), time.monotonic()
-        return 100.0 * (c1 - c0) / (w1 - w0)
+        for name, extra in variants.items():
+            master, slave = pty.openpty()
+            fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 45, 150, 0, 0))
+            drain = threading.Event()
+
+            def reader(fd: int = master, done: threading.Event = drain) -> None:
+                # keep the terminal's buffer empty, as a real terminal would
+                while not done.is_set():
+                    try:
+                        os.read(fd, 65536)
+                    except OSError:
+                        return
+            dash = subprocess.Popen(py("tools.cli") + ["dash", "-e", ep, *extra], stdin=slave,
+                                    stdout=slave, stderr=slave, env=env,
+                                    start_new_session=True)
+            kids.procs["dash-" + name] = dash
+            threading.Thread(target=reader, daemon=True).start()
+            try:
+                time.sleep(3.0)  # startup (imports, first fetch) is not the steady cost
+                c0, w0 = _cpu_s(dash.pid), time.monotonic()
+                time.sleep(seconds)
+                c1, w1 = _cpu_s(dash.pid), time.monotonic()
+                out[name] = 100.0 * (c1 - c0) / (w1 - w0)
+            finally:
+                os.killpg(dash.pid, signal.SIGTERM)
+                dash.wait(10)
+                drain.set()
+                os.close(slave)
+                os.close(master)
+        return out
     finally:
-        drain.set()
         kids.stop()
-        os.close(slave)
-        os.close(master)
 
 
 def _cpu_s(pid: int) -> float:
@@ -366,7 +375,9 @@ def run_bench(args: argparse.Namespace) -> int:
         res["rec"] = recorder_figures(port + 3, 5.0 if args.quick else 10.0, log_dir)
         prog.advance(task)
         prog.update(task, description="dashboard CPU, 10 agents")
-        res["dash"] = dash_cpu(port + 20, 5.0 if args.quick else 10.0, log_dir)
+        res["dash"] = dash_cpu(port + 20, 5.0 if args.quick else 10.0, log_dir, {
+            "views": ["--refresh", "10"], "full": ["--refresh", "10", "--full-states"],
+            "1fps": ["--refresh", "1"]})
         prog.advance(task)
     text = render(res, sim_s, rt_s)
     Path(args.output).write_text(text)
@@ -398,8 +409,13 @@ def render(res: dict, sim_s: float, rt_s: float) -> str:
         ("resident memory per agent process (max of 3)", f"{rss:.1f} MB", "<= 40 MB",
          _mark(rss <= 40)),
     ]
-    rows.append(("fleet dash CPU, 10 agents, 10 refreshes/s", f"{res['dash']:.1f} % of a core",
-                 "<= 10 %", _mark(res["dash"] <= 10)))
+    dash = res["dash"]
+    rows.append(("fleet dash CPU, 10 agents, 10 refreshes/s", f"{dash['views']:.1f} % of a core",
+                 "<= 10 %", _mark(dash["views"] <= 10)))
+    rows.append(("fleet dash CPU, same, at 1 refresh/s (receiving, not drawing)",
+                 f"{dash['1fps']:.1f} % of a core", "", ""))
+    rows.append(("fleet dash CPU, 10 refreshes/s, --full-states (100 Hz states, thinned to "
+                 "20 Hz by zenoh)", f"{dash['full']:.1f} % of a core", "", ""))
     rec = res["rec"]
     rec_ratio = rec["best"] / rec["plain"]
     rows += [
@@ -428,6 +444,10 @@ def render(res: dict, sim_s: float, rt_s: float) -> str:
             "- lockstep speed: sim seconds divided by wall seconds, counted by simd from its "
             "first tick to its last.",
             "- memory: VmRSS of each agent process during the realtime run.",
+            "- dashboard: CPU time of the `fleet dash` process (utime + stime from /proc) over "
+            "the measuring window, in a 150x45 pseudo-terminal whose output is read and "
+            "discarded, watching a realtime ring of 10 agents at 100 Hz on the same machine; "
+            "by default it reads each agent's 10 Hz `fleet/<id>/view`.",
             "- recorder: a load process publishes synthetic 280-byte states on 50 keys at a "
             "set rate (BLOCK, as agents do) for a few seconds while `fleet record` records; a "
             "rate counts as sustained when the load achieved it (>= 95 %) and the recording "

@@ -50,7 +50,7 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
     for i in range(3):
         procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
     procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "--clock", "lockstep",
-                "--lockstep-timeout", "0.5", "-e", ep)
+                "-e", ep)
     r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", "paper", "--no-wait",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -1,6 +1,7 @@
 """The paper scenario flown by real processes (router, simd, 3 agents) in lockstep."""
 
 import signal
+import time
 
 import numpy as np
 import pytest
@@ -113,3 +114,16 @@ def test_stalled_agent_gets_its_vehicle_back_at_the_current_tick(procs, watcher_
     w.wait_for(lambda: lag() <= 5, 30, "agent 1 answering the current tick")
     w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line formed again")
     assert "agent 1 answers again" in procs.log("simd")
+    # nobody answering pauses the clock (it does not fly physics for nobody)
+    try:
+        for i in range(3):
+            procs.kill(f"agent{i}", signal.SIGSTOP)
+        time.sleep(1.0)
+        tick0 = w.status.tick
+        time.sleep(3.0)
+        assert w.status.tick - tick0 < 20
+    finally:
+        for i in range(3):
+            procs.kill(f"agent{i}", signal.SIGCONT)
+    w.wait_for(lambda: lag() <= 5 and w.status.tick > tick0 + 100, 60, "the clock running")
+    w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line held")
