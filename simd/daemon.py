@@ -184,7 +184,7 @@ class SimDaemon:
         """Wait until every live agent sent a sensor this tick answered it (or timed out).
         Returns, per agent heard this tick, the seq of its last command."""
         got: set[int] = set()
-        self.readmitted = False
+        self.readmitted = paused = False
         deadline = time.monotonic() + self.args.lockstep_timeout
         while not self.stopper.stopped:
             live = self._live_agents()
@@ -198,8 +198,10 @@ class SimDaemon:
             left = deadline - time.monotonic()
             if left <= 0 and not (got or self.readmitted):
                 # nobody answers: the clock pauses rather than fly physics for nobody
-                self.log.warning("tick %d: no agent answers (waiting for %s); the clock is "
-                                 "paused", self.phys.tick, sorted(waiting - got))
+                if not paused:
+                    self.log.warning("tick %d: no agent answers (waiting for %s); the clock "
+                                     "is paused", self.phys.tick, sorted(waiting - got))
+                paused = True
                 deadline = time.monotonic() + self.args.lockstep_timeout
                 continue
             if left <= 0:
