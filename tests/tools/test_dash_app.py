@@ -24,9 +24,10 @@ def status(tick, seq):
                      physics_hz=1000, control_hz=100, rtf=1.0, vehicles=[0], live_agents=[0])
 
 
-def fly(views: bool, ticks: int):
-    """A fake fleet of one agent publishing states (and every 10th as a view, if asked) and
-    sim status, watched by a DashFeed; returns the model and the feed."""
+def fly(views: bool, ticks: int, alive: bool = True):
+    """A fake fleet of one agent (with its liveliness token, if ``alive``) publishing states
+    (and every 10th as a view, if asked) and sim status, watched by a DashFeed; returns the
+    model and the feed."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
             zenoh.open(make_config(connect=[ep])) as viewer:
@@ -36,6 +37,7 @@ def fly(views: bool, ticks: int):
         pub_state, pub_view = fleet.declare_publisher(keys.state(0)), \
             fleet.declare_publisher(keys.view(0))
         pub_status = fleet.declare_publisher(keys.SIM_STATUS)
+        token = fleet.liveliness().declare_token(keys.agent_alive(0)) if alive else None
         time.sleep(0.5)  # subscriptions reach the publisher
         for tick in range(ticks):
             pub_state.put(encode(state(0, tick, tick + 1)))
@@ -47,6 +49,8 @@ def fly(views: bool, ticks: int):
                 feed.drain(time.time())
         time.sleep(0.3)
         feed.drain(time.time())
+        if token is not None:
+            token.undeclare()
         return model, feed
 
 
@@ -64,3 +68,9 @@ def test_falls_back_to_full_states_without_views():
     assert any("no fleet/<id>/view" in e.text for e in model.events)
     # after the switch, every state arrives (not only every 10th)
     assert model.agents[0].state.tick == 3 * FALLBACK_TICKS - 1
+
+
+def test_no_fall_back_while_no_agent_is_up():
+    """simd ticking on its own (agents not started yet) is no reason to take full states."""
+    model, feed = fly(views=False, ticks=3 * FALLBACK_TICKS, alive=False)
+    assert feed.views is not None and feed.states is None

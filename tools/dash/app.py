@@ -71,10 +71,11 @@ class DashFeed:
         return n
 
     def _maybe_fall_back(self, now: float) -> None:
-        """The fleet is flying (simd's clock has moved on by FALLBACK_TICKS) but nothing came
+        """Agents are up and simd's clock has moved on by FALLBACK_TICKS, but nothing came
         on the view keys: watch the full state streams instead, and say so."""
         m = self.model
-        if m.status is None:
+        if m.status is None or not any(a.alive for a in m.agents.values()):
+            self._first_tick = None
             return
         if self._first_tick is None:
             self._first_tick = m.status.tick
