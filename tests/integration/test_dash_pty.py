@@ -40,6 +40,9 @@ def read_for(fd, seconds, until=None):
     return ANSI.sub(b"", out).decode(errors="replace")
 
 
+ROW0_LOST = re.compile(r"│\s+0\*?\s[^│\n]*LOST")
+
+
 def all_flying(text):
     return all(re.search(rf"│ {i}\s+flying", text) for i in range(3))
 
@@ -70,6 +73,17 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
         times = [float(x) for x in re.findall(r"t=\s*([0-9.]+) s", first)]
         assert len(set(times)) > 3 and max(times) > min(times)  # numbers change live
         assert "L1 v" in first or "L2 v" in first
+        # a link fault: everything agent 0 receives is lost, and its row of the link matrix
+        # says so (agent 0 is the pinned leader: its row reads "0*")
+        assert not ROW0_LOST.search(first[-6000:])
+        r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "set", "--to", "0",
+                            "--loss", "1", "-e", ep], capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 0, r.stderr
+        faulty = read_for(master, 30.0, until=lambda s: ROW0_LOST.search(s[-6000:]))
+        faulty += read_for(master, 1.0)
+        tail = faulty[-6000:]
+        assert ROW0_LOST.search(tail) and "*->0: loss 100 %" in tail, tail
         procs.kill("agent1")  # its links go quiet: the matrix must say so
         later = read_for(master, 5.0)
         tail = later[-6000:]

@@ -1,5 +1,6 @@
 """The dashboard's rendering is a pure function of a FleetModel: synthetic models."""
 
+import msgspec
 from rich.console import Console
 
 from bus.messages import FaultRule, Faults, Formation, NeighbourUse, SimStatus, State, Topology
@@ -90,3 +91,30 @@ def test_copes_with_small_terminal():
     m = model()
     feed(m)
     assert "fleetform" in screen(m, width=60, height=20)
+
+
+def test_switch_is_an_event_when_it_happens():
+    """A scenario announces its switches in advance: the log says when each takes effect."""
+    m = model()
+    feed(m)
+    l2 = Topology(seq=2, t=5, stamp=0, version=9, name="L2", n=3, t_apply=20.0,
+                  edges=[(2, 0), (0, 1), (1, 2)], pinned={0: 1.0})
+    m.on_config(l2, NOW)
+    assert not any("L2 v9 in force" in e.text for e in m.events)
+    assert "L1 v1" in screen(m)
+    m.on_status(SimStatus(seq=2, t=20.01, stamp=0, clock="lockstep", tick=2001,
+                          physics_hz=1000, control_hz=100, rtf=7.5, vehicles=[0, 1, 2],
+                          live_agents=[0, 1, 2]), NOW + 1)
+    assert [e.text for e in m.events if "in force" in e.text][-1] == \
+        "t=20.01: topology L2 v9 in force"
+    assert "L2 v9" in screen(m)
+
+
+def test_fleet_table_shows_velocity():
+    m = model()
+    feed(m)
+    st = m.agents[1].state
+    m.on_state(msgspec.structs.replace(st, seq=st.seq + 1, tick=st.tick + 1,
+                                       vel=(0.5, -0.25, 1.5)), NOW)
+    row = next(ln for ln in screen(m).splitlines() if ln.strip("│ ").startswith("1 "))
+    assert "+0.50  -0.25  +1.50" in row

@@ -12,6 +12,7 @@ from dataclasses import dataclass, field
 
 from bus.messages import Faults, Formation, Reference, SimStatus, State, Topology, active_at
 
+CONFIG_KINDS = ("topology", "formation", "reference", "faults")
 LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
 STALE_AGE = 0.1  # s: a link whose data is older than this is stale
 WINDOW = 100  # ticks for loss rate, loop rate and jitter
@@ -95,6 +96,7 @@ class FleetModel:
         self.faults: dict[int, Faults] = {}
         self.events: deque[Event] = deque(maxlen=200)
         self.rejected: dict[str, int] = {}
+        self._in_force: dict[str, int | None] = dict.fromkeys(CONFIG_KINDS)
 
     # -- updates -------------------------------------------------------------------------
     def agent(self, i: int) -> AgentView:
@@ -136,6 +138,20 @@ class FleetModel:
         if self.status is None:
             self.events.append(Event(now, f"simd: {len(st.vehicles)} vehicles, {st.clock} clock"))
         self.status, self.status_seen = st, now
+        self._note_switches(now)
+
+    def _note_switches(self, now: float) -> None:
+        """An event when the configuration in force changes (a switch at its t_apply), not
+        only when a message announcing it arrives (a scenario announces all in advance)."""
+        t = self.sim_time()
+        for kind in CONFIG_KINDS:
+            msg = self.active(kind, t)
+            v = msg.version if msg is not None else None
+            if v != self._in_force[kind]:
+                self._in_force[kind] = v
+                if msg is not None:
+                    self.events.append(Event(now, f"t={t:.2f}: {kind} {_name(msg)} "
+                                                  f"v{v} in force"))
 
     def on_config(self, msg, now: float) -> None:
         store = {Topology: self.topologies, Formation: self.formations,
@@ -143,10 +159,9 @@ class FleetModel:
         if msg.version in store:
             return
         store[msg.version] = msg
-        name = getattr(msg, "name", None) or getattr(msg, "kind", None) or \
-            f"{len(getattr(msg, 'rules', []))} rules"
-        self.events.append(Event(now, f"{type(msg).__name__.lower()} v{msg.version} {name} "
-                                      f"at t={msg.t_apply:.2f}"))
+        self.events.append(Event(now, f"{type(msg).__name__.lower()} v{msg.version} "
+                                      f"{_name(msg)} at t={msg.t_apply:.2f}"))
+        self._note_switches(now)
 
     # -- derived -------------------------------------------------------------------------
     def sim_time(self) -> float:
@@ -180,3 +195,9 @@ class FleetModel:
             return None, float("nan")
         u = a.state.neighbours.get(j)
         return (u.age if u is not None else None), a.link_loss(j)
+
+
+def _name(msg: Topology | Formation | Reference | Faults) -> str:
+    """What a configuration message is called in the event log."""
+    return getattr(msg, "name", None) or getattr(msg, "kind", None) or \
+        f"{len(getattr(msg, 'rules', []))} rules"

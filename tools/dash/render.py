@@ -18,9 +18,9 @@ def _f(v: float, fmt: str = "{:.2f}", none: str = "-") -> str:
     return none if v is None or (isinstance(v, float) and math.isnan(v)) else fmt.format(v)
 
 
-FLEET_COLS = (("id", 3), ("mode", 8), ("x", 7), ("y", 7), ("z", 5), ("speed", 6),
-              ("tilt", 6), ("form err", 10), ("age", 8), ("in-loss", 8), ("loop", 7),
-              ("jitter", 8))
+FLEET_COLS = (("id", 3), ("mode", 8), ("x", 7), ("y", 7), ("z", 5), ("vx", 6), ("vy", 6),
+              ("vz", 6), ("tilt", 6), ("form err", 10), ("age", 8), ("in-loss", 8),
+              ("loop", 7), ("jitter", 8))
 
 
 def fleet_table(m: FleetModel, now: float) -> Text:
@@ -38,13 +38,13 @@ def fleet_table(m: FleetModel, now: float) -> Text:
         st = a.state
         if st is None:
             continue
-        speed = math.sqrt(sum(v * v for v in st.vel))
         tilt = math.degrees(math.acos(max(-1.0, min(1.0, math.cos(st.att[0])
                                                      * math.cos(st.att[1])))))
         rate, jitter = a.loop_rate()
         loss = a.link_loss()
         err = m.formation_error(i)
-        out.append(f" {st.pos[0]:>+7.2f} {st.pos[1]:>+7.2f} {st.pos[2]:>5.2f} {speed:>6.2f} "
+        out.append(f" {st.pos[0]:>+7.2f} {st.pos[1]:>+7.2f} {st.pos[2]:>5.2f} "
+                   f"{st.vel[0]:>+6.2f} {st.vel[1]:>+6.2f} {st.vel[2]:>+6.2f} "
                    f"{tilt:>5.1f}° {_f(err * 100, '{:.2f} cm'):>10} "
                    f"{(now - a.seen) * 1e3:>5.0f} ms ")
         out.append(f"{_f(loss * 100, '{:.0f} %'):>8}",
