@@ -60,7 +60,9 @@ def test_lockstep_run_recorded_without_loss(lockstep_recording):
 
 
 def test_view_stream_is_every_tenth_state(lockstep_recording):
-    """fleet/<id>/view: the state of every 10th tick, field for field, with its own seq."""
+    """fleet/<id>/view: the state of every 10th tick, field for field, with its own seq.
+    Views give way to congestion (a viewer must never hold up an agent), so a recording
+    made under load may miss a few; each one there is exact."""
     states, views = {}, {}
     for r in records(lockstep_recording):
         if r.topic.endswith("/state") or r.topic.endswith("/view"):
@@ -68,9 +70,9 @@ def test_view_stream_is_every_tenth_state(lockstep_recording):
             (views if r.topic.endswith("/view") else states)[(s.id, s.tick)] = s
     for i in range(3):
         ticks = sorted(k for j, k in views if j == i)
-        assert ticks == list(range(0, 4500, 10)), i
-        assert [views[i, k].seq for k in ticks] == list(range(1, 451))
+        assert set(ticks) <= set(range(0, 4500, 10)) and len(ticks) >= 440, i
         for k in ticks:
+            assert views[i, k].seq == k // 10 + 1  # a dropped view still took its seq
             assert views[i, k] == msgspec.structs.replace(states[i, k], seq=views[i, k].seq)
 
 
