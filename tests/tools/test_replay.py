@@ -1,0 +1,61 @@
+"""``fleet replay``'s timing loop: recorded spacing kept (scaled by the rate), and a space
+press pauses and resumes it. A fake session stands in for zenoh; bounds are lower bounds
+only, which a loaded machine cannot break."""
+
+import time
+
+from bus.node import Stopper
+from tools.mcapio import Record
+from tools.replay import replay
+
+SPACING_NS = 50_000_000  # 50 ms between recorded messages
+
+
+class FakeSession:
+    def __init__(self) -> None:
+        self.puts: list[tuple[float, str, bytes]] = []
+
+    def declare_publisher(self, name, **_kw):
+        session = self
+
+        class Pub:
+            def put(self, data):
+                session.puts.append((time.monotonic(), name, data))
+        return Pub()
+
+
+def recording(n=20):
+    return [Record("fleet/0/state", 10**18 + k * SPACING_NS, 0, k + 1, b"%d" % k)
+            for k in range(n)]
+
+
+def test_replays_every_payload_with_its_spacing():
+    s = FakeSession()
+    t0 = time.monotonic()
+    assert replay(s, recording(), rate=2.0, prefix="replay/", stopper=Stopper()) == 20
+    assert [p[2] for p in s.puts] == [b"%d" % k for k in range(20)]
+    assert {p[1] for p in s.puts} == {"replay/fleet/0/state"}
+    assert time.monotonic() - t0 >= 19 * 0.025 * 0.95  # rate 2: half the recorded time
+
+
+def test_space_pauses_and_resumes():
+    s = FakeSession()
+    pressed: list[float] = []
+
+    def poll_key():
+        # press space once the 6th message is out, and again 0.6 s later
+        if len(s.puts) >= 6 and not pressed:
+            pressed.append(time.monotonic())
+            return " "
+        if len(pressed) == 1 and time.monotonic() - pressed[0] >= 0.6:
+            pressed.append(time.monotonic())
+            return " "
+        return None
+
+    replay(s, recording(), rate=1.0, prefix="", stopper=Stopper(), poll_key=poll_key)
+    assert len(pressed) == 2 and len(s.puts) == 20
+    times = [p[0] for p in s.puts]
+    assert all(t < pressed[0] for t in times[:6])
+    assert all(t >= pressed[1] for t in times[6:])  # nothing went out while paused
+    # after resuming, the recorded spacing goes on from where it stopped (no burst)
+    assert times[-1] - times[6] >= 13 * 0.05 * 0.95
