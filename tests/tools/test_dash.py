@@ -118,3 +118,21 @@ def test_fleet_table_shows_velocity():
                                        vel=(0.5, -0.25, 1.5)), NOW)
     row = next(ln for ln in screen(m).splitlines() if ln.strip("│ ").startswith("1 "))
     assert "+0.50  -0.25  +1.50" in row
+
+
+def test_every_frame_fills_the_terminal_exactly():
+    """Any size (a resized terminal): as many lines as rows, each exactly as wide, boxes
+    closed on both sides."""
+    from rich.cells import cell_len
+
+    from tools.dash.render import compose
+    m = model()
+    feed(m, silent=(2,))
+    for width, height in [(150, 45), (131, 38), (80, 24), (60, 20), (40, 12), (200, 60),
+                          (150, 10), (30, 8), (150, 13)]:
+        lines = compose(m, NOW, width, height)
+        assert len(lines) == height, (width, height)
+        for line in lines:
+            text = "".join(s for s, _ in line)
+            assert cell_len(text) == width, (width, height, text)
+            assert text[0] in "╭│╰" and text[-1] in "╮│╯", (width, height, text)

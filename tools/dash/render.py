@@ -205,13 +205,19 @@ def compose(m: FleetModel, now: float, width: int, height: int) -> list[Line]:
     header.append_text(sim_line(m, now))
     table_h = min(max(len(m.agents), 1) + 3, 16)
     body_h = max(height - 3 - table_h, 0)
+    if body_h < 3:  # too short for the lower boxes: the table takes the rest
+        table_h, body_h = max(height - 3, 0), 0
     lines = box(header, "", width, 3) + box(fleet_table(m, now), "fleet", width, table_h)
-    if body_h < 3:
+    if body_h == 0:
         return lines[:height]
     cols = [width // 3, width // 3, width - 2 * (width // 3)]
     links_h = (body_h * 3 + 2) // 5
-    left = box(link_matrix(m, cols[0] - 4), "graph", cols[0], links_h) + \
-        box(config_panel(m), "formation / reference / faults", cols[0], body_h - links_h)
+    cfg_h = body_h - links_h
+    if cfg_h < 3:  # no room for two boxes on the left: the graph only
+        links_h, cfg_h = body_h, 0
+    left = box(link_matrix(m, cols[0] - 4), "graph", cols[0], links_h)
+    if cfg_h:
+        left += box(config_panel(m), "formation / reference / faults", cols[0], cfg_h)
     mid = box(fleet_map(m, max(cols[1] - 4, 8), max(body_h - 3, 3)), "map (+ = target)",
               cols[1], body_h)
     right = box(event_log(m, now, max(body_h - 2, 1)), "events", cols[2], body_h)
