@@ -47,6 +47,7 @@ class SimDaemon:
         self.cmds: queue.SimpleQueue[Command] = queue.SimpleQueue()
         self.last_cmd_seq = [0] * args.n
         self.live: set[int] = set()
+        self.joined: set[int] = set()  # agents whose token appeared since the last tick
         self.unresponsive: set[int] = set()  # live agents that missed a lockstep deadline
         self.readmitted = False  # one of them answered again during this tick's wait
         self.live_lock = threading.Lock()
@@ -87,6 +88,7 @@ class SimDaemon:
         with self.live_lock:
             if sample.kind == zenoh.SampleKind.PUT:
                 self.live.add(j)
+                self.joined.add(j)
                 if 0 <= j < self.phys.n:
                     self.last_cmd_seq[j] = 0  # a restarted agent counts from 1 again
             else:
@@ -99,6 +101,9 @@ class SimDaemon:
     def _publish_sensors(self, pubs: list[zenoh.Publisher]) -> None:
         """This tick's sensors through their links; remember what each agent must answer."""
         stamp = time.time_ns()
+        with self.live_lock:
+            joined, self.joined = self.joined, set()
+        self.unresponsive -= joined  # a (re)started agent is fed from its first tick
         fresh = []
         for v in range(self.phys.n):
             if v in self.unresponsive:

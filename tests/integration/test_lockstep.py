@@ -127,3 +127,11 @@ def test_stalled_agent_gets_its_vehicle_back_at_the_current_tick(procs, watcher_
             procs.kill(f"agent{i}", signal.SIGCONT)
     w.wait_for(lambda: lag() <= 5 and w.status.tick > tick0 + 100, 60, "the clock running")
     w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line held")
+    # a stalled agent killed and restarted is fed sensors again from its first tick
+    procs.kill("agent1", signal.SIGSTOP)
+    tick0 = w.status.tick
+    w.wait_for(lambda: w.status.tick > tick0 + 300, 60, "simd running on without agent 1")
+    procs.kill("agent1")
+    procs.start("agent1", "agentd.daemon", "--id", "1", "-e", ep)
+    w.wait_for(lambda: lag() <= 5, 60, "the restarted agent 1 flying at the current tick")
+    w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line formed with the new agent 1")
