@@ -57,14 +57,7 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
     r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", "paper", "--no-wait",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
-    master, slave = pty.openpty()
-    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
-    env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
-    env.pop("CI", None)  # rich treats CI as "not interactive"
-    dash = subprocess.Popen([sys.executable, "-m", "tools.cli", "dash", "-e", ep],
-                            stdin=slave, stdout=slave, stderr=slave, env=env,
-                            start_new_session=True)
-    os.close(slave)
+    dash, master = spawn_dash("-e", ep)
     try:
         first = read_for(master, 40.0, until=all_flying)
         first += read_for(master, 2.0)
@@ -90,12 +83,48 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
         assert "LOST" in tail and re.search(r"│ 1\s+lost", tail), tail
         assert "agent 1 gone" in later
     finally:
-        if dash.poll() is None:
-            os.killpg(dash.pid, signal.SIGTERM)
-        try:
-            dash.wait(10)
-        except subprocess.TimeoutExpired:
-            os.killpg(dash.pid, signal.SIGKILL)
-            dash.wait()
-        os.close(master)
+        stop_dash(dash, master)
     assert dash.returncode == 0
+
+
+def test_dash_on_a_replay(lockstep_recording, procs):
+    """The same dashboard on `fleet replay --prefix replay/` of a recorded lockstep flight."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs.start("router", "tools.cli", "router", "-l", ep)
+    dash, master = spawn_dash("--prefix", "replay/", "-e", ep)
+    try:
+        time.sleep(2.0)  # the dashboard's subscriptions are in place before the replay starts
+        procs.start("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "2",
+                    "--prefix", "replay/", "-q", "-e", ep)
+        seen = read_for(master, 40.0, until=all_flying)
+        seen += read_for(master, 2.0)
+        assert all_flying(seen[-20000:]), seen[-3000:]
+        assert "[replay replay/]" in seen and "no fleet/<id>/view" not in seen
+        assert "L1 v" in seen or "L2 v" in seen
+    finally:
+        stop_dash(dash, master)
+    assert dash.returncode == 0
+
+
+def spawn_dash(*args):
+    """``fleet dash ARGS`` in a 140x40 pseudo-terminal, in its own process group."""
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
+    env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
+    env.pop("CI", None)  # rich treats CI as "not interactive"
+    dash = subprocess.Popen([sys.executable, "-m", "tools.cli", "dash", *args],
+                            stdin=slave, stdout=slave, stderr=slave, env=env,
+                            start_new_session=True)
+    os.close(slave)
+    return dash, master
+
+
+def stop_dash(dash, master):
+    if dash.poll() is None:
+        os.killpg(dash.pid, signal.SIGTERM)
+    try:
+        dash.wait(10)
+    except subprocess.TimeoutExpired:
+        os.killpg(dash.pid, signal.SIGKILL)
+        dash.wait()
+    os.close(master)

@@ -35,20 +35,6 @@ def assert_contiguous(by_key, pattern_keys):
         assert s == list(range(1, len(s) + 1)), f"{key}: seq not contiguous"
 
 
-@pytest.fixture(scope="module")
-def lockstep_recording(tmp_path_factory):
-    tmp = tmp_path_factory.mktemp("rec")
-    out = tmp / "paper.mcap"
-    ps = Procs(tmp)
-    try:
-        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--meeting",
-                     f"tcp/127.0.0.1:{free_port()}", "--record", str(out))
-        assert p.wait(300) == 0, ps.log("fleet")
-        yield out
-    finally:
-        ps.stop_all()
-
-
 def test_lockstep_run_recorded_without_loss(lockstep_recording):
     by_key = seqs_by_key(lockstep_recording)
     per_agent = [f"fleet/{i}/{k}" for i in range(3) for k in ("sensor", "cmd", "state")]
