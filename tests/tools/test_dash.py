@@ -106,7 +106,7 @@ def test_switch_is_an_event_when_it_happens():
                           physics_hz=1000, control_hz=100, rtf=7.5, vehicles=[0, 1, 2],
                           live_agents=[0, 1, 2]), NOW + 1)
     assert [e.text for e in m.events if "in force" in e.text][-1] == \
-        "t=20.01: topology L2 v9 in force"
+        "t=20.00: topology L2 v9 in force"
     assert "L2 v9" in screen(m)
 
 
