@@ -106,13 +106,29 @@ def test_dash_on_a_replay(lockstep_recording, procs):
     assert dash.returncode == 0
 
 
-def spawn_dash(*args):
-    """``fleet dash ARGS`` in a 140x40 pseudo-terminal, in its own process group."""
+def test_fleet_up_with_the_dashboard(procs):
+    """`fleet up --dash`: the dashboard while the paper scenario flies, then the summary."""
+    up, master = spawn_dash("--clock", "lockstep", "--dash", "--meeting",
+                            f"tcp/127.0.0.1:{free_port()}", command="up")
+    try:
+        seen = read_for(master, 240.0, until=lambda s: "at phase end" in s[-5000:])
+        seen += read_for(master, 1.0)
+        up.wait(30)
+    finally:
+        stop_dash(up, master)
+    assert up.returncode == 0, seen[-3000:]
+    assert all_flying(seen) and re.search(r"t=25\.\d\d: formation triangle v7", seen)
+    assert "triangle / L1 + circle" in seen  # the summary after the dashboard
+
+
+def spawn_dash(*args, command="dash"):
+    """``fleet dash ARGS`` (or another fleet command) in a 140x40 pseudo-terminal, in its
+    own process group."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
     env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
     env.pop("CI", None)  # rich treats CI as "not interactive"
-    dash = subprocess.Popen([sys.executable, "-m", "tools.cli", "dash", *args],
+    dash = subprocess.Popen([sys.executable, "-m", "tools.cli", command, *args],
                             stdin=slave, stdout=slave, stderr=slave, env=env,
                             start_new_session=True)
     os.close(slave)
