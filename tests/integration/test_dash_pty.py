@@ -117,7 +117,7 @@ def test_fleet_up_with_the_dashboard(procs):
     finally:
         stop_dash(up, master)
     assert up.returncode == 0, seen[-3000:]
-    assert all_flying(seen) and re.search(r"t=25\.\d\d: formation triangle v7", seen)
+    assert all_flying(seen) and re.search(r"t=25\.\d\d formation now triangle v7", seen)
     assert "triangle / L1 + circle" in seen  # the summary after the dashboard
 
 

@@ -100,13 +100,12 @@ def test_switch_is_an_event_when_it_happens():
     l2 = Topology(seq=2, t=5, stamp=0, version=9, name="L2", n=3, t_apply=20.0,
                   edges=[(2, 0), (0, 1), (1, 2)], pinned={0: 1.0})
     m.on_config(l2, NOW)
-    assert not any("L2 v9 in force" in e.text for e in m.events)
+    assert not any("now L2 v9" in e.text for e in m.events)
     assert "L1 v1" in screen(m)
     m.on_status(SimStatus(seq=2, t=20.01, stamp=0, clock="lockstep", tick=2001,
                           physics_hz=1000, control_hz=100, rtf=7.5, vehicles=[0, 1, 2],
                           live_agents=[0, 1, 2]), NOW + 1)
-    assert [e.text for e in m.events if "in force" in e.text][-1] == \
-        "t=20.00: topology L2 v9 in force"
+    assert [e.text for e in m.events if " now " in e.text][-1] == "t=20.00 topology now L2 v9"
     assert "L2 v9" in screen(m)
 
 

@@ -150,8 +150,8 @@ class FleetModel:
             if v != self._in_force[kind]:
                 self._in_force[kind] = v
                 if msg is not None:
-                    self.events.append(Event(now, f"t={msg.t_apply:.2f}: {kind} "
-                                                  f"{_name(msg)} v{v} in force"))
+                    self.events.append(Event(now, f"t={msg.t_apply:.2f} {kind} now "
+                                                  f"{_name(msg)} v{v}"))
 
     def on_config(self, msg, now: float) -> None:
         store = {Topology: self.topologies, Formation: self.formations,

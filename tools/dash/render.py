@@ -175,7 +175,7 @@ def config_panel(m: FleetModel) -> Text:
 def event_log(m: FleetModel, now: float, lines: int = 8) -> Text:
     t = Text()
     for ev in list(m.events)[-lines:]:
-        t.append(f"{now - ev.wall:5.1f}s ago  ", "dim")
+        t.append(f"{now - ev.wall:5.1f}s ", "dim")
         t.append(ev.text + "\n", "yellow" if ev.level == "warn" else "")
     return t if m.events else Text("(nothing yet)", "dim")
 
@@ -220,5 +220,5 @@ def compose(m: FleetModel, now: float, width: int, height: int) -> list[Line]:
         left += box(config_panel(m), "formation / reference / faults", cols[0], cfg_h)
     mid = box(fleet_map(m, max(cols[1] - 4, 8), max(body_h - 3, 3)), "map (+ = target)",
               cols[1], body_h)
-    right = box(event_log(m, now, max(body_h - 2, 1)), "events", cols[2], body_h)
+    right = box(event_log(m, now, max(body_h - 2, 1)), "events (s ago)", cols[2], body_h)
     return (lines + beside(left, mid, right))[:height]
