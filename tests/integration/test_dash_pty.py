@@ -43,6 +43,12 @@ def read_for(fd, seconds, until=None):
 ROW0_LOST = re.compile(r"│\s+0\*?\s[^│\n]*LOST")
 
 
+def frame_width(text):
+    """Width of the last frame on screen: the header box's top border spans the terminal
+    (the widest untitled border)."""
+    return max((len(m) for m in re.findall(r"╭─+╮", text)), default=0)
+
+
 def all_flying(text):
     return all(re.search(rf"│ {i}\s+flying", text) for i in range(3))
 
@@ -101,6 +107,11 @@ def test_dash_on_a_replay(lockstep_recording, procs):
         assert all_flying(seen[-20000:]), seen[-3000:]
         assert "[replay replay/]" in seen and "no fleet/<id>/view" not in seen
         assert "L1 v" in seen or "L2 v" in seen
+        assert frame_width(seen[-8000:]) == 140
+        # the terminal is resized: the next frames are laid out for the new size
+        fcntl.ioctl(master, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
+        resized = read_for(master, 20.0, until=lambda s: frame_width(s[-6000:]) == 100)
+        assert frame_width(resized[-6000:]) == 100 and all_flying(resized[-6000:])
     finally:
         stop_dash(dash, master)
     assert dash.returncode == 0
@@ -126,8 +137,9 @@ def spawn_dash(*args, command="dash"):
     own process group."""
     master, slave = pty.openpty()
     fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 40, 140, 0, 0))
-    env = {**os.environ, "TERM": "xterm-256color", "COLUMNS": "140", "LINES": "40"}
-    env.pop("CI", None)  # rich treats CI as "not interactive"
+    env = {**os.environ, "TERM": "xterm-256color"}
+    for name in ("CI", "COLUMNS", "LINES"):  # CI: "not interactive"; the others fix the size
+        env.pop(name, None)
     dash = subprocess.Popen([sys.executable, "-m", "tools.cli", command, *args],
                             stdin=slave, stdout=slave, stderr=slave, env=env,
                             start_new_session=True)
