@@ -221,7 +221,6 @@ class AgentDaemon:
 
     def run(self) -> int:
         sess = self.session
-        self.token = sess.liveliness().declare_token(keys.agent_alive(self.id))
         self._subs = [
             sess.declare_subscriber(keys.sensor(self.id), self._on_sensor),
             *[sess.declare_subscriber(k, self._on_config) for k in keys.CONFIG_KEYS.values()],
@@ -244,6 +243,10 @@ class AgentDaemon:
                                                 congestion_control=zenoh.CongestionControl.DROP)
         wait_linked(sess, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
         self._late_join()
+        # the token says "ready": a lockstep simd waits for every agent's token before tick
+        # 0, so it must not come before the link and the configuration are there (under
+        # load, those took longer than simd's answer timeout and the first tick stalled)
+        self.token = sess.liveliness().declare_token(keys.agent_alive(self.id))
         threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
         self.log.info("agent %d up (meeting point %s)", self.id, self.meeting)
         self._pub_state, self._pub_cmd = pub_state, pub_cmd
