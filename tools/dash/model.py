@@ -10,9 +10,10 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
+from bus import keys
 from bus.messages import Faults, Formation, Reference, SimStatus, State, Topology, active_at
 
-CONFIG_KINDS = ("topology", "formation", "reference", "faults")
+CONFIG_KINDS = tuple(keys.CONFIG_KEYS)  # topology, formation, reference, faults
 LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
 STALE_AGE = 0.1  # s: a link whose data is older than this is stale
 WINDOW = 100  # ticks for loss rate, loop rate and jitter
