@@ -26,13 +26,13 @@ reference = { kind = "hold", x = 0.0, y = 0.0 }
 """
 
 
-def start_fleet(procs, tmp_path, ep):
+def start_fleet(procs, tmp_path, ep, *simd_args):
     sc = tmp_path / "hold.toml"
     sc.write_text(HOLD)
     procs.start("router", "tools.cli", "router", "-l", ep)
     for i in range(3):
         procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
-    procs.start("simd", "simd.daemon", "--scenario", str(sc), "-e", ep)
+    procs.start("simd", "simd.daemon", "--scenario", str(sc), *simd_args, "-e", ep)
     return sc
 
 

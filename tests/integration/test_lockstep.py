@@ -10,7 +10,7 @@ import scenarios
 from bus.messages import Formation
 from scenarios import timeline
 from tests.conftest import free_port
-from tests.integration.test_crashes import HOLD, hline_error, publish_scenario
+from tests.integration.test_crashes import hline_error, publish_scenario, start_fleet
 from tools.analysis import formation_errors
 from tools.offline import fly
 from topology.named import named_topology
@@ -89,13 +89,7 @@ def test_stalled_agent_gets_its_vehicle_back_at_the_current_tick(procs, watcher_
     vehicle gets no sensor and goes to failsafe), and once it resumes it flies from the
     current tick, not through a queue of old sensors it could never catch up with."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    sc = tmp_path / "hold.toml"
-    sc.write_text(HOLD)
-    procs.start("router", "tools.cli", "router", "-l", ep)
-    for i in range(3):
-        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
-    procs.start("simd", "simd.daemon", "--scenario", str(sc), "--clock", "lockstep",
-                "--lockstep-timeout", "0.5", "-e", ep)
+    sc = start_fleet(procs, tmp_path, ep, "--clock", "lockstep", "--lockstep-timeout", "0.5")
     w = watcher_factory(ep)
     w.wait_connected()
     publish_scenario(ep, sc)

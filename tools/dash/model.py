@@ -98,6 +98,8 @@ class FleetModel:
         self.events: deque[Event] = deque(maxlen=200)
         self.rejected: dict[str, int] = {}
         self._in_force: dict[str, int | None] = dict.fromkeys(CONFIG_KINDS)
+        self._stores = {"topology": self.topologies, "formation": self.formations,
+                        "reference": self.references, "faults": self.faults}
 
     # -- updates -------------------------------------------------------------------------
     def agent(self, i: int) -> AgentView:
@@ -155,8 +157,7 @@ class FleetModel:
                                                   f"{_name(msg)} v{v}"))
 
     def on_config(self, msg, now: float) -> None:
-        store = {Topology: self.topologies, Formation: self.formations,
-                 Reference: self.references, Faults: self.faults}[type(msg)]
+        store = self._stores[type(msg).__name__.lower()]
         if msg.version in store:
             return
         store[msg.version] = msg
@@ -171,9 +172,7 @@ class FleetModel:
         return max((a.state.t for a in self.agents.values() if a.state), default=0.0)
 
     def active(self, kind: str, t: float | None = None):
-        store = {"topology": self.topologies, "formation": self.formations,
-                 "reference": self.references, "faults": self.faults}[kind]
-        return active_at(store.values(), self.sim_time() if t is None else t)
+        return active_at(self._stores[kind].values(), self.sim_time() if t is None else t)
 
     def formation_error(self, i: int) -> float:
         """|(p_i - delta_i) - mean_k(p_k - delta_k)|: this agent's part of the error."""
