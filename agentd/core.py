@@ -1,8 +1,9 @@
-"""One agent's per-tick logic, without I/O: configuration book, neighbour selection and the
-control step (altitude, consensus, position-to-attitude, attitude).
+"""One agent's per-tick logic, without I/O: the configuration in force, neighbour selection
+and the control step (altitude, consensus, position-to-attitude, attitude).
 
 The daemon (agentd/daemon.py) and the in-process fleet (tools/offline.py) both call
-``AgentCore.step``; the daemon only decides which neighbour states it hands in.
+``AgentCore.step``; they only decide which neighbour states they hand in
+(agentd/neighbours.py).
 """
 
 from __future__ import annotations
@@ -11,124 +12,34 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-from agentd.control.backstepping import (
+from fleetform.bus.messages import (
+    Command,
+    Formation,
+    Mode,
+    NeighbourUse,
+    Reference,
+    Sensor,
+    State,
+    Topology,
+)
+from fleetform.control.backstepping import (
     Gains,
     altitude_thrust,
     attitude_torques,
     backstepping_input,
     desired_attitude,
 )
-from agentd.control.consensus import consensus_acceleration, tanh_velocity
-from agentd.control.reference import ReferenceError, check_reference, evaluate
-from bus.faults import FaultyLink
-from bus.messages import (
-    Command,
-    ConfigMessage,
-    Faults,
-    Formation,
-    NeighbourUse,
-    Reference,
-    Sensor,
-    State,
-    Topology,
-    active_at,
-)
-from simd.params import VehicleParams
-from topology.graph import Graph, TopologyError
-
-KIND_OF = {Topology: "topology", Formation: "formation", Reference: "reference",
-           Faults: "faults"}
-KEEP_PER_KIND = 32  # configuration messages remembered per kind (current + pending + a few)
-
-
-class ConfigBook:
-    """Every configuration message this agent knows, by kind.
-
-    The active one at sim time t is the highest version whose ``t_apply <= t``, so a
-    timeline published in advance applies on the same tick in every agent, and a late
-    joiner handed the same messages reaches the same state.
-    """
-
-    def __init__(self) -> None:
-        self.messages: dict[str, list[ConfigMessage]] = {k: [] for k in KIND_OF.values()}
-        self.graphs: dict[int, Graph] = {}
-        self.changes = 0  # bumped on every accepted message
-
-    def add(self, msg: ConfigMessage) -> str | None:
-        """Store ``msg``; None if accepted (or already known), else the one-line reason."""
-        kind = KIND_OF[type(msg)]
-        known = self.messages[kind]
-        if any(m.version == msg.version for m in known):
-            return None
-        try:
-            if isinstance(msg, Topology):
-                self.graphs[msg.version] = Graph.build(msg.n, msg.edges, msg.pinned)
-            elif isinstance(msg, Reference):
-                check_reference(msg.kind, msg.params)
-        except (TopologyError, ReferenceError) as exc:
-            return str(exc)
-        known.append(msg)
-        known.sort(key=lambda m: m.version)
-        self.changes += 1
-        if len(known) > KEEP_PER_KIND:
-            dropped = known.pop(0)
-            self.graphs.pop(dropped.version, None)
-        return None
-
-    def active(self, kind: str, t: float) -> ConfigMessage | None:
-        return active_at(self.messages[kind], t)
-
-    def wanted_neighbours(self, agent_id: int, t: float) -> set[int]:
-        """In-neighbours of the active topology and of every pending one (subscribe early,
-        so a switch does not miss a tick)."""
-        out: set[int] = set()
-        active = self.active("topology", t)
-        for m in self.messages["topology"]:
-            if m is active or m.t_apply > t:
-                out.update(self.graphs[m.version].in_neighbours(agent_id))
-        return out
-
-
-class NeighbourInbox:
-    """In-neighbour states after the link layer (bus/faults.py): what the controller may use.
-
-    A state sent at t with link delay D is usable from tick time t + D + one tick (data is
-    at least a tick old, as in lockstep); the newest usable state of each neighbour is kept.
-    """
-
-    def __init__(self, agent_id: int, control_hz: float) -> None:
-        self.id = agent_id
-        self.dt = 1.0 / control_hz
-        self.links: dict[int, FaultyLink] = {}
-        self.newest: dict[int, State] = {}
-
-    def receive(self, st: State, faults: Faults | None) -> None:
-        link = self.links.get(st.id)
-        if link is None:
-            link = self.links[st.id] = FaultyLink("state", st.id, self.id)
-        link.offer(st, st.seq, st.t, faults)
-
-    def view(self, t: float) -> dict[int, State]:
-        for j, link in self.links.items():
-            for st in link.due(t - self.dt):
-                cur = self.newest.get(j)
-                if cur is None or st.tick > cur.tick or st.seq < cur.seq:  # newer, or restarted
-                    self.newest[j] = st
-        return self.newest
-
-    def forget(self, j: int) -> None:
-        self.links.pop(j, None)
-        self.newest.pop(j, None)
-
-    def lost(self) -> dict[int, int]:
-        return {j: link.lost for j, link in self.links.items() if link.lost}
+from fleetform.control.consensus import consensus_acceleration, tanh_velocity
+from fleetform.control.reference import evaluate
+from fleetform.control.vehicle import VehicleParams
+from fleetform.scenarios.book import ConfigBook
 
 
 @dataclass
 class StepInfo:
     """What one control step decided, for status and tests."""
 
-    mode: str = "waiting"
+    mode: Mode = "waiting"
     acc_d: tuple[float, float] = (0.0, 0.0)
     e1: tuple[float, float] = (0.0, 0.0)
     e2: tuple[float, float] = (0.0, 0.0)

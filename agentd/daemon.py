@@ -3,6 +3,7 @@
 Receive (sensor, neighbour states, configuration) -> ``AgentCore.step`` -> publish
 (``fleet/K/cmd`` then ``fleet/K/state``; every k-th state also on ``fleet/K/view``). Zenoh
 callbacks only decode, validate and hand over; the control step runs in the main thread.
+What it knows of its neighbours is a ``NeighbourTracker`` (agentd/neighbours.py).
 """
 
 from __future__ import annotations
@@ -12,80 +13,126 @@ import logging
 import queue
 import threading
 import time
-import tomllib
+from dataclasses import dataclass
 
 import msgspec
 import zenoh
 
-from agentd.control.backstepping import Gains
-from agentd.core import AgentCore, NeighbourInbox
-from bus import keys
-from bus.messages import DecodeError, Faults, Sensor, State, decode, encode
-from bus.node import (
+from fleetform.agentd.core import AgentCore
+from fleetform.agentd.neighbours import NeighbourTracker
+from fleetform.bus import keys
+from fleetform.bus.messages import (
+    CONFIG_KINDS,
+    ConfigHeld,
+    DecodeError,
+    Sensor,
+    State,
+    decode,
+    encode,
+)
+from fleetform.bus.node import (
     Rejects,
     Stopper,
+    cli_main,
     decode_config,
     fetch_configs,
-    run_daemon,
     serve_configs,
     setup_logging,
     wait_linked,
 )
-from bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.control.backstepping import Gains, gains_from
 
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
-SUB_SETTLE = 0.25  # s for a new subscription to reach its publisher
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 
 
-def parse_gains(files: list[str], items: list[str]) -> Gains:
-    """Gains from TOML files and NAME=VALUE overrides (values parsed as TOML literals)."""
-    raw: dict = {}
-    for f in files:
-        with open(f, "rb") as fh:
-            raw.update(tomllib.load(fh))
-    for item in items:
-        name, sep, value = item.partition("=")
-        if not sep:
-            raise ValueError(f"--gain expects NAME=VALUE, got {item!r}")
-        try:
-            raw[name.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
-        except tomllib.TOMLDecodeError:
-            raw[name.strip()] = value.strip()
-    try:
-        return msgspec.convert(raw, Gains, strict=False).check()
-    except msgspec.ValidationError as exc:
-        raise ValueError(f"bad gains: {exc}") from None
+@dataclass
+class AgentSettings:
+    """What ``agentd`` runs with, from its command line."""
+
+    id: int
+    control_hz: float
+    gains: Gains
+    view_every: int
+    log_level: str
+    zenoh: zenoh.Config
+    meeting: str
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> AgentSettings:
+        if args.id < 0:
+            raise ValueError(f"--id must be >= 0, got {args.id}")
+        if args.control_hz <= 0:
+            raise ValueError("--control-hz must be > 0")
+        if args.view_every < 0:
+            raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
+        return cls(id=args.id, control_hz=args.control_hz,
+                   gains=gains_from(args.gains, args.gain), view_every=args.view_every,
+                   log_level=args.log_level, zenoh=config_from_args(args),
+                   meeting=meeting_point(args))
 
 
-class AgentDaemon:
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.id = args.id
-        self.log = setup_logging(f"agentd[{self.id}]", args.log_level)
-        self.core = AgentCore(self.id, parse_gains(args.gains, args.gain),
-                              control_hz=args.control_hz)
-        self.meeting = meeting_point(args)
+class Agent:
+    """One agent on an open session: every zenoh entity it uses is declared in
+    ``_declare``; ``run`` is its loop."""
+
+    def __init__(self, session: zenoh.Session, cfg: AgentSettings, stopper: Stopper) -> None:
+        self.id = cfg.id
+        self.cfg = cfg
+        self.session = session
+        self.stopper = stopper
+        self.log = setup_logging(f"agentd[{self.id}]", cfg.log_level)
+        self.core = AgentCore(self.id, cfg.gains, control_hz=cfg.control_hz)
+        self.neighbours = NeighbourTracker(self.id, cfg.control_hz)
         self.lock = threading.Condition()
         self.sensors: queue.SimpleQueue[Sensor] = queue.SimpleQueue()
-        self.inbox = NeighbourInbox(self.id, args.control_hz)
-        self.raw_tick: dict[int, int] = {}  # last tick received per neighbour (before faults)
-        self.neigh_seq: dict[int, int] = {}
-        self.live: set[int] = set()
-        self.gone: set[int] = set()  # agents whose liveliness token disappeared
         self.simd_live = False
         self.last_sensor_seq = 0
         self.rejects = Rejects(self.log)
         self.state_subs: dict[int, zenoh.Subscriber] = {}
         self._subs_key: tuple | None = None
-        self.sub_since: dict[int, float] = {}  # when each state subscription was declared
         self._last_tick_wall: float | None = None
         self._period: float | None = None
         self._period_var = 0.0
-        self.view_every = args.view_every
         self._view_seq = 0
-        self.stopper = Stopper()
-        self.session = zenoh.open(config_from_args(args))
+        self._held_seq = 0
+        self._t = 0.0
+
+    # -- zenoh entities ------------------------------------------------------------------
+    def _declare(self) -> None:
+        sess = self.session
+        self._subs = [
+            sess.declare_subscriber(keys.sensor(self.id), self._on_sensor),
+            *[sess.declare_subscriber(k.key, self._on_config) for k in CONFIG_KINDS],
+            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
+            sess.liveliness().declare_subscriber(keys.SIMD_ALIVE, self._on_alive, history=True),
+        ]
+        self._queryables = [*serve_configs(sess, self._known),
+                            sess.declare_queryable(keys.config_held(self.id), self._on_held)]
+        # BLOCK: a state is never lost to congestion (seq stays contiguous for recorders);
+        # every fleetform subscriber drains into a channel, so none makes this wait long.
+        self._pub_state = sess.declare_publisher(
+            keys.state(self.id), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH,
+            congestion_control=zenoh.CongestionControl.BLOCK)
+        self._pub_cmd = sess.declare_publisher(
+            keys.cmd(self.id), express=True, priority=zenoh.Priority.REAL_TIME,
+            congestion_control=zenoh.CongestionControl.BLOCK)
+        # the view stream is a convenience copy: it yields to everything else and is
+        # dropped rather than ever holding up the control loop
+        self._pub_view = sess.declare_publisher(
+            keys.view(self.id), priority=zenoh.Priority.DATA_LOW,
+            congestion_control=zenoh.CongestionControl.DROP)
+
+    def _declare_token(self) -> None:
+        # the token says "ready": a lockstep simd waits for every agent's token before tick
+        # 0, so it must not come before the link and the configuration are there (under
+        # load, those took longer than simd's answer timeout and the first tick stalled)
+        self.token = self.session.liveliness().declare_token(keys.agent_alive(self.id))
+
+    def _subscribe_state(self, j: int) -> zenoh.Subscriber:
+        return self.session.declare_subscriber(keys.state(j), zenoh.handlers.RingChannel(RING))
 
     # -- callbacks (zenoh threads): decode, validate, hand over ------------------------------
     def _on_sensor(self, sample: zenoh.Sample) -> None:
@@ -102,32 +149,24 @@ class AgentDaemon:
             self.last_sensor_seq = s.seq
         self.sensors.put(s)
 
-    def _take_state(self, j: int, sample: zenoh.Sample, faults: Faults | None) -> None:
-        """Validate one neighbour state and pass it through the link layer (lock held)."""
-        key = str(sample.key_expr)
-        try:
-            st = decode(sample.payload.to_bytes(), State)
-        except DecodeError as exc:
-            return self.rejects.reject(key, str(exc))
-        if st.id != j:
-            return self.rejects.reject(key, f"state of id {st.id} on {key}")
-        if j in self.gone:
-            return  # sent before it died, drained after: its data already left the sums
-        if st.seq <= self.neigh_seq.get(j, 0):
-            return self.rejects.reject(key, f"seq {st.seq} after {self.neigh_seq[j]}")
-        self.neigh_seq[j] = st.seq
-        self.raw_tick[j] = st.tick
-        self.inbox.receive(st, faults)
-
     def _drain_states(self) -> None:
-        """Move what the neighbour channels hold into the history (caller holds the lock).
+        """Move what the neighbour channels hold into the tracker (caller holds the lock).
 
         Neighbour states wait in zenoh's ring channels, not Python callbacks: a callback costs
         a thread wake-up per message, and that, not the control law, bounds lockstep speed."""
         faults = self.core.book.active("faults", self._t)
         for j, sub in self.state_subs.items():
             while (sample := sub.try_recv()) is not None:
-                self._take_state(j, sample, faults)
+                key = str(sample.key_expr)
+                try:
+                    st = decode(sample.payload.to_bytes(), State)
+                except DecodeError as exc:
+                    self.rejects.reject(key, str(exc))
+                    continue
+                why = f"state of id {st.id} on {key}" if st.id != j else \
+                    self.neighbours.offer(st, faults)
+                if why:
+                    self.rejects.reject(key, why)
 
     def _on_config(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
@@ -160,16 +199,8 @@ class AgentDaemon:
             j = keys.id_of(key)
             if j is None:
                 return
-            if alive:
-                self.live.add(j)
-                self.gone.discard(j)
-                self.neigh_seq.pop(j, None)  # a restarted neighbour counts from 1 again
-            else:
-                self.live.discard(j)
-                self.gone.add(j)
-                # a dead neighbour's last data leaves the sums at once, not when it goes stale
-                self.inbox.forget(j)
-                self.raw_tick.pop(j, None)
+            self.neighbours.alive(j, alive)
+            if not alive:
                 self.log.warning("agent %d is gone (liveliness)", j)
             self.lock.notify_all()
 
@@ -184,15 +215,14 @@ class AgentDaemon:
             self._subs_key = key
             wanted = self.core.book.wanted_neighbours(self.id, t)
         for j in wanted - set(self.state_subs):
-            self.state_subs[j] = self.session.declare_subscriber(
-                keys.state(j), zenoh.handlers.RingChannel(RING))
-            self.sub_since[j] = time.monotonic()
+            self.state_subs[j] = self._subscribe_state(j)
+            with self.lock:
+                self.neighbours.subscribed(j, time.monotonic())
             self.log.info("listening to agent %d", j)
         for j in set(self.state_subs) - wanted:
             self.state_subs.pop(j).undeclare()
             with self.lock:
-                self.inbox.forget(j)
-                self.raw_tick.pop(j, None)
+                self.neighbours.unsubscribed(j)
             self.log.info("stopped listening to agent %d", j)
 
     def _neighbour_view(self, s: Sensor) -> dict[int, State]:
@@ -201,56 +231,20 @@ class AgentDaemon:
         with self.lock:
             self._drain_states()
             if s.lockstep:
-
-                # neighbour j published its state of seq answered[j] before the command simd
-                # got; but one subscribed a moment ago may have published it before our
-                # subscription reached it: not waited for until heard
-                now = time.monotonic()
-                expect = {j: seq for j, seq in s.answered.items() if j in self.state_subs
-                          and (j in self.raw_tick or now - self.sub_since.get(j, now) > SUB_SETTLE)}
-
-                def missing() -> bool:
-                    return any(j in self.live and self.neigh_seq.get(j, 0) < seq
-                               for j, seq in expect.items())
-
                 deadline = time.monotonic() + LOCKSTEP_WAIT
-                while missing() and time.monotonic() < deadline:
+                while self.neighbours.missing(s.answered, time.monotonic()) and \
+                        time.monotonic() < deadline:
                     self.lock.wait(0.0002)
                     self._drain_states()
-            return dict(self.inbox.view(s.t))
+            return dict(self.neighbours.view(s.t))
 
     def run(self) -> int:
-        sess = self.session
-        self._subs = [
-            sess.declare_subscriber(keys.sensor(self.id), self._on_sensor),
-            *[sess.declare_subscriber(k, self._on_config) for k in keys.CONFIG_KEYS.values()],
-            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
-            sess.liveliness().declare_subscriber(keys.SIMD_ALIVE, self._on_alive, history=True),
-        ]
-        self._queryables = serve_configs(sess, self._known)
-        # BLOCK: a state is never lost to congestion (seq stays contiguous for recorders);
-        # every fleetform subscriber drains into a channel, so none makes this wait long.
-        pub_state = sess.declare_publisher(keys.state(self.id), express=True,
-                                           priority=zenoh.Priority.INTERACTIVE_HIGH,
-                                           congestion_control=zenoh.CongestionControl.BLOCK)
-        pub_cmd = sess.declare_publisher(keys.cmd(self.id), express=True,
-                                         priority=zenoh.Priority.REAL_TIME,
-                                         congestion_control=zenoh.CongestionControl.BLOCK)
-        # the view stream is a convenience copy: it yields to everything else and is
-        # dropped rather than ever holding up the control loop
-        self._pub_view = sess.declare_publisher(keys.view(self.id),
-                                                priority=zenoh.Priority.DATA_LOW,
-                                                congestion_control=zenoh.CongestionControl.DROP)
-        wait_linked(sess, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
+        self._declare()
+        wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
         self._late_join()
-        # the token says "ready": a lockstep simd waits for every agent's token before tick
-        # 0, so it must not come before the link and the configuration are there (under
-        # load, those took longer than simd's answer timeout and the first tick stalled)
-        self.token = sess.liveliness().declare_token(keys.agent_alive(self.id))
+        self._declare_token()
         threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
-        self.log.info("agent %d up (meeting point %s)", self.id, self.meeting)
-        self._pub_state, self._pub_cmd = pub_state, pub_cmd
-        self._t = 0.0
+        self.log.info("agent %d up (meeting point %s)", self.id, self.cfg.meeting)
         last_wait_log = 0.0
         while not self.stopper.stopped:
             try:
@@ -289,7 +283,7 @@ class AgentDaemon:
         return 1.0 / max(self._period, 1e-6), self._period_var ** 0.5 * 1e3
 
     def _tick(self, s: Sensor) -> None:
-        """One control tick: choose neighbour data, step the core, publish state then cmd."""
+        """One control tick: choose neighbour data, step the core, publish cmd then state."""
         loop_hz, jitter_ms = self._loop_timing()
         self._t = s.t
         self._sync_subscriptions(s.t)
@@ -298,12 +292,12 @@ class AgentDaemon:
             cmd, st = self.core.step(s, view, stamp=time.time_ns())
         if self.rejects.counts:
             st.rejected = self.rejects.as_dict()
-        st.lost = self.inbox.lost()
+        st.lost = self.neighbours.lost()
         st.loop_hz, st.loop_jitter_ms = min(loop_hz, 1e6), min(jitter_ms, 1e6)
         # command first: it closes the vehicle's loop; neighbours wait for the state if needed
         self._pub_cmd.put(encode(cmd))
         self._pub_state.put(encode(st))
-        if self.view_every and st.tick % self.view_every == 0:
+        if self.cfg.view_every and st.tick % self.cfg.view_every == 0:
             # by tick, not wall time, so lockstep recordings stay the same run after run
             self._view_seq += 1
             self._pub_view.put(encode(msgspec.structs.replace(st, seq=self._view_seq)))
@@ -332,6 +326,18 @@ class AgentDaemon:
                 except zenoh.ZError:
                     return  # session closed
 
+    def _on_held(self, query: zenoh.Query) -> None:
+        """Which configuration versions this agent holds (fleet/<id>/config)."""
+        with self.lock:
+            held = {k: [m.version for m in ms] for k, ms in self.core.book.messages.items()}
+            self._held_seq += 1
+            msg = ConfigHeld(seq=self._held_seq, t=self._t, stamp=time.time_ns(), id=self.id,
+                             versions=held)
+        try:
+            query.reply(keys.config_held(self.id), encode(msg))
+        except zenoh.ZError:
+            pass  # the asker is gone
+
     def _known(self, kind: str) -> list:
         with self.lock:
             return list(self.core.book.messages[kind])
@@ -340,7 +346,8 @@ class AgentDaemon:
         what = []
         if not self.simd_live:
             what.append(f"simd (no sensor on {keys.sensor(self.id)}; is a fleet running at "
-                        f"{self.meeting}? start one with 'fleet up' or 'fleet router' + 'simd')")
+                        f"{self.cfg.meeting}? start one with 'fleet up' or 'fleet router' + "
+                        "'simd')")
         else:
             what.append(f"sensor data on {keys.sensor(self.id)} (does simd have vehicle "
                         f"{self.id}? see 'simd -n')")
@@ -350,9 +357,6 @@ class AgentDaemon:
             if self.core.book.active("topology", 1e9) is None:
                 what.append("a topology on fleet/topology")
         return "; ".join(what)
-
-    def close(self) -> None:
-        self.session.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -366,7 +370,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--control-hz", type=float, default=100.0,
                    help="control rate used for the desired-angle rate (default 100)")
     p.add_argument("--gains", action="append", default=[], metavar="FILE.toml",
-                   help="gains file (see agentd.control.backstepping.Gains)")
+                   help="gains file (see fleetform.control.backstepping.Gains)")
     p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
                    help="override one gain, e.g. --gain att_a1=20 (repeatable)")
     p.add_argument("--view-every", type=int, default=10, metavar="TICKS",
@@ -377,18 +381,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _make(args: argparse.Namespace) -> AgentDaemon:
-    if args.id < 0:
-        raise ValueError(f"--id must be >= 0, got {args.id}")
-    if args.control_hz <= 0:
-        raise ValueError("--control-hz must be > 0")
-    if args.view_every < 0:
-        raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
-    return AgentDaemon(args)
+def run(cfg: AgentSettings) -> int:
+    stopper = Stopper()
+    with zenoh.open(cfg.zenoh) as session:
+        return Agent(session, cfg, stopper).run()
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_daemon(_make, build_parser(), argv)
+    return cli_main(lambda args: run(AgentSettings.from_args(args)), build_parser(), argv)
 
 
 if __name__ == "__main__":

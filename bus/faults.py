@@ -14,7 +14,7 @@ import random
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 
-from bus.messages import FaultRule, Faults
+from fleetform.bus.messages import FaultRule, Faults
 
 
 def matching_rule(rules: Iterable[FaultRule], kind: str, src: int | None, dst: int | None

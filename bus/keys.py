@@ -1,4 +1,7 @@
-"""Key expressions of the wire contract (design.md "Key expressions"), built in one place."""
+"""Key expressions of the wire contract (docs/wire.md), built in one place.
+
+Which message each key carries is ``bus.messages.message_type``; the configuration keys are
+listed once, with their kinds, in ``bus.messages.CONFIG_KINDS``."""
 
 from __future__ import annotations
 
@@ -8,8 +11,6 @@ FORMATION = "fleet/formation"
 REFERENCE = "fleet/reference"
 FAULTS = "fleet/faults"
 SIM_STATUS = "sim/status"
-CONFIG_KEYS = {"topology": TOPOLOGY, "formation": FORMATION, "reference": REFERENCE,
-               "faults": FAULTS}
 
 ALL_STATES = "fleet/*/state"
 ALL_VIEWS = "fleet/*/view"
@@ -19,23 +20,9 @@ SIMD_ALIVE = "fleet/alive/simd"
 
 
 ALIVE_PREFIX = "fleet/alive"
+RECORDER_ALIVE = "fleet/alive/recorder"  # held by fleet record while it records
 FOXGLOVE_POSES = "fleet/foxglove/poses"  # written by the recorder only
 
-
-def message_type_name(key: str) -> str | None:
-    """Which message (by Struct name in bus.messages) a key carries, None if unknown."""
-    parts = str(key).split("/")
-    if len(parts) == 3 and parts[0] == "fleet" and parts[1].isdigit():
-        return {"sensor": "Sensor", "cmd": "Command", "state": "State",
-                "view": "State"}.get(parts[2])
-    if key == SIM_STATUS:
-        return "SimStatus"
-    for kind, k in CONFIG_KEYS.items():
-        if key == k:
-            return kind.capitalize()
-    if key.startswith(ALIVE_PREFIX + "/"):
-        return "Liveliness"
-    return None
 
 
 def sensor(agent_id: int) -> str:
@@ -54,6 +41,14 @@ def view(agent_id: int) -> str:
     """Every k-th state of an agent, for viewers (the dashboard): same State fields, its own
     seq. A viewer drawing 10 frames a second need not receive 100 states a second."""
     return f"fleet/{agent_id}/view"
+
+
+def config_held(agent_id: int) -> str:
+    """Queryable of the configuration versions an agent holds (ConfigHeld)."""
+    return f"fleet/{agent_id}/config"
+
+
+ALL_CONFIG_HELD = "fleet/*/config"
 
 
 def agent_alive(agent_id: int) -> str:

@@ -1,4 +1,5 @@
-"""Every message that crosses the wire, as msgspec Structs (design.md "Messages").
+"""Every message that crosses the wire, as msgspec Structs (docs/wire.md), and the shared
+vocabulary around them: the agent modes, the configuration kinds, which key carries what.
 
 One module owns the wire contract: daemons, tools, the recorder's JSON schemas and the
 tests all use these types. Fields may be added, none renamed. Units SI, angles rad.
@@ -9,10 +10,12 @@ absurd magnitudes, so a bad value never gets past ``decode`` into a control law.
 
 from __future__ import annotations
 
-from typing import Annotated, Literal, TypeVar
+from typing import Annotated, Literal, NamedTuple, TypeVar
 
 import msgspec
 from msgspec import Meta, Struct
+
+from fleetform.bus import keys
 
 # Any physical quantity we carry is far below 1e6 in SI units; NaN and inf fail ge/le.
 Finite = Annotated[float, Meta(ge=-1e6, le=1e6)]
@@ -57,6 +60,13 @@ class Command(Struct, kw_only=True):
     u: Vec4
 
 
+# What an agent is doing, as its state says: no formation yet (on the ground) | on the
+# ground with altitude 0 | leaving the ground | flying its formation | holding its position
+# (hears nobody it may use and does not see the reference).
+Mode = Literal["waiting", "landed", "takeoff", "flying", "holding"]
+MODES: tuple[str, ...] = Mode.__args__
+
+
 class NeighbourUse(Struct):
     """What the controller used from one in-neighbour this tick."""
 
@@ -80,7 +90,7 @@ class State(Struct, kw_only=True):
     formation_version: Seq
     reference_version: Seq = 0
     neighbours: dict[Id, NeighbourUse] = {}
-    mode: str = "flying"  # waiting | landed | flying | holding
+    mode: Mode = "flying"
     target: Vec2 = (0.0, 0.0)  # this agent's formation target (r + delta_i if pinned)
     u: Vec4 = (0.0, 0.0, 0.0, 0.0)
     rejected: dict[str, int] = {}  # malformed or out-of-order inputs dropped, per key
@@ -186,6 +196,18 @@ class SimStatus(Struct, kw_only=True):
     rejected: dict[str, int] = {}  # malformed or out-of-order commands dropped, per key
 
 
+class ConfigHeld(Struct, kw_only=True):
+    """``fleet/<id>/config`` (a queryable): the configuration versions agent id holds, per
+    kind (active, pending and a few past ones). How a command or ``fleet up`` confirms that
+    every agent has a change."""
+
+    seq: Seq
+    t: Finite  # the agent's sim time
+    stamp: int
+    id: Id
+    versions: dict[str, list[Seq]] = {}
+
+
 class Liveliness(Struct, kw_only=True):
     """A liveliness change as the recorder writes it (token key, alive or gone)."""
 
@@ -235,19 +257,81 @@ class FoxglovePosesInFrame(Struct):
     poses: list[FoxglovePose]
 
 
-CONFIG_TYPES = {"topology": Topology, "formation": Formation, "reference": Reference,
-                "faults": Faults}
 ConfigMessage = Topology | Formation | Reference | Faults
 
 
-def active_at(msgs, t: float):
-    """The configuration in force at sim time t: the highest version with t_apply <= t
-    (the one rule every agent, simd, tool and report applies), or None."""
-    best = None
-    for m in msgs:
-        if m.t_apply <= t + 1e-9 and (best is None or m.version > best.version):
-            best = m
-    return best
+# Configuration versions are totally ordered ints that two operators never share: a counter
+# in the high bits and the operator's own tag in the low 32 (a scenario's own timeline uses
+# counter 0: plain 1, 2, 3, ...). "Newest" is the highest version, across all four kinds.
+OPERATOR_BITS = 32
+
+
+def make_version(counter: int, operator: int) -> int:
+    return counter << OPERATOR_BITS | (operator & ((1 << OPERATOR_BITS) - 1))
+
+
+def version_counter(version: int) -> int:
+    return version >> OPERATOR_BITS
+
+
+def describe_version(version: int) -> str:
+    """``7`` for a timeline's own version, ``12.3fa9c0d1`` for counter 12 of operator
+    3fa9c0d1."""
+    counter, op = version >> OPERATOR_BITS, version & ((1 << OPERATOR_BITS) - 1)
+    return str(version) if counter == 0 else f"{counter}.{op:08x}"
+
+
+class ConfigKind(NamedTuple):
+    """One kind of configuration message: its name, Struct, key, and what a collection of
+    them is called (``Run.topologies``, ...). ``CONFIG_KINDS`` is the one list of them."""
+
+    name: str
+    type: type
+    key: str
+    plural: str
+
+
+CONFIG_KINDS: tuple[ConfigKind, ...] = (
+    ConfigKind("topology", Topology, keys.TOPOLOGY, "topologies"),
+    ConfigKind("formation", Formation, keys.FORMATION, "formations"),
+    ConfigKind("reference", Reference, keys.REFERENCE, "references"),
+    ConfigKind("faults", Faults, keys.FAULTS, "faults"),
+)
+KIND_NAMES: tuple[str, ...] = tuple(k.name for k in CONFIG_KINDS)
+_BY_NAME = {k.name: k for k in CONFIG_KINDS}
+_BY_TYPE = {k.type: k for k in CONFIG_KINDS}
+_BY_KEY = {k.key: k for k in CONFIG_KINDS}
+
+
+def config_kind(of: str | type | ConfigMessage) -> ConfigKind:
+    """The kind of a configuration message, its type, or its kind name."""
+    if isinstance(of, str):
+        return _BY_NAME[of]
+    return _BY_TYPE[of if isinstance(of, type) else type(of)]
+
+
+def config_kind_of_key(key: str) -> ConfigKind | None:
+    return _BY_KEY.get(key)
+
+
+_PER_AGENT = {"sensor": Sensor, "cmd": Command, "state": State, "view": State,
+              "config": ConfigHeld}
+
+
+def message_type(key: str) -> type | None:
+    """The Struct a key carries (per-agent keys, configuration, status, liveliness)."""
+    parts = str(key).split("/")
+    if len(parts) == 3 and parts[0] == keys.PREFIX and parts[1].isdigit():
+        return _PER_AGENT.get(parts[2])
+    if key == keys.SIM_STATUS:
+        return SimStatus
+    kind = _BY_KEY.get(key)
+    if kind is not None:
+        return kind.type
+    if key.startswith(keys.ALIVE_PREFIX + "/"):
+        return Liveliness
+    return None
+
 
 encode = msgspec.json.Encoder().encode
 

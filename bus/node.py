@@ -1,5 +1,6 @@
 """Pieces every daemon and tool share around a Zenoh session: logging, stop signals,
-rejected-input counters, config fetch and serve (late joiners), CLI error handling."""
+rejected-input counters, configuration fetch and serve (late joiners), waiting for a link,
+CLI error handling."""
 
 from __future__ import annotations
 
@@ -14,8 +15,15 @@ from collections.abc import Callable, Iterable
 
 import zenoh
 
-from bus import keys
-from bus.messages import CONFIG_TYPES, ConfigMessage, DecodeError, decode, encode
+from fleetform.bus.messages import (
+    CONFIG_KINDS,
+    KIND_NAMES,
+    ConfigMessage,
+    DecodeError,
+    config_kind,
+    decode,
+    encode,
+)
 
 
 def setup_logging(name: str, level: str = "info") -> logging.Logger:
@@ -63,10 +71,10 @@ class Rejects:
 
 
 def decode_config(kind: str, payload: bytes) -> ConfigMessage:
-    return decode(payload, CONFIG_TYPES[kind])
+    return decode(payload, config_kind(kind).type)
 
 
-def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = tuple(CONFIG_TYPES),
+def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = KIND_NAMES,
                   timeout: float = 1.0) -> dict[str, list[ConfigMessage]]:
     """Ask every peer serving configuration (agents, the launcher) what it knows, per kind.
 
@@ -75,7 +83,7 @@ def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = tuple(CONFIG_TY
     out: dict[str, list[ConfigMessage]] = {}
     for kind in kinds:
         seen: dict[int, ConfigMessage] = {}
-        replies = session.get(keys.CONFIG_KEYS[kind], timeout=timeout,
+        replies = session.get(config_kind(kind).key, timeout=timeout,
                               consolidation=zenoh.ConsolidationMode.NONE,
                               target=zenoh.QueryTarget.ALL)
         for reply in replies:
@@ -94,7 +102,7 @@ def serve_configs(session: zenoh.Session,
                   known: Callable[[str], list[ConfigMessage]]) -> list[zenoh.Queryable]:
     """Answer config queries with every message ``known(kind)`` returns."""
     qs = []
-    for kind, key in keys.CONFIG_KEYS.items():
+    for kind, key in ((k.name, k.key) for k in CONFIG_KINDS):
         def answer(query: zenoh.Query, kind: str = kind, key: str = key) -> None:
             try:
                 for msg in known(kind):
@@ -133,15 +141,3 @@ def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.Argument
         return 2
     except KeyboardInterrupt:
         return 130
-
-
-def run_daemon(make: Callable[[argparse.Namespace], object], parser: argparse.ArgumentParser,
-               argv: list[str] | None = None) -> int:
-    """main() of a daemon: build it from the parsed args, run it, always close its session."""
-    def _run(args: argparse.Namespace) -> int:
-        d = make(args)
-        try:
-            return d.run()
-        finally:
-            d.close()
-    return cli_main(_run, parser, argv)

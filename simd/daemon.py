@@ -4,7 +4,7 @@ Each control tick k: publish ``fleet/<id>/sensor`` (tick k) for every vehicle, g
 ``fleet/<id>/cmd`` answers, integrate to tick k+1 with the inputs held. In realtime the
 tick is paced by the wall clock (the 1 kHz RK4 steps of one tick are integrated in one
 burst) and a command that misses its tick applies from the next; in lockstep tick k+1 comes
-only when every live agent answered tick k (or a timeout passed for a silent one).
+only when the lockstep clock (simd/clock.py) says every live agent answered tick k.
 """
 
 from __future__ import annotations
@@ -14,57 +14,119 @@ import queue
 import threading
 import time
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
 import zenoh
 
-from agentd.core import ConfigBook
-from bus import keys
-from bus.messages import Command, DecodeError, Sensor, SimStatus, decode, encode
-from bus.node import (
+from fleetform.bus import keys
+from fleetform.bus.messages import Command, DecodeError, Faults, SimStatus, decode, encode
+from fleetform.bus.node import (
     Rejects,
     Stopper,
+    cli_main,
     decode_config,
     fetch_configs,
-    run_daemon,
     setup_logging,
     wait_linked,
 )
-from bus.session import add_zenoh_args, config_from_args, meeting_point
-from scenarios import ScenarioError, load
-from simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
+from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.control.failsafe import LevelDescent
+from fleetform.scenarios.book import ConfigBook
+from fleetform.scenarios.scenario import ScenarioError, load
+from fleetform.simd.clock import LockstepClock, Verdict
+from fleetform.simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
 
 STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
+READY_WAIT = 2.0  # s at most to wait for the fleet's subscriptions before tick 0
 
 
-class SimDaemon:
-    def __init__(self, args: argparse.Namespace) -> None:
-        self.log = setup_logging("simd", args.log_level)
-        self.args = args
-        spawn = spawn_from(args.spawn_spec, args.n, args.seed, args.area)
-        self.phys = Physics(spawn, control_hz=args.control_hz, physics_hz=args.physics_hz)
-        self.lockstep = args.clock == "lockstep"
+@dataclass
+class SimSettings:
+    """What ``simd`` runs with: its command line, completed from a scenario."""
+
+    n: int
+    seed: int
+    area: float
+    spawn: dict[int, tuple[float, float]] | None
+    control_hz: float
+    physics_hz: float
+    lockstep: bool
+    duration: float | None
+    lockstep_timeout: float
+    log_level: str
+    zenoh: zenoh.Config
+    meeting: str
+
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> SimSettings:
+        """Fill unset options from the scenario, then defaults; validate."""
+        sc = None
+        if args.scenario:
+            try:
+                sc = load(args.scenario)
+            except ScenarioError as exc:
+                raise ValueError(str(exc)) from None
+        n = args.n if args.n is not None else (sc.fleet.n if sc and sc.fleet.n else 3)
+        if n < 1:
+            raise ValueError(f"-n must be >= 1, got {n}")
+        control_hz = args.control_hz or (sc.control_hz if sc else 100.0)
+        physics_hz = args.physics_hz or (sc.physics_hz if sc else 1000.0)
+        if control_hz <= 0 or physics_hz < control_hz:
+            raise ValueError("need 0 < --control-hz <= --physics-hz")
+        area = args.area if args.area is not None else (sc.fleet.area if sc else 3.0)
+        if area <= 0:
+            raise ValueError("--area must be > 0")
+        if args.lockstep_timeout <= 0:
+            raise ValueError("--lockstep-timeout must be > 0")
+        return cls(n=n, seed=args.seed if args.seed is not None else (sc.fleet.seed if sc else 1),
+                   area=area, spawn=sc.spawn() if sc else None, control_hz=control_hz,
+                   physics_hz=physics_hz, lockstep=args.clock == "lockstep",
+                   duration=args.duration, lockstep_timeout=args.lockstep_timeout,
+                   log_level=args.log_level, zenoh=config_from_args(args),
+                   meeting=meeting_point(args))
+
+
+class Sim:
+    """simd on an open session: every zenoh entity is declared in ``_declare``."""
+
+    def __init__(self, session: zenoh.Session, cfg: SimSettings, stopper: Stopper) -> None:
+        self.cfg = cfg
+        self.session = session
+        self.stopper = stopper
+        self.log = setup_logging("simd", cfg.log_level)
+        spawn = spawn_from(cfg.spawn, cfg.n, cfg.seed, cfg.area)
+        self.phys = Physics(spawn, control_hz=cfg.control_hz, physics_hz=cfg.physics_hz,
+                            failsafe=LevelDescent(control_hz=cfg.control_hz))
+        self.clock = LockstepClock(timeout=cfg.lockstep_timeout)
         self.cmds: queue.SimpleQueue[Command] = queue.SimpleQueue()
-        self.last_cmd_seq = [0] * args.n
-        self.live: set[int] = set()
-        self.joined: set[int] = set()  # agents whose token appeared since the last tick
-        self.unresponsive: set[int] = set()  # live agents that missed a lockstep deadline
-        self.readmitted = False  # one of them answered again during this tick's wait
+        self.last_cmd_seq = [0] * cfg.n
         self.live_lock = threading.Lock()
         self.rejects = Rejects(self.log)
-        self.stopper = Stopper()
-        self.session = zenoh.open(config_from_args(args))
-        self.book = ConfigBook()  # simd only uses the faults of it (command links)
+        self.book = ConfigBook()  # simd only uses the faults of it (command and sensor links)
         self.book_lock = threading.Lock()
-        self.cmd_links = CommandLinks(args.n, self.phys.control_hz)
-        self.sensor_links = SensorLinks(args.n)
-        self.expected: dict[int, Sensor] = {}  # sensors sent this tick, by vehicle
+        self.cmd_links = CommandLinks(cfg.n, self.phys.control_hz)
+        self.sensor_links = SensorLinks(cfg.n)
         self.answered_prev: dict[int, int] = {}  # told to agents: who answered, up to seq
-        self.answered_now: dict[int, int] = {}
         self._status_seq = 0
-        self.sent = [(0, 0)] * args.n  # per vehicle: (seq, perf ns) of the last sensor sent
+        self.sent = [(0, 0)] * cfg.n  # per vehicle: (seq, perf ns) of the last sensor sent
         self.latency_us: deque[float] = deque(maxlen=100_000)
 
+    # -- zenoh entities ------------------------------------------------------------------
+    def _declare(self) -> None:
+        sess = self.session
+        self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
+        self._subs = [
+            sess.declare_subscriber(keys.ALL_CMDS, self._on_cmd),
+            sess.declare_subscriber(keys.FAULTS, self._on_faults),
+            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
+        ]
+        self.sensor_pubs = [sess.declare_publisher(
+            keys.sensor(v), express=True, priority=zenoh.Priority.REAL_TIME,
+            congestion_control=zenoh.CongestionControl.BLOCK) for v in range(self.phys.n)]
+        self.status_pub = sess.declare_publisher(keys.SIM_STATUS)
+
+    # -- callbacks (zenoh threads) -------------------------------------------------------
     def _on_cmd(self, sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         try:
@@ -85,72 +147,11 @@ class SimDaemon:
         j = keys.id_of(str(sample.key_expr))
         if j is None:
             return
+        up = sample.kind == zenoh.SampleKind.PUT
         with self.live_lock:
-            if sample.kind == zenoh.SampleKind.PUT:
-                self.live.add(j)
-                self.joined.add(j)
-                if 0 <= j < self.phys.n:
-                    self.last_cmd_seq[j] = 0  # a restarted agent counts from 1 again
-            else:
-                self.live.discard(j)
-
-    def _live_agents(self) -> set[int]:
-        with self.live_lock:
-            return {j for j in self.live if 0 <= j < self.phys.n}
-
-    def _publish_sensors(self, pubs: list[zenoh.Publisher]) -> None:
-        """This tick's sensors through their links; remember what each agent must answer."""
-        stamp = time.time_ns()
-        with self.live_lock:
-            joined, self.joined = self.joined, set()
-        self.unresponsive -= joined  # a (re)started agent is fed from its first tick
-        fresh = []
-        for v in range(self.phys.n):
-            if v in self.unresponsive:
-                # no backlog for a stalled agent: once it answers its last sensor it gets the
-                # vehicle's state as it is then (meanwhile its vehicle is in failsafe), not a
-                # queue of old ticks it could never catch up with while simd runs on
-                continue
-            s = self.phys.sensor(v, stamp)
-            s.lockstep = self.lockstep
-            s.answered = self.answered_prev
-            fresh.append(s)
-        self.expected = {}
-        for s in self.sensor_links.send(fresh, self._faults(), self.phys.t):
-            self.expected[s.id] = s
-            self.sent[s.id] = (s.seq, time.perf_counter_ns())
-            pubs[s.id].put(encode(s))
-
-    def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
-        """p50, p99 of the last ``last`` sensor-to-command latencies, ms."""
-        recent = list(self.latency_us)[-last:]
-        if not recent:
-            return 0.0, 0.0
-        p50, p99 = np.percentile(recent, [50, 99]) / 1e3
-        return float(p50), float(p99)
-
-    def _publish_status(self, pub: zenoh.Publisher, rtf: float) -> None:
-        self._status_seq += 1
-        lat = self.latency_percentiles()
-        p = self.phys
-        pub.put(encode(SimStatus(
-            seq=self._status_seq, t=p.t, stamp=time.time_ns(),
-            clock="lockstep" if self.lockstep else "realtime", tick=p.tick,
-            physics_hz=p.physics_hz, control_hz=p.control_hz, rtf=rtf,
-            vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
-            cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1],
-            failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
-            landed=[int(v) for v in p.landed.nonzero()[0]], rejected=self.rejects.as_dict())))
-
-    def _faults(self):
-        with self.book_lock:
-            return self.book.active("faults", self.phys.t)
-
-    def _take(self, c: Command) -> None:
-        """A command received: through its link, then held from when it is due."""
-        self.cmd_links.offer(c, self._faults())
-        for due in self.cmd_links.due(self.phys.t):
-            self.phys.apply(due)
+            self.clock.alive(j, up)
+            if up and 0 <= j < self.phys.n:
+                self.last_cmd_seq[j] = 0  # a restarted agent counts from 1 again
 
     def _on_faults(self, sample: zenoh.Sample) -> None:
         try:
@@ -160,99 +161,106 @@ class SimDaemon:
         with self.book_lock:
             self.book.add(msg)
 
-    def _apply_queued(self) -> set[int]:
-        """Take every waiting command; the ids that answered a sensor sent this tick."""
-        got: set[int] = set()
+    # -- the tick ------------------------------------------------------------------------
+    def _live_agents(self) -> set[int]:
+        with self.live_lock:
+            return {j for j in self.clock.live if 0 <= j < self.phys.n}
+
+    def _faults(self) -> Faults | None:
+        with self.book_lock:
+            return self.book.active("faults", self.phys.t)
+
+    def _publish_sensors(self) -> None:
+        """This tick's sensors through their links, to the agents the clock feeds."""
+        stamp = time.time_ns()
+        with self.live_lock:
+            fed = self.clock.start_tick(range(self.phys.n), time.monotonic())
+        fresh = []
+        for v in fed:
+            s = self.phys.sensor(v, stamp)
+            s.lockstep = self.cfg.lockstep
+            s.answered = self.answered_prev
+            fresh.append(s)
+        for s in self.sensor_links.send(fresh, self._faults(), self.phys.t):
+            with self.live_lock:
+                self.clock.sent(s.id, s.seq)
+            self.sent[s.id] = (s.seq, time.perf_counter_ns())
+            self.sensor_pubs[s.id].put(encode(s))
+
+    def _take(self, c: Command) -> None:
+        """A command received: the clock counts it; through its link, then held from when
+        it is due."""
+        with self.live_lock:
+            if self.clock.answer(c.id, c.seq, c.sensor_seq):
+                self.log.info("tick %d: agent %d answers again", self.phys.tick, c.id)
+        self.cmd_links.offer(c, self._faults())
+
+    def _apply_queued(self) -> None:
+        """Take every waiting command, then hold those falling due now (delayed ones too)."""
         while True:
             try:
-                c = self.cmds.get_nowait()
+                self._take(self.cmds.get_nowait())
             except queue.Empty:
                 break
-            got |= self._answer(c)
-        for due in self.cmd_links.due(self.phys.t):  # delayed ones falling due now
+        for due in self.cmd_links.due(self.phys.t):
             self.phys.apply(due)
-        return got
 
-    def _answer(self, c: Command) -> set[int]:
-        self._take(c)
-        self.answered_now[c.id] = max(self.answered_now.get(c.id, 0), c.seq)
-        s = self.expected.get(c.id)
-        if s is not None and c.sensor_seq == s.seq:
-            return {c.id}
-        if c.id in self.unresponsive and c.sensor_seq == self.sent[c.id][0]:
-            self.unresponsive.discard(c.id)  # sensors again from the next tick
-            self.readmitted = True
-            self.log.info("tick %d: agent %d answers again", self.phys.tick, c.id)
-        return set()
-
-    def _gather_lockstep(self) -> dict[int, int]:
-        """Wait until every live agent sent a sensor this tick answered it (or timed out).
-        Returns, per agent heard this tick, the seq of its last command."""
-        got: set[int] = set()
-        self.readmitted = paused = False
-        deadline = time.monotonic() + self.args.lockstep_timeout
+    def _gather_lockstep(self) -> None:
+        """Until the clock ends the tick: every live agent sent a sensor answered it, or a
+        silent one was dropped. Nobody answering pauses it."""
         while not self.stopper.stopped:
-            live = self._live_agents()
-            waiting = (live & set(self.expected)) - self.unresponsive
-            got |= self._apply_queued()
-            # done when all answered; with nobody to wait for but stalled agents alive, wait
-            # for one of them to answer again rather than run on for nobody
-            if waiting <= got and (waiting or self.readmitted
-                                   or not (live & self.unresponsive)):
+            self._apply_queued()
+            with self.live_lock:
+                poll = self.clock.poll(time.monotonic())
+            if poll.verdict is Verdict.ADVANCE:
                 break
-            left = deadline - time.monotonic()
-            if left <= 0 and not (got or self.readmitted):
-                # nobody answers: the clock pauses rather than fly physics for nobody
-                if not paused:
-                    self.log.warning("tick %d: no agent answers (waiting for %s); the clock "
-                                     "is paused", self.phys.tick, sorted(waiting - got))
-                paused = True
-                deadline = time.monotonic() + self.args.lockstep_timeout
-                continue
-            if left <= 0:
-                self.unresponsive |= waiting - got
+            if poll.verdict is Verdict.DROP:
                 self.log.warning("tick %d: no command from %s within %.1f s; not waiting "
                                  "for them (their vehicles get no sensor, so go to failsafe) "
-                                 "until they answer", self.phys.tick,
-                                 sorted(waiting - got), self.args.lockstep_timeout)
+                                 "until they answer", self.phys.tick, sorted(poll.dropped),
+                                 self.cfg.lockstep_timeout)
                 break
+            if poll.verdict is Verdict.PAUSE:
+                self.log.warning("tick %d: no agent answers (waiting for %s); the clock "
+                                 "is paused", self.phys.tick, sorted(poll.waiting))
             try:
-                c = self.cmds.get(timeout=min(left, 0.05))
+                c = self.cmds.get(timeout=min(max(poll.until - time.monotonic(), 0.0), 0.05))
             except queue.Empty:
                 continue
-            got |= self._answer(c)
-        answered, self.answered_now = self.answered_now, {}
-        return answered
+            self._take(c)
+        with self.live_lock:
+            self.answered_prev = self.clock.end_tick()
 
-    def run(self) -> int:
-        sess = self.session
-        args = self.args
-        self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
-        self._subs = [
-            sess.declare_subscriber(keys.ALL_CMDS, self._on_cmd),
-            sess.declare_subscriber(keys.FAULTS, self._on_faults),
-            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
-        ]
-        sensor_pubs = [sess.declare_publisher(keys.sensor(v), express=True,
-                                              priority=zenoh.Priority.REAL_TIME,
-                                              congestion_control=zenoh.CongestionControl.BLOCK)
-                       for v in range(self.phys.n)]
-        status_pub = sess.declare_publisher(keys.SIM_STATUS)
+    def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
+        """p50, p99 of the last ``last`` sensor-to-command latencies, ms."""
+        recent = list(self.latency_us)[-last:]
+        if not recent:
+            return 0.0, 0.0
+        p50, p99 = np.percentile(recent, [50, 99]) / 1e3
+        return float(p50), float(p99)
+
+    def _publish_status(self, rtf: float) -> None:
+        self._status_seq += 1
+        lat = self.latency_percentiles()
         p = self.phys
-        self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
-                      p.n, args.clock, p.control_hz, p.physics_hz, meeting_point(args))
-        # Publish nothing before the fleet's interest has reached us: a subscriber (recorder,
-        # agent) already running must see tick 0 too.
-        wait_linked(sess, lambda: self.stopper.stopped, on_wait=lambda: self.log.info(
-            "waiting for the meeting point %s", meeting_point(args)))
-        # late join: the fault rules already agreed on (asked only once linked to peers, or
-        # nobody answers and the command and sensor links would fly without their faults)
-        for m in fetch_configs(sess, ["faults"], timeout=0.5)["faults"]:
-            with self.book_lock:
-                self.book.add(m)
-        time.sleep(0.5)
-        if self.lockstep:
-            # Start deterministically: every vehicle's agent is there before tick 0.
+        self.status_pub.put(encode(SimStatus(
+            seq=self._status_seq, t=p.t, stamp=time.time_ns(),
+            clock="lockstep" if self.cfg.lockstep else "realtime", tick=p.tick,
+            physics_hz=p.physics_hz, control_hz=p.control_hz, rtf=rtf,
+            vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
+            cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1],
+            failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
+            landed=[int(v) for v in p.landed.nonzero()[0]], rejected=self.rejects.as_dict())))
+
+    def _wait_ready(self) -> None:
+        """Publish nothing before the fleet can hear it: linked to a peer; in lockstep, every
+        vehicle's agent up before tick 0; the fault rules already agreed on fetched (asked
+        once the agents are there to answer, or the sensor and command links could fly
+        without their faults); the subscriptions of the agents up so far arrived."""
+        cfg, p = self.cfg, self.phys
+        wait_linked(self.session, lambda: self.stopper.stopped, on_wait=lambda: self.log.info(
+            "waiting for the meeting point %s", cfg.meeting))
+        if cfg.lockstep:
             last_log = 0.0
             while not self.stopper.stopped and len(self._live_agents()) < p.n:
                 if time.monotonic() - last_log > 5.0:
@@ -260,20 +268,44 @@ class SimDaemon:
                     self.log.info("lockstep: waiting for agents %s",
                                   sorted(set(range(p.n)) - self._live_agents()))
                 time.sleep(0.02)
-        end_tick = round(args.duration * p.control_hz) if args.duration else None
+        for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
+            with self.book_lock:
+                self.book.add(m)
+        if self.book.messages["faults"]:
+            self.log.info("fault rules up to version %d held",
+                          self.book.messages["faults"][-1].version)
+        # an agent's (or a recorder's) subscriptions travel ahead of its token: once the
+        # token is seen, wait (bounded) until they have reached us, so each sees tick 0
+        recorder = any(r.ok is not None for r in self.session.liveliness().get(
+            keys.RECORDER_ALIVE, timeout=0.3))
+        deadline = time.monotonic() + READY_WAIT
+        while not self.stopper.stopped and time.monotonic() < deadline:
+            want = range(p.n) if recorder else sorted(self._live_agents())
+            if all(self.sensor_pubs[v].matching_status.matching for v in want):
+                break
+            time.sleep(0.005)
+
+    def run(self) -> int:
+        self._declare()
+        cfg, p = self.cfg, self.phys
+        self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
+                      p.n, "lockstep" if cfg.lockstep else "realtime", p.control_hz,
+                      p.physics_hz, cfg.meeting)
+        self._wait_ready()
+        end_tick = round(cfg.duration * p.control_hz) if cfg.duration else None
         period = 1.0 / p.control_hz
         t_wall0 = time.monotonic()
         next_tick = t_wall0
         status_at, status_tick, status_wall = t_wall0, p.tick, t_wall0
         while not self.stopper.stopped and (end_tick is None or p.tick < end_tick):
-            self._publish_sensors(sensor_pubs)
+            self._publish_sensors()
             now = time.monotonic()
             if now >= status_at:
                 rtf = (p.tick - status_tick) * period / max(now - status_wall, 1e-9)
-                self._publish_status(status_pub, rtf)
+                self._publish_status(rtf)
                 status_at, status_tick, status_wall = now + STATUS_PERIOD, p.tick, now
-            if self.lockstep:
-                self.answered_prev = self._gather_lockstep()
+            if cfg.lockstep:
+                self._gather_lockstep()
             else:
                 next_tick += period
                 delay = next_tick - time.monotonic()
@@ -282,17 +314,16 @@ class SimDaemon:
                 elif delay < -0.5:  # far behind (machine stalled): do not try to catch up
                     next_tick = time.monotonic()
                 self._apply_queued()
+                with self.live_lock:
+                    self.clock.end_tick()
             p.advance()
         wall = time.monotonic() - t_wall0
-        self._publish_status(status_pub, p.t / max(wall, 1e-9))
+        self._publish_status(p.t / max(wall, 1e-9))
         p50, p99 = self.latency_percentiles(len(self.latency_us))
         self.log.info("stopped at t=%.2f s (tick %d) after %.2f s of wall time: %.1fx real "
                       "time; sensor-to-command latency p50 %.3f ms, p99 %.3f ms", p.t, p.tick,
                       wall, p.t / max(wall, 1e-9), p50, p99)
         return 0
-
-    def close(self) -> None:
-        self.session.close()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -323,32 +354,14 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def resolve(args: argparse.Namespace) -> argparse.Namespace:
-    """Fill unset options from the scenario, then defaults; validate."""
-    sc = None
-    if args.scenario:
-        try:
-            sc = load(args.scenario)
-        except ScenarioError as exc:
-            raise ValueError(str(exc)) from None
-    n = args.n if args.n is not None else (sc.fleet.n if sc and sc.fleet.n else 3)
-    if n < 1:
-        raise ValueError(f"-n must be >= 1, got {n}")
-    args.n = n
-    args.seed = args.seed if args.seed is not None else (sc.fleet.seed if sc else 1)
-    args.area = args.area if args.area is not None else (sc.fleet.area if sc else 3.0)
-    args.spawn_spec = sc.spawn() if sc else None
-    args.control_hz = args.control_hz or (sc.control_hz if sc else 100.0)
-    args.physics_hz = args.physics_hz or (sc.physics_hz if sc else 1000.0)
-    if args.control_hz <= 0 or args.physics_hz < args.control_hz:
-        raise ValueError("need 0 < --control-hz <= --physics-hz")
-    if args.area <= 0:
-        raise ValueError("--area must be > 0")
-    return args
+def run(cfg: SimSettings) -> int:
+    stopper = Stopper()
+    with zenoh.open(cfg.zenoh) as session:
+        return Sim(session, cfg, stopper).run()
 
 
 def main(argv: list[str] | None = None) -> int:
-    return run_daemon(lambda args: SimDaemon(resolve(args)), build_parser(), argv)
+    return cli_main(lambda args: run(SimSettings.from_args(args)), build_parser(), argv)
 
 
 if __name__ == "__main__":

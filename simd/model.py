@@ -1,11 +1,11 @@
-"""The paper's quadrotor model (eq. 3, control.md section 1) and its RK4 integrator.
+"""The paper's quadrotor model (eq. 3, docs/control-law.md section 1) and its RK4 integrator.
 
 State of one vehicle, 12 numbers:
     x y z  vx vy vz  ph th ps  p q r      (p, q, r = ph', th', ps')
 Inputs U1..U4 are held over a control tick (zero-order hold).
 
 The kernel is written once, in scalar form, and compiled with numba: a numpy version costs
-~66 us per RK4 step whatever N (per-call overhead, zenoh-and-mcap-notes.md), which alone
+~66 us per RK4 step whatever N (per-call overhead, measured), which alone
 would cap lockstep near 10x real time. Compiled, a step costs well under a microsecond
 per vehicle. ``FLEETFORM_NO_JIT=1`` runs the same code as plain Python (slow, for debugging).
 """
@@ -17,7 +17,7 @@ import os
 
 import numpy as np
 
-from simd.params import STATE_SIZE, VehicleParams
+from fleetform.control.vehicle import STATE_SIZE, VehicleParams
 
 if os.environ.get("FLEETFORM_NO_JIT"):
     def njit(*_a, **_k):
@@ -27,7 +27,7 @@ else:
 
 __all__ = ["STATE_SIZE", "VehicleParams", "accelerations", "derivative", "rk4_hold"]
 
-from simd.params import (  # noqa: E402,F401 - re-exported for callers of the model
+from fleetform.control.vehicle import (  # noqa: E402,F401 - re-exported for callers of the model
     PH,
     PS,
     TH,

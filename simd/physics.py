@@ -6,32 +6,33 @@ so a lockstep run over Zenoh and an in-process run integrate exactly the same nu
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from agentd.control.backstepping import Gains, altitude_thrust, attitude_torques
-from bus.faults import FaultyLink
-from bus.messages import Command, Faults, Sensor
-from simd.model import accelerations, rk4_hold
-from simd.params import PH, PS, STATE_SIZE, TH, VZ, R, VehicleParams, X, Z
+from fleetform.bus.faults import FaultyLink
+from fleetform.bus.messages import Command, Faults, Sensor
+from fleetform.control.vehicle import STATE_SIZE, VehicleParams, X, Z
+from fleetform.simd.model import accelerations, rk4_hold
 
 FAILSAFE_AFTER = 0.5  # s of sim time without a command before the vehicle lands itself
-FAILSAFE_DESCENT = 0.5  # m/s
+
+# (state row of 12, landed) -> (U1, U2, U3, U4): the vehicle's own controller when its agent
+# is silent (fleetform.control.failsafe.LevelDescent)
+Failsafe = Callable[[Sequence[float], bool], tuple[float, float, float, float]]
 
 
 class Physics:
     """N vehicles of the paper's model on a ground plane, advanced one control tick at a time.
 
     Between ticks each vehicle flies the last command it received (zero-order hold). A
-    vehicle that has heard no command for ``FAILSAFE_AFTER`` s of sim time flies its onboard
-    failsafe instead: level attitude, descend at ``FAILSAFE_DESCENT`` and cut the motors on
-    the ground.
+    vehicle that has heard no command for ``FAILSAFE_AFTER`` s of sim time flies the
+    ``failsafe`` controller it was handed instead (without one it keeps its last input).
     """
 
     def __init__(self, spawn: Iterable[tuple[float, float]] | np.ndarray,
                  params: VehicleParams | None = None, control_hz: float = 100.0,
-                 physics_hz: float = 1000.0, failsafe_gains: Gains | None = None) -> None:
+                 physics_hz: float = 1000.0, failsafe: Failsafe | None = None) -> None:
         spawn = np.asarray(list(spawn) if not isinstance(spawn, np.ndarray) else spawn, float)
         self.n = len(spawn)
         self.params = params or VehicleParams()
@@ -48,7 +49,7 @@ class Physics:
         self.tick = 0
         self.last_cmd_tick = np.full(self.n, -10**9)
         self.failsafe = np.zeros(self.n, dtype=np.bool_)
-        self._failsafe_gains = failsafe_gains or Gains()
+        self._failsafe = failsafe
         self._seq = np.zeros(self.n, dtype=np.int64)  # per-vehicle sensor seq (per key)
 
     @property
@@ -68,17 +69,8 @@ class Physics:
         silent = (self.tick - self.last_cmd_tick) > FAILSAFE_AFTER * self.control_hz
         for v in np.flatnonzero(silent):
             self.failsafe[v] = True
-            s = self.states[v]
-            if self.landed[v]:
-                self.inputs[v] = 0.0
-                continue
-            # Track a reference that descends from the current height (never below ground).
-            z_d = max(s[Z] - FAILSAFE_DESCENT / self.control_hz, -0.2)
-            u1 = altitude_thrust(z_d, -FAILSAFE_DESCENT, 0.0, s[Z], s[VZ], s[PH], s[TH],
-                                 self._failsafe_gains, self.params)
-            u2, u3, u4 = attitude_torques((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), s[PH:PS + 1],
-                                          s[PH + 3:R + 1], self._failsafe_gains, self.params)
-            self.inputs[v] = (u1, u2, u3, u4)
+            if self._failsafe is not None:
+                self.inputs[v] = self._failsafe(self.states[v].tolist(), bool(self.landed[v]))
 
     def advance(self) -> None:
         """Integrate one control tick (``substeps`` RK4 steps) with the held inputs."""

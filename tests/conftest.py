@@ -3,12 +3,8 @@ killed by PID at teardown), and a Zenoh session that watches a fleet."""
 
 from __future__ import annotations
 
-import os
 import random
-import signal
 import socket
-import subprocess
-import sys
 import threading
 import time
 from pathlib import Path
@@ -16,9 +12,12 @@ from pathlib import Path
 import pytest
 import zenoh
 
-from bus import keys
-from bus.messages import DecodeError, SimStatus, State, decode
-from bus.session import make_config
+from fleetform.bus import keys
+from fleetform.bus.messages import DecodeError, SimStatus, State, decode
+from fleetform.bus.session import make_config
+from fleetform.tools.harness import Supervisor, module_argv
+
+FLEET = module_argv("tools.cli")  # the fleet command, as this interpreter runs it
 
 _GIVEN: set[int] = set()
 
@@ -50,44 +49,9 @@ def free_port() -> int:
     raise RuntimeError("no free loopback port below the ephemeral range")
 
 
-class Procs:
-    """Processes started by a test: own session (process group), logs in tmp_path."""
-
-    def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.procs: dict[str, subprocess.Popen] = {}
-
-    def start(self, name: str, module: str, *args: str) -> subprocess.Popen:
-        log = open(self.tmp / f"{name}.log", "wb")  # noqa: SIM115
-        p = subprocess.Popen([sys.executable, "-m", module, *args], stdin=subprocess.DEVNULL,
-                             stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-        self.procs[name] = p
-        return p
-
-    def log(self, name: str) -> str:
-        return (self.tmp / f"{name}.log").read_text(errors="replace")
-
-    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
-        p = self.procs[name]
-        if p.poll() is None:
-            os.killpg(p.pid, sig)
-        if sig == signal.SIGKILL:
-            p.wait(10)
-
-    def stop_all(self) -> None:
-        for p in self.procs.values():
-            if p.poll() is None:
-                try:
-                    os.killpg(p.pid, signal.SIGTERM)
-                except ProcessLookupError:
-                    pass
-        deadline = time.monotonic() + 5
-        for p in self.procs.values():
-            try:
-                p.wait(max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait(5)
+class Procs(Supervisor):
+    """Processes started by a test, under the fleet harness: own session (process group),
+    logs in the test's tmp_path, stopped by PID at teardown (also on failure)."""
 
 
 @pytest.fixture
@@ -96,7 +60,7 @@ def procs(tmp_path):
     try:
         yield ps
     finally:
-        ps.stop_all()
+        ps.stop()
 
 
 class Watcher:

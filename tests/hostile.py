@@ -14,7 +14,7 @@ import time
 
 import zenoh
 
-from bus.session import make_config
+from fleetform.bus.session import make_config
 
 GOOD_STATE = {"seq": 1, "t": 0.0, "stamp": 1, "id": 0, "tick": 0, "pos": [0.0, 0.0, 1.0],
               "vel": [0.0, 0.0, 0.0], "acc": [0.0, 0.0, 0.0], "att": [0.0, 0.0, 0.0],

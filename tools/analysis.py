@@ -8,9 +8,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from bus.messages import Formation, State, Topology, active_at
-from tools.mcapio import Run
-from topology.formations import formation_error
+from fleetform.bus.messages import Formation, State, Topology
+from fleetform.scenarios.book import active_at
+from fleetform.tools.mcapio import Run
+from fleetform.topology.formations import formation_error
 
 
 @dataclass
@@ -70,51 +71,89 @@ class Phase:
     name: str
 
 
-def phases(run: Run, end: float) -> list[Phase]:
-    """A phase starts at every distinct t_apply of a formation, topology or reference."""
+def phases(run: Run, end: float, names: list[str] | None = None) -> list[Phase]:
+    """A phase starts at every distinct t_apply of a formation, topology or reference; it is
+    named by ``names`` (a scenario's phase names) or by what is in force."""
     msgs = [*run.formations, *run.topologies, *run.references]
     starts = sorted({round(m.t_apply, 6) for m in msgs if m.t_apply <= end})
     out = []
     for k, t0 in enumerate(starts):
         t1 = starts[k + 1] if k + 1 < len(starts) else end
-        f, g = active_at(run.formations, t0), active_at(run.topologies, t0)
-        r = active_at(run.references, t0)
-        name = " / ".join(x for x in (f.name if f else "", g.name if g else "",
-                                      r.kind if r else "") if x)
+        if names and k < len(names):
+            name = names[k]
+        else:
+            f, g = active_at(run.formations, t0), active_at(run.topologies, t0)
+            r = active_at(run.references, t0)
+            name = " / ".join(x for x in (f.name if f else "", g.name if g else "",
+                                          r.kind if r else "") if x)
         out.append(Phase(t0, t1, name))
     return out
 
 
-def first_below(t: np.ndarray, err: np.ndarray, bound: float, t0: float) -> float | None:
-    idx = np.flatnonzero(err < bound)
-    return float(t[idx[0]] - t0) if idx.size else None
+def settled_after(t: np.ndarray, err: np.ndarray, bound: float, t0: float) -> float | None:
+    """Time from t0 after which ``err`` stays below ``bound`` to the end (None: it never
+    does, or not by the last sample)."""
+    above = np.flatnonzero(~(err < bound))
+    k = 0 if not above.size else int(above[-1]) + 1
+    return float(t[k] - t0) if k < len(t) else None
 
 
-def phase_rows(run: Run) -> tuple[Series, np.ndarray, np.ndarray, list[dict]]:
+STEADY = 5.0  # s: a phase's steady window is its last 5 s (its second half if shorter)
+
+
+def phase_rows(run: Run, names: list[str] | None = None
+               ) -> tuple[Series, np.ndarray, np.ndarray, list[dict]]:
+    """The phase table of a run (``fleet report`` and the ``fleet up`` summary): per phase,
+    when the formation error (RMS about the centroid) settled below 5 cm and 1 cm, its RMS
+    and maximum in the steady window, its value at the phase end, the leader's tracking RMS
+    in the steady window, and the largest tilt of any agent."""
     s = series(run)
     err = formation_errors(s.t, s.pos, s.ids, run.formations)
     lead = leader_errors(s, run.topologies)
     til = tilt(s.att)
     end = float(s.t[-1]) + 1e-9 if len(s.t) else 0.0
     rows = []
-    for ph in phases(run, end):
+    for ph in phases(run, end, names):
         sel = (s.t >= ph.start) & (s.t < ph.end)
         if not sel.any():
             continue
         t, e = s.t[sel], err[sel]
-        steady = t >= max(ph.end - 5.0, (ph.start + ph.end) / 2)
+        steady = t >= max(ph.end - STEADY, (ph.start + ph.end) / 2)
         ee = e[steady & np.isfinite(e)]
         le = lead[sel][steady]
         le = le[np.isfinite(le)]
         rows.append({
             "phase": ph.name, "start": ph.start, "end": ph.end,
-            "t_5cm": first_below(t, e, 0.05, ph.start),
-            "t_1cm": first_below(t, e, 0.01, ph.start),
+            "settle_5cm": settled_after(t, e, 0.05, ph.start),
+            "settle_1cm": settled_after(t, e, 0.01, ph.start),
             "steady_rms": float(np.sqrt(np.mean(ee ** 2))) if ee.size else None,
+            "steady_max": float(ee.max()) if ee.size else None,
+            "end_error": float(e[-1]) if np.isfinite(e[-1]) else None,
             "leader_rms": float(np.sqrt(np.mean(le ** 2))) if le.size else None,
             "max_tilt_deg": float(np.degrees(til[sel].max())),
         })
     return s, err, lead, rows
+
+
+def fmt_value(v: float | None, unit: str = "", scale: float = 1.0, digits: int = 2) -> str:
+    return "-" if v is None else f"{v * scale:.{digits}f}{unit}"
+
+
+def phase_table(rows: list[dict], title: str):
+    """The phase table as a rich Table, the same in ``fleet report`` and ``fleet up``."""
+    from rich.table import Table
+
+    table = Table(title=title)
+    for col in ("phase", "from", "settled < 5 cm", "settled < 1 cm", "steady RMS",
+                "steady max", "at end", "leader RMS", "max tilt"):
+        table.add_column(col, justify="left" if col == "phase" else "right")
+    for r in rows:
+        table.add_row(r["phase"], f"{r['start']:.1f} s", fmt_value(r["settle_5cm"], " s", digits=1),
+                      fmt_value(r["settle_1cm"], " s", digits=1),
+                      *(fmt_value(r[k], " cm", 100, 3)
+                        for k in ("steady_rms", "steady_max", "end_error", "leader_rms")),
+                      f"{r['max_tilt_deg']:.1f} deg")
+    return table
 
 
 def link_rows(run: Run) -> list[dict]:

@@ -25,14 +25,14 @@ import zenoh
 from rich.console import Console
 from rich.progress import Progress
 
-import scenarios
-from agentd.core import AgentCore
-from bus.messages import DecodeError, SimStatus, decode
-from bus.session import make_config
-from scenarios import timeline
-from simd.physics import Physics, spawn_from
-from tools.client import FleetClient
-from tools.launcher import Children, py
+from fleetform.agentd.core import AgentCore
+from fleetform.bus.messages import DecodeError, SimStatus, decode
+from fleetform.bus.session import make_config
+from fleetform.scenarios import scenario as scenarios
+from fleetform.scenarios.scenario import timeline
+from fleetform.simd.physics import Physics, spawn_from
+from fleetform.tools.client import FleetClient
+from fleetform.tools.harness import Supervisor, module_argv, start_fleet
 
 ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
 
@@ -86,14 +86,10 @@ class StatusWatch:
         self.rtf_samples.append((time.monotonic(), self.last.t))
 
 
-def _start_fleet(kids: Children, ep: str, n: int, scenario: str, clock: str,
+def _start_fleet(kids: Supervisor, ep: str, n: int, scenario: str, clock: str,
                  duration: float | None) -> None:
-    kids.start("router", py("tools.cli") + ["router", "-l", ep])
-    for i in range(n):
-        kids.start(f"agent{i}", py("agentd.daemon") + ["--id", str(i), "-e", ep])
     extra = ["--duration", str(duration)] if duration else []
-    kids.start("simd", py("simd.daemon") + ["-n", str(n), "--scenario", scenario, "--clock",
-                                            clock, "-e", ep, *extra])
+    start_fleet(kids, ep, n, simd_args=["--scenario", scenario, "--clock", clock, *extra])
 
 
 def _publish_scenario(session: zenoh.Session, scenario: str, n: int) -> None:
@@ -104,10 +100,10 @@ def _publish_scenario(session: zenoh.Session, scenario: str, n: int) -> None:
 def realtime_figures(port: int, seconds: float, log_dir: Path) -> dict:
     """Latency p50/p99 (simd's own measure) next to a concurrent echo round trip, and RSS."""
     ep = f"tcp/127.0.0.1:{port}"
-    kids = Children(log_dir)
+    kids = Supervisor(log_dir)
     try:
         _start_fleet(kids, ep, 3, "paper", "realtime", None)
-        kids.start("echo", py("tools.bench") + ["echo", ep])
+        kids.start("echo", module_argv("tools.bench") + ["echo", ep])
         with zenoh.open(make_config(connect=[ep])) as session:
             watch = StatusWatch(session)
             deadline = time.monotonic() + 30
@@ -149,17 +145,17 @@ def lockstep_speed(port: int, n: int, scenario: str, sim_seconds: float,
                    log_dir: Path) -> float:
     """Sim seconds per wall second of a lockstep fleet of n agents (simd's own count)."""
     ep = f"tcp/127.0.0.1:{port}"
-    kids = Children(log_dir)
+    kids = Supervisor(log_dir)
     try:
-        kids.start("router", py("tools.cli") + ["router", "-l", ep])
+        kids.start("router", module_argv("tools.cli") + ["router", "-l", ep])
         with zenoh.open(make_config(connect=[ep])) as session:
             watch = StatusWatch(session)
             for i in range(n):
-                kids.start(f"agent{i}", py("agentd.daemon") + ["--id", str(i), "-e", ep])
+                kids.start(f"agent{i}", module_argv("agentd.daemon") + ["--id", str(i), "-e", ep])
             time.sleep(1.0)
             _publish_scenario(session, scenario, n)
             time.sleep(0.5)
-            kids.start("simd", py("simd.daemon") + ["-n", str(n), "--scenario", scenario,
+            kids.start("simd", module_argv("simd.daemon") + ["-n", str(n), "--scenario", scenario,
                                                     "--clock", "lockstep", "--duration",
                                                     str(sim_seconds), "-e", ep])
             if kids.procs["simd"].wait(600) != 0:
@@ -173,7 +169,7 @@ def lockstep_speed(port: int, n: int, scenario: str, sim_seconds: float,
 def load_main(endpoint: str, rate: float, seconds: float, n_keys: int) -> int:
     """Publish synthetic agent states on n_keys keys at ``rate`` msg/s (BLOCK, as agents do);
     print how many were sent and the rate achieved."""
-    from bus.messages import State, encode
+    from fleetform.bus.messages import State, encode
     with zenoh.open(make_config(connect=[endpoint])) as s:
         pubs = [s.declare_publisher(f"fleet/{i}/state", express=True,
                                     congestion_control=zenoh.CongestionControl.BLOCK)
@@ -207,7 +203,7 @@ def plain_writer_rate(n: int = 100_000) -> float:
 
     from mcap.writer import Writer
 
-    from bus.messages import State, encode
+    from fleetform.bus.messages import State, encode
     payload = encode(State(seq=1, t=0.0, stamp=time.time_ns(), id=1, tick=1, pos=(1.0, 2.0, 1.0),
                            vel=(0.1, 0.0, 0.0), acc=(0.0, 0.0, 0.0), att=(0.01, 0.02, 0.0),
                            topology_version=1, formation_version=2))
@@ -225,14 +221,14 @@ def plain_writer_rate(n: int = 100_000) -> float:
 def recorder_trial(port: int, rate: float, seconds: float, n_keys: int, log_dir: Path,
                    out: Path) -> dict:
     """Record a synthetic load; did every published message arrive, at the asked rate?"""
-    from tools.mcapio import records
+    from fleetform.tools.mcapio import records
     ep = f"tcp/127.0.0.1:{port}"
-    kids = Children(log_dir)
+    kids = Supervisor(log_dir)
     try:
-        kids.start("router", py("tools.cli") + ["router", "-l", ep])
-        kids.start("recorder", py("tools.cli") + ["record", "-o", str(out), "-q", "-e", ep])
+        kids.start("router", module_argv("tools.cli") + ["router", "-l", ep])
+        kids.module("recorder", "tools.cli", "record", "-o", str(out), "-q", "-e", ep)
         time.sleep(1.5)
-        gen = subprocess.run(py("tools.bench") + ["load", ep, str(rate), str(seconds),
+        gen = subprocess.run(module_argv("tools.bench") + ["load", ep, str(rate), str(seconds),
                                                   str(n_keys)],
                              capture_output=True, text=True, timeout=seconds + 60,
                              start_new_session=True)
@@ -282,7 +278,7 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
     import struct
     import termios
     ep = f"tcp/127.0.0.1:{port}"
-    kids = Children(log_dir)
+    kids = Supervisor(log_dir)
     out: dict[str, float] = {}
     try:
         _start_fleet(kids, ep, 10, "ring", "realtime", None)
@@ -303,7 +299,8 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
                         os.read(fd, 65536)
                     except OSError:
                         return
-            dash = subprocess.Popen(py("tools.cli") + ["dash", "-e", ep, *extra], stdin=slave,
+            dash = subprocess.Popen(module_argv("tools.cli", "dash", "-e", ep, *extra),
+                                    stdin=slave,
                                     stdout=slave, stderr=slave, env=env,
                                     start_new_session=True)
             kids.procs["dash-" + name] = dash
@@ -348,6 +345,19 @@ def _machine() -> str:
         pass
     return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
             f"eclipse-zenoh {version('eclipse-zenoh')}, numpy {np.__version__}")
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("bench", help="measure and write BENCHMARKS.md",
+                       description="Benchmarks: control step time, sensor-to-command latency "
+                                   "vs a zenoh echo, lockstep speed, memory per agent, recorder "
+                                   "and dashboard cost. Run it alone: two fleets on two cores "
+                                   "measure each other.")
+    b.add_argument("-o", "--output", default="BENCHMARKS.md")
+    b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--port-base", type=int, default=17800,
+                   help="loopback ports used from here on (default 17800)")
+    b.set_defaults(func=run_bench)
 
 
 def run_bench(args: argparse.Namespace) -> int:

@@ -7,21 +7,19 @@ import threading
 import time
 from collections.abc import Iterable
 
-import numpy as np
 import zenoh
 
-from bus import keys
-from bus.messages import (
+from fleetform.bus import keys
+from fleetform.bus.messages import (
     ConfigMessage,
     DecodeError,
     SimStatus,
     State,
+    config_kind,
     decode,
     encode,
 )
-
-KEY_OF = {"Topology": keys.TOPOLOGY, "Formation": keys.FORMATION, "Reference": keys.REFERENCE,
-          "Faults": keys.FAULTS}
+from fleetform.tools.mcapio import Run
 
 
 class FleetClient:
@@ -55,7 +53,7 @@ class FleetClient:
 
     def publish(self, msgs: Iterable[ConfigMessage]) -> None:
         for m in msgs:
-            key = KEY_OF[type(m).__name__]
+            key = config_kind(m).key
             pub = self._pubs.get(key)
             if pub is None:
                 pub = self._pubs[key] = self.session.declare_publisher(
@@ -101,47 +99,17 @@ class StateLog:
             out[st.id] = st
         return out
 
-    def series(self) -> tuple[np.ndarray, np.ndarray, list[dict[int, State]]]:
-        """(t (T,), positions (T, n, 3), rows) over the ticks where every agent reported."""
+    def run(self, configs: list[ConfigMessage]) -> Run:
+        """What was heard, as a Run (the shape a recording is read into), with the
+        configuration messages the fleet flew: the input of the phase table."""
         self.poll()
-        by_tick: dict[int, dict[int, State]] = {}
+        run = Run()
         for b in list(self._raw):
             try:
                 st = decode(b, State)
             except DecodeError:
                 continue
-            by_tick.setdefault(st.tick, {})[st.id] = st
-        ticks = sorted(k for k, row in by_tick.items() if len(row) == self.n)
-        rows = [by_tick[k] for k in ticks]
-        t = np.array([row[0].t for row in rows])
-        pos = np.array([[row[i].pos for i in range(self.n)] for row in rows]).reshape(-1,
-                                                                                      self.n, 3)
-        return t, pos, rows
-
-
-def phase_table(t: np.ndarray, err: np.ndarray, phases: list[tuple[str, float]],
-                end: float) -> list[dict]:
-    """Per phase: formation error at its end, max over its last 5 s, time to reach 1 cm."""
-    rows = []
-    for k, (name, t0) in enumerate(phases):
-        if t0 >= end:
-            break  # a shortened run did not reach it
-        t1 = min(phases[k + 1][1] if k + 1 < len(phases) else end, end)
-        sel = (t >= t0) & (t < t1) & np.isfinite(err)
-        if not sel.any():
-            rows.append({"phase": name, "start": t0, "end_error": float("nan"),
-                         "max_last5": float("nan"), "t_1cm": None})
-            continue
-        tt, ee = t[sel], err[sel]
-        last5 = tt >= max(t1 - 5.0, t0)
-        below = np.flatnonzero(ee < 0.01)
-        settled = None
-        if below.size:
-            # first time after which it stays below 1 cm
-            above = np.flatnonzero(ee >= 0.01)
-            k_set = 0 if not above.size else above[-1] + 1
-            settled = float(tt[k_set] - t0) if k_set < len(tt) else None
-        rows.append({"phase": name, "start": t0, "end_error": float(ee[-1]),
-                     "max_last5": float(ee[last5].max()) if last5.any() else float("nan"),
-                     "t_1cm": settled})
-    return rows
+            run.states.setdefault(st.tick, {})[st.id] = st
+        for m in configs:
+            getattr(run, config_kind(m).plural).append(m)
+        return run

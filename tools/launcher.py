@@ -1,38 +1,71 @@
 """``fleet up``: start a router, N agents and simd as separate processes, drive the scenario,
 stop everything at its end or on Ctrl-C.
 
-Start order (each step waits for the previous): router on the meeting point, agents (until
-their liveliness tokens are seen), the scenario timeline published and confirmed by every
-agent's config queryable, then simd. Children run in their own sessions (process groups)
-so a terminal's Ctrl-C reaches only the launcher, which stops them by PID.
+Start order (each step waits for an observable condition, never a fixed time): router on
+the meeting point; the recorder (until its liveliness token is seen); the agents (until
+their tokens are seen: an agent's token means linked and configured); the scenario timeline
+published until every agent's ``fleet/<id>/config`` says it holds all of it; then simd.
+Children run under the fleet harness (tools/harness.py): own process groups, stopped by PID.
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import signal
 import socket
-import subprocess
-import sys
 import tempfile
-import threading
 import time
-from collections import Counter
+from dataclasses import dataclass
 from pathlib import Path
 
 import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
-from rich.table import Table
 
-from bus import keys
-from bus.messages import FaultRule, Faults, Formation
-from bus.node import Stopper, serve_configs, setup_logging
-from bus.session import make_config
-from scenarios import Scenario, ScenarioError, load, timeline
-from tools.analysis import formation_errors
-from tools.client import FleetClient, StateLog, phase_table
+from fleetform.bus import keys
+from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, config_kind
+from fleetform.bus.node import Stopper, serve_configs, setup_logging
+from fleetform.bus.session import MEETING_POINT, make_config
+from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
+from fleetform.tools.analysis import phase_rows, phase_table
+from fleetform.tools.argtypes import nonneg, probability
+from fleetform.tools.client import FleetClient, StateLog
+from fleetform.tools.harness import ChildDiedError, Supervisor, Tokens, configs_held, wait_until
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    u = sub.add_parser("up", help="start simd and N agents and fly a scenario",
+                       description="Start a router, N agents and simd as separate processes, "
+                                   "fly the scenario, stop them all at its end (exit 0) or "
+                                   "on Ctrl-C.")
+    u.add_argument("-n", type=int, default=None, help="number of agents (default: the "
+                   "scenario's)")
+    u.add_argument("--scenario", default="paper", metavar="NAME|FILE",
+                   help="shipped scenario name or a TOML file (default paper)")
+    u.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
+                   help="realtime (default) or lockstep (deterministic, faster than real time)")
+    u.add_argument("--duration", type=float, default=None,
+                   help="sim seconds to fly (default: the scenario's)")
+    u.add_argument("--meeting", default=MEETING_POINT, metavar="ENDPOINT",
+                   help=f"meeting point the fleet's router listens on (default {MEETING_POINT})")
+    u.add_argument("--no-router", action="store_true",
+                   help="join a router already holding --meeting (e.g. 'fleet router') instead "
+                        "of starting one")
+    u.add_argument("--log-dir", default=None,
+                   help="write each process's log there (default: a new temporary folder)")
+    u.add_argument("--start-timeout", type=float, default=30.0,
+                   help="s to wait for the agents to come up (default 30)")
+    u.add_argument("--record", default=None, metavar="FILE.mcap",
+                   help="record every message of the run (started before the fleet)")
+    u.add_argument("--loss", type=probability, default=0.0, metavar="P",
+                   help="loss probability on every agent-to-agent link from the start")
+    u.add_argument("--delay", type=nonneg, default=0.0, metavar="MS",
+                   help="delay on every agent-to-agent link, ms of sim time")
+    u.add_argument("--jitter", type=nonneg, default=0.0, metavar="MS",
+                   help="uniform +-jitter on that delay, ms")
+    u.add_argument("--fault-seed", type=int, default=0, help="seed of the link faults")
+    u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
+    u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
+    u.set_defaults(func=run_up)
 
 
 def endpoint_port(endpoint: str) -> tuple[str, int]:
@@ -54,182 +87,142 @@ def check_free(endpoint: str) -> None:
                              "pick another with --meeting tcp/127.0.0.1:PORT") from None
 
 
-class Children:
-    """Child processes, each in its own session, stopped by PID (SIGTERM, then SIGKILL)."""
+@dataclass
+class Plan:
+    """Everything ``fleet up`` will do, validated before anything starts."""
 
-    def __init__(self, log_dir: Path | None) -> None:
-        self.procs: dict[str, subprocess.Popen] = {}
-        self.log_dir = log_dir
+    scenario: Scenario
+    scenario_arg: str
+    n: int
+    msgs: list[ConfigMessage]
+    duration: float
+    gain_args: list[str]
 
-    def start(self, name: str, argv: list[str]) -> subprocess.Popen:
-        out = None
-        if self.log_dir is not None:
-            self.log_dir.mkdir(parents=True, exist_ok=True)
-            out = open(self.log_dir / f"{name}.log", "wb")  # noqa: SIM115 - child owns it
-        p = subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=out,
-                             start_new_session=True)
-        self.procs[name] = p
-        return p
-
-    def stop(self, names: list[str] | None = None, timeout: float = 5.0) -> None:
-        names = names or list(self.procs)
-        for n in names:
-            p = self.procs[n]
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        deadline = time.monotonic() + timeout
-        for n in names:
-            p = self.procs[n]
-            try:
-                p.wait(max(deadline - time.monotonic(), 0.1))
-            except subprocess.TimeoutExpired:
-                os.killpg(p.pid, signal.SIGKILL)
-                p.wait()
-
-
-def py(module: str) -> list[str]:
-    return [sys.executable, "-m", module]
-
-
-def run_up(args: argparse.Namespace) -> int:
-    log = setup_logging("fleet", "warning" if args.quiet else "info")
-    console = Console(stderr=False)
-    try:
-        sc: Scenario = load(args.scenario)
-        n = sc.n_agents(args.n)
-        msgs = timeline(sc, n)
-        sc.gain_set()
+    @classmethod
+    def from_args(cls, args: argparse.Namespace) -> Plan:
+        try:
+            sc = load(args.scenario)
+            n = sc.n_agents(args.n)
+            msgs = timeline(sc, n)
+            sc.gain_set()
+        except ScenarioError as exc:
+            raise ValueError(str(exc)) from None
         if args.loss or args.delay or args.jitter:
             rule = FaultRule(loss=args.loss, delay_ms=args.delay, jitter_ms=args.jitter)
             msgs.append(Faults(seq=0, t=0.0, stamp=0, version=max(m.version for m in msgs) + 1,
                                rules=[rule], seed=args.fault_seed, t_apply=0.0))
-    except ScenarioError as exc:
-        raise ValueError(str(exc)) from None
-    duration = args.duration or sc.duration
-    meet = args.meeting
-    if not args.no_router:
-        check_free(meet)
-    stopper = Stopper()
-    log_dir = Path(args.log_dir) if args.log_dir else Path(
-        tempfile.mkdtemp(prefix="fleetform-logs-"))
-    kids = Children(log_dir)
+        gains = [f"--gain={k}={v!r}" if isinstance(v, str) else f"--gain={k}={v}"
+                 for k, v in sc.gains.items()]
+        return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains)
+
+
+def run_up(args: argparse.Namespace) -> int:
+    plan = Plan.from_args(args)
+    console = Console(stderr=False)
     if args.dash and not console.is_terminal:
         raise ValueError("--dash needs a terminal (run without it, or use 'fleet dash --plain' "
                          "from another shell)")
+    if not args.no_router:
+        check_free(args.meeting)
+    log_dir = Path(args.log_dir) if args.log_dir else Path(
+        tempfile.mkdtemp(prefix="fleetform-logs-"))
     if not args.quiet:
-        console.print(f"fleet: {n} agents, scenario [bold]{sc.name}[/], {args.clock} clock, "
-                      f"meeting point {meet}; process logs in {log_dir}")
-    conn = ["-e", meet]
-    gains = [f"--gain={k}={v!r}" if isinstance(v, str) else f"--gain={k}={v}"
-             for k, v in sc.gains.items()]
-    session = None
+        console.print(f"fleet: {plan.n} agents, scenario [bold]{plan.scenario.name}[/], "
+                      f"{args.clock} clock, meeting point {args.meeting}; process logs in "
+                      f"{log_dir}")
     try:
-        if not args.no_router:
-            kids.start("router", py("tools.cli") + ["router", "-l", meet])
-        session = zenoh.open(make_config(connect=[meet]))
-        if args.record:
-            _start_recorder(kids, session, args, sc, meet)
-        live: set[int] = set()
-        live_lock = threading.Lock()
+        with Supervisor(log_dir) as kids:
+            return _fly(plan, args, kids, console)
+    except (ChildDiedError, TimeoutError) as exc:
+        raise ValueError(str(exc)) from None
 
-        def on_alive(sample: zenoh.Sample) -> None:
-            j = keys.id_of(str(sample.key_expr))
-            with live_lock:
-                (live.add if sample.kind == zenoh.SampleKind.PUT else live.discard)(j)
 
-        _alive_sub = session.liveliness().declare_subscriber(keys.AGENT_ALIVE, on_alive,
-                                                             history=True)
-        _queryables = serve_configs(session, lambda kind: [
-            m for m in msgs if type(m).__name__.lower() == kind])
-        for i in range(n):
-            kids.start(f"agent{i}", py("agentd.daemon") + ["--id", str(i),
-                                                          "--control-hz", str(sc.control_hz),
-                                                          *gains, *conn])
-        deadline = time.monotonic() + args.start_timeout
-        while len(live) < n:
-            _check_children(kids)
-            if stopper.stopped:
+def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Console) -> int:
+    log = setup_logging("fleet", "warning" if args.quiet else "info")
+    stopper = Stopper()
+    meet = ["-e", args.meeting]
+    vital = ["router", "recorder"]
+    if not args.no_router:
+        kids.module("router", "tools.cli", "router", "-l", args.meeting)
+    try:
+        with zenoh.open(make_config(connect=[args.meeting])) as session:
+            if args.record:
+                _start_recorder(kids, session, args, plan, stopper)
+            agents = Tokens(session, keys.AGENT_ALIVE)
+            # the launcher serves the timeline too: agents that start fetch it from here
+            _queryables = serve_configs(session, lambda kind: [
+                m for m in plan.msgs if config_kind(m).name == kind])
+            for i in range(plan.n):
+                kids.module(f"agent{i}", "agentd.daemon", "--id", str(i), "--control-hz",
+                            str(plan.scenario.control_hz), *plan.gain_args, *meet)
+            if not _wait(lambda: agents.ids() >= set(range(plan.n)), args.start_timeout,
+                         f"agents {sorted(set(range(plan.n)) - agents.ids())} to come up",
+                         kids, vital + [f"agent{i}" for i in range(plan.n)], stopper):
                 return 130
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"agents {sorted(set(range(n)) - live)} did not come up "
-                                   f"within {args.start_timeout:.0f} s")
-            time.sleep(0.05)
-        client = FleetClient(session)
-        _confirm_timeline(session, client, msgs, n, deadline)
-        log.info("%d agents up, scenario %s published", n, sc.name)
-        states = StateLog(session, n)
-        kids.start("simd", py("simd.daemon") + [
-            "-n", str(n), "--scenario", args.scenario, "--clock", args.clock,
-            "--duration", str(duration), *conn])
-        if args.dash:
-            completed = _watch_dash(session, meet, kids, stopper)
-        else:
-            completed = _watch(console, kids, client, states, duration, stopper, args.quiet)
-        if not completed:
-            return 130 if stopper.stopped else 1
-        t, pos, _ = states.series()
-        forms = [m for m in msgs if isinstance(m, Formation)]
-        err = formation_errors(t, pos, list(range(n)), forms)
-        rows = phase_table(t, err, sc.phase_starts(), duration)
-        _print_summary(console, sc, rows, n, args.clock)
-        return 0
+            client = FleetClient(session)
+            _confirm_timeline(session, client, plan, args.start_timeout, kids, stopper)
+            log.info("%d agents up, scenario %s confirmed", plan.n, plan.scenario.name)
+            states = StateLog(session, plan.n)
+            kids.module("simd", "simd.daemon", "-n", str(plan.n), "--scenario",
+                        plan.scenario_arg, "--clock", args.clock, "--duration",
+                        str(plan.duration), *meet)
+            if args.dash:
+                completed = _watch_dash(session, args.meeting, kids, stopper)
+            else:
+                completed = _watch(console, kids, client, states, plan.duration, stopper,
+                                   args.quiet)
+            if not completed:
+                return 130 if stopper.stopped else 1
+            rows = phase_rows(states.run(plan.msgs), plan.scenario.phases or None)[3]
+            console.print(phase_table(rows, f"scenario {plan.scenario.name}: {plan.n} agents, "
+                                            f"{args.clock} clock - formation error (RMS about "
+                                            "the centroid)"))
+            return 0
     finally:
-        if session is not None:
-            session.close()
-        fleet = [k for k in kids.procs if k not in ("recorder", "router")]
-        kids.stop(fleet)
-        if "recorder" in kids.procs:
-            time.sleep(0.3)  # the last messages reach the recorder before it finishes
-            kids.stop(["recorder"], timeout=30)
-        if "router" in kids.procs:
-            kids.stop(["router"])
+        # the fleet first, the recorder once it has drained what they sent, the router last
+        kids.stop([k for k in kids.procs if k not in ("recorder", "router")])
+        kids.stop(["recorder"], timeout=30)
+        kids.stop(["router"])
 
 
-def _start_recorder(kids: Children, session: zenoh.Session, args: argparse.Namespace,
-                    sc: Scenario, meet: str) -> None:
-    """Start the recorder first and wait until it is subscribed, so it misses nothing."""
-    kids.start("recorder", py("tools.cli") + ["record", "-o", args.record, "-q", "--scenario",
-                                              sc.name, "-e", meet])
-    deadline = time.monotonic() + args.start_timeout
-    while time.monotonic() < deadline:
-        _check_children(kids)
-        replies = list(session.liveliness().get("fleet/alive/recorder", timeout=0.5))
-        if any(r.ok is not None for r in replies):
-            time.sleep(0.3)  # its subscriptions travel with its token; give them a moment
+def _wait(pred, timeout: float, what: str, kids: Supervisor, vital: list[str],
+          stopper: Stopper) -> bool:
+    return wait_until(pred, timeout, what, check=lambda: kids.check(vital),
+                      should_stop=lambda: stopper.stopped, every=0.05)
+
+
+def _start_recorder(kids: Supervisor, session: zenoh.Session, args: argparse.Namespace,
+                    plan: Plan, stopper: Stopper) -> None:
+    """Start the recorder first and wait for its token: it declares its subscriptions
+    before its token, so once the token is seen here they are known to the fleet too."""
+    kids.module("recorder", "tools.cli", "record", "-o", args.record, "-q", "--scenario",
+                plan.scenario.name, "-e", args.meeting)
+    recorder = Tokens(session, keys.RECORDER_ALIVE)
+    try:
+        _wait(lambda: keys.RECORDER_ALIVE in recorder, args.start_timeout,
+              "the recorder to come up", kids, ["router", "recorder"], stopper)
+    finally:
+        recorder.close()
+
+
+def _confirm_timeline(session: zenoh.Session, client: FleetClient, plan: Plan,
+                      timeout: float, kids: Supervisor, stopper: Stopper) -> None:
+    """Publish the timeline until every agent says it holds all of it."""
+    want = {m.version for m in plan.msgs}
+    deadline = time.monotonic() + timeout
+    while not stopper.stopped:
+        client.publish(plan.msgs)
+        held = configs_held(session, timeout=0.5)
+        short = sorted(i for i in range(plan.n) if not want <= held.get(i, set()))
+        if not short:
             return
-        time.sleep(0.1)
-    raise RuntimeError("the recorder did not come up")
-
-
-def _check_children(kids: Children) -> None:
-    for name, p in kids.procs.items():
-        if p.poll() is not None and name in ("router", "simd", "recorder"):
-            raise RuntimeError(f"{name} exited early with status {p.returncode}"
-                               + (f" (see {kids.log_dir}/{name}.log)" if kids.log_dir else ""))
-
-
-def _confirm_timeline(session: zenoh.Session, client: FleetClient, msgs: list, n: int,
-                      deadline: float) -> None:
-    """Publish the timeline until every agent's config queryable reports all of it."""
-    while True:
-        client.publish(msgs)
-        time.sleep(0.1)
-        counts = _agents_with_version(session, len(msgs))
-        if counts >= n:
-            return
+        kids.check(["router", "recorder"])
         if time.monotonic() > deadline:
-            raise RuntimeError(f"only {counts} of {n} agents confirmed the scenario")
+            raise TimeoutError(f"agents {short} did not confirm the scenario within "
+                               f"{timeout:.0f} s")
 
 
-def _agents_with_version(session: zenoh.Session, total: int) -> int:
-    """How many agents answer config queries with all ``total`` messages of the timeline."""
-    replies = session.get("fleet/**", timeout=1.0, consolidation=zenoh.ConsolidationMode.NONE)
-    per = Counter(str(r.replier_id.zid) for r in replies
-                  if r.ok is not None and r.replier_id is not None)
-    return sum(1 for c in per.values() if c >= total) - 1  # minus this launcher itself
-
-
-def _watch(console: Console, kids: Children, client: FleetClient, states: StateLog,
+def _watch(console: Console, kids: Supervisor, client: FleetClient, states: StateLog,
            duration: float, stopper: Stopper, quiet: bool) -> bool:
     """Until simd ends the scenario (True), a stop request or a crash (False)."""
     simd = kids.procs["simd"]
@@ -242,17 +235,19 @@ def _watch(console: Console, kids: Children, client: FleetClient, states: StateL
         task = progress.add_task("fly", total=duration, info="")
         progress.start()
     last_print = 0.0
+    router_warned = False
     try:
         while not stopper.stopped:
             if simd.poll() is not None:
                 if simd.returncode == 0:
                     return True
-                console.print(f"[red]simd exited with status {simd.returncode}")
+                console.print(f"[red]simd exited with status {simd.returncode}"
+                              f"{kids.log_hint('simd')}")
                 return False
-            for name in ("router",):
-                if name in kids.procs and kids.procs[name].poll() is not None:
-                    console.print(f"[yellow]warning: {name} exited "
-                                  f"({kids.procs[name].returncode})")
+            router = kids.procs.get("router")
+            if router is not None and router.poll() is not None and not router_warned:
+                router_warned = True
+                console.print(f"[yellow]warning: router exited ({router.returncode})")
             states.poll()
             st = client.status
             t = st.t if st else 0.0
@@ -269,13 +264,13 @@ def _watch(console: Console, kids: Children, client: FleetClient, states: StateL
             progress.stop()
 
 
-def _watch_dash(session: zenoh.Session, meet: str, kids: Children, stopper: Stopper) -> bool:
+def _watch_dash(session: zenoh.Session, meet: str, kids: Supervisor, stopper: Stopper) -> bool:
     """The live dashboard instead of the progress bar, until simd ends the scenario."""
     from rich.live import Live
 
-    from tools.dash.app import DashFeed
-    from tools.dash.model import FleetModel
-    from tools.dash.render import render
+    from fleetform.tools.dash.app import DashFeed
+    from fleetform.tools.dash.model import FleetModel
+    from fleetform.tools.dash.render import render
 
     model = FleetModel(meet)
     feed = DashFeed(session, model)
@@ -295,22 +290,3 @@ def _live_info(states: StateLog) -> str:
     modes = sorted({s.mode for s in latest.values()})
     return f"{len(latest)} agents {'/'.join(modes)}"
 
-
-def _print_summary(console: Console, sc: Scenario, rows: list[dict], n: int,
-                   clock: str) -> None:
-    table = Table(title=f"scenario {sc.name}: {n} agents, {clock} clock — formation error "
-                        "(RMS about the centroid)")
-    table.add_column("phase")
-    table.add_column("from t", justify="right")
-    table.add_column("settled < 1 cm after", justify="right")
-    table.add_column("max, last 5 s", justify="right")
-    table.add_column("at phase end", justify="right")
-    for r in rows:
-        table.add_row(r["phase"], f"{r['start']:.0f} s",
-                      "-" if r["t_1cm"] is None else f"{r['t_1cm']:.1f} s",
-                      _cm(r["max_last5"]), _cm(r["end_error"]))
-    console.print(table)
-
-
-def _cm(v: float) -> str:
-    return "-" if v != v else f"{v * 100:.3f} cm"

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,7 +12,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from bus.messages import (
+from fleetform.bus.messages import (
     DecodeError,
     Faults,
     Formation,
@@ -19,6 +20,7 @@ from bus.messages import (
     SimStatus,
     State,
     Topology,
+    config_kind_of_key,
     decode,
 )
 
@@ -77,10 +79,6 @@ class Run:
         return sorted({i for row in self.states.values() for i in row})
 
 
-CONFIG = {"fleet/topology": (Topology, "topologies"), "fleet/formation": (Formation, "formations"),
-          "fleet/reference": (Reference, "references"), "fleet/faults": (Faults, "faults")}
-
-
 def load_run(path: str | Path) -> Run:
     run = Run()
     seen_versions: set[tuple[str, int]] = set()
@@ -90,17 +88,33 @@ def load_run(path: str | Path) -> Run:
             if r.topic.endswith("/state"):
                 st = decode(r.data, State)
                 run.states.setdefault(st.tick, {})[st.id] = st
-            elif r.topic in CONFIG:
-                kind, attr = CONFIG[r.topic]
-                m = decode(r.data, kind)
+            elif (kind := config_kind_of_key(r.topic)) is not None:
+                m = decode(r.data, kind.type)
                 if (r.topic, m.version) not in seen_versions:  # republished: keep one
                     seen_versions.add((r.topic, m.version))
-                    getattr(run, attr).append(m)
+                    getattr(run, kind.plural).append(m)
             elif r.topic == "sim/status":
                 run.statuses.append(decode(r.data, SimStatus))
         except DecodeError:
             run.undecodable[r.topic] = run.undecodable.get(r.topic, 0) + 1
     return run
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    mc = sub.add_parser("mcap", help="MCAP file tools")
+    mcs = mc.add_subparsers(dest="mcap_command", required=True, metavar="COMMAND")
+    rv = mcs.add_parser("recover", help="rewrite a recording cut by a crash",
+                        description="Rewrite a recording cut by a crash (kill -9) into a valid "
+                                    "indexed MCAP file, keeping every complete chunk.")
+    rv.add_argument("file", metavar="BROKEN.mcap")
+    rv.add_argument("-o", "--output", required=True, metavar="FIXED.mcap")
+    rv.set_defaults(func=run_recover)
+
+
+def run_recover(args: argparse.Namespace) -> int:
+    n = recover(args.file, args.output)
+    print(f"recovered {n} messages from {args.file} into {args.output}")
+    return 0
 
 
 def recover(src: str | Path, dst: str | Path) -> int:

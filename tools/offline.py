@@ -1,7 +1,8 @@
-"""The whole fleet in one process, no Zenoh: the same Physics and AgentCore the daemons run,
-wired as lockstep wires them (tick k uses neighbour states of tick k-1).
+"""The whole fleet in one process, no Zenoh: the same Physics, LockstepClock, AgentCore and
+NeighbourTracker the daemons run, wired as lockstep wires them (tick k uses neighbour
+states of tick k-1).
 
-Used by tests (control properties, the reference table of control.md section 6) and by the
+Used by tests (control properties, the reference table of docs/control-law.md section 6) and by the
 benchmark; a lockstep run over Zenoh must produce the same numbers.
 """
 
@@ -11,12 +12,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agentd.control.backstepping import Gains
-from agentd.core import AgentCore, NeighbourInbox
-from bus.messages import Formation, Reference, State
-from scenarios import Scenario, timeline
-from simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
-from topology.formations import formation_error
+from fleetform.agentd.core import AgentCore
+from fleetform.agentd.neighbours import NeighbourTracker
+from fleetform.bus.messages import Formation, Reference, State
+from fleetform.control.backstepping import Gains
+from fleetform.control.failsafe import LevelDescent
+from fleetform.scenarios.scenario import Scenario, timeline
+from fleetform.simd.clock import LockstepClock, Verdict
+from fleetform.simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
+from fleetform.topology.formations import formation_error
 
 
 @dataclass
@@ -47,13 +51,17 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
     n = sc.n_agents(n)
     gains = gains or sc.gain_set()
     phys = Physics(spawn_from(sc.spawn(), n, sc.fleet.seed, sc.fleet.area),
-                   control_hz=sc.control_hz, physics_hz=sc.physics_hz)
+                   control_hz=sc.control_hz, physics_hz=sc.physics_hz,
+                   failsafe=LevelDescent(control_hz=sc.control_hz))
+    clock = LockstepClock()
+    for i in range(n):
+        clock.alive(i, True)
     agents = [AgentCore(i, gains, phys.params, sc.control_hz) for i in range(n)]
     for msg in [*timeline(sc, n), *(extra or [])]:
         for a in agents:
             why = a.book.add(msg)
             assert why is None, why
-    inboxes = [NeighbourInbox(i, sc.control_hz) for i in range(n)]
+    trackers = [NeighbourTracker(i, sc.control_hz) for i in range(n)]
     cmd_links = CommandLinks(n, sc.control_hz)
     sensor_links = SensorLinks(n)
     ticks = round((duration if duration is not None else sc.duration) * sc.control_hz)
@@ -65,23 +73,28 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
     for k in range(ticks):
         states: dict[int, State] = {}
         sim_faults = agents[0].book.active("faults", phys.t)  # simd's copy is the same
-        fresh = [phys.sensor(v) for v in range(n)]
+        fresh = [phys.sensor(v) for v in clock.start_tick(range(n), 0.0)]
         for s in sensor_links.send(fresh, sim_faults, phys.t):
+            clock.sent(s.id, s.seq)
             if s.seq <= last_seq[s.id]:
                 continue  # a sensor overtaken by a newer one: the agent rejects it
             last_seq[s.id] = s.seq
-            a, box = agents[s.id], inboxes[s.id]
+            a, box = agents[s.id], trackers[s.id]
             # what agent i's subscriptions delivered since it last ran
             faults = a.book.active("faults", s.t)
             wanted = a.book.wanted_neighbours(a.id, s.t)
             for st in pending[a.id]:
                 if st.id in wanted:
-                    box.receive(st, faults)
+                    box.offer(st, faults)
             pending[a.id] = []
             cmd, st = a.step(s, box.view(s.t))
             st.lost = box.lost()
+            clock.answer(cmd.id, cmd.seq, cmd.sensor_seq)
             cmd_links.offer(cmd, sim_faults)
             states[a.id] = st
+        # every agent answers at once in-process: the clock never waits
+        assert clock.poll(0.0).verdict is Verdict.ADVANCE
+        clock.end_tick()
         for i in range(n):
             pending[i].extend(states[j] for j in sorted(states) if j != i)
         for due in cmd_links.due(phys.t):

@@ -4,10 +4,12 @@ phase changes marked, and the leader's tracking error."""
 
 from __future__ import annotations
 
+import argparse
+
 import numpy as np
 
-from tools.analysis import leader_errors, phase_rows, phases
-from tools.mcapio import load_run
+from fleetform.tools.analysis import leader_errors, phase_rows, phases
+from fleetform.tools.mcapio import load_run
 
 
 def plot(path: str, out: str) -> dict:
@@ -55,7 +57,16 @@ def plot(path: str, out: str) -> dict:
             "leader_error_final": float(leader_errors(s, run.topologies)[-1])}
 
 
-def run_plot(args) -> int:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    pl = sub.add_parser("plot", help="figures from a recording (like the paper's 1 and 3)",
+                        description="Trajectories with the formation at the end of each phase, "
+                                    "formation error against time, leader tracking.")
+    pl.add_argument("file", metavar="FILE.mcap")
+    pl.add_argument("-o", "--output", required=True, metavar="FIG.png")
+    pl.set_defaults(func=run_plot)
+
+
+def run_plot(args: argparse.Namespace) -> int:
     info = plot(args.file, args.output)
     print(f"wrote {args.output}: {info['ticks']} ticks, {len(info['phases'])} phases, final "
           f"formation error {info['final_error'] * 100:.3f} cm")

@@ -6,13 +6,16 @@ Schema encoding ``jsonschema`` generated from the msgspec Struct of the key (roo
 log_time = receive time, publish_time = the message's ``stamp``, sequence = its ``seq``.
 Chunked and zstd-compressed, flushed at least once a second (a ``kill -9`` loses at most
 about a second; ``fleet mcap recover`` rewrites such a file), finished cleanly on SIGINT and
-SIGTERM. Samples wait in Zenoh FIFO channels drained by one loop (no Python callback per
-message); a full channel pushes back on the publishers rather than dropping.
+SIGTERM once what is still arriving has been drained. Samples wait in Zenoh FIFO channels
+drained by one loop (no Python callback per message); a full channel pushes back on the
+publishers rather than dropping.
 """
 
 from __future__ import annotations
 
+import argparse
 import json
+import math
 import queue
 import sys
 import time
@@ -25,8 +28,8 @@ import msgspec
 import zenoh
 from mcap.writer import CompressionType, Writer
 
-from bus import keys, messages
-from bus.messages import (
+from fleetform.bus import keys
+from fleetform.bus.messages import (
     FoxglovePose,
     FoxglovePosesInFrame,
     FoxgloveQuaternion,
@@ -36,10 +39,14 @@ from bus.messages import (
     Liveliness,
     encode,
     json_schema,
+    message_type,
 )
+from fleetform.bus.node import Stopper
+from fleetform.bus.session import add_zenoh_args, config_from_args
 
 FIFO = 1 << 16  # samples buffered per subscription before zenoh pushes back
-RECORDER_ALIVE = "fleet/alive/recorder"
+QUIET = 0.2  # s without a sample after a stop request: what was in flight has arrived
+DRAIN_MAX = 1.0  # s at most of draining after a stop request (a flood never goes quiet)
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
 
 
@@ -62,7 +69,6 @@ class RecorderStats:
 
 
 def quaternion(roll: float, pitch: float, yaw: float) -> FoxgloveQuaternion:
-    import math
     cr, sr = math.cos(roll / 2), math.sin(roll / 2)
     cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
     cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
@@ -88,25 +94,23 @@ class McapSink:
         self._poses_max_tick = -1
         self._poses_seq = 1
 
-    def _schema(self, type_name: str | None) -> int:
-        if type_name is None:
+    def _schema(self, kind: type | None, name: str | None = None) -> int:
+        """The schema of a Struct, generated from it (0: a key fleetform does not know)."""
+        if kind is None:
             return 0
-        if type_name not in self.schemas:
-            if type_name == FOXGLOVE_SCHEMA:
-                data = json_schema(FoxglovePosesInFrame)
-            else:
-                data = json_schema(getattr(messages, type_name))
-            self.schemas[type_name] = self.writer.register_schema(
-                name=type_name if "." in type_name else f"fleetform.{type_name}",
-                encoding="jsonschema", data=json.dumps(data).encode())
-        return self.schemas[type_name]
+        name = name or f"fleetform.{kind.__name__}"
+        if name not in self.schemas:
+            self.schemas[name] = self.writer.register_schema(
+                name=name, encoding="jsonschema", data=json.dumps(json_schema(kind)).encode())
+        return self.schemas[name]
 
-    def channel(self, key: str, type_name: str | None = None) -> int:
+    def channel(self, key: str, kind: type | None = None, schema_name: str | None = None
+                ) -> int:
         ch = self.channels.get(key)
         if ch is None:
-            tn = type_name or keys.message_type_name(key)
+            schema = self._schema(kind or message_type(key), schema_name)
             ch = self.channels[key] = self.writer.register_channel(
-                topic=key, message_encoding="json", schema_id=self._schema(tn))
+                topic=key, message_encoding="json", schema_id=schema)
         return ch
 
     def write(self, key: str, data: bytes, log_time: int) -> None:
@@ -145,7 +149,7 @@ class McapSink:
                 poses=[FoxglovePose(position=FoxgloveVector3(*p.pos),
                                     orientation=quaternion(*p.att))
                        for _, p in sorted(self._poses.items())])
-            ch = self.channel(keys.FOXGLOVE_POSES, FOXGLOVE_SCHEMA)
+            ch = self.channel(keys.FOXGLOVE_POSES, FoxglovePosesInFrame, FOXGLOVE_SCHEMA)
             self.writer.add_message(ch, log_time=log_time, data=encode(msg),
                                     publish_time=log_time, sequence=self._poses_seq)
             self._poses_seq += 1
@@ -171,7 +175,7 @@ def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
     alive_sub = session.liveliness().declare_subscriber(
         "fleet/alive/**", lambda s: alive_q.put(
             (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
-    token = session.liveliness().declare_token(RECORDER_ALIVE)
+    token = session.liveliness().declare_token(keys.RECORDER_ALIVE)
     alive_seq = 0
     start = time.monotonic()
     last_flush = last_status = start
@@ -197,10 +201,15 @@ def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
                 last_count, last_status = sink.stats.messages, now
             if n == 0:
                 time.sleep(0.0005)
-        # what is already queued still belongs to the recording
-        for sub in subs:
-            while (sample := sub.try_recv()) is not None:
-                sink.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        # what is queued or still in flight belongs to the recording: drain until quiet
+        quiet_since = stop_at = time.monotonic()
+        while time.monotonic() - quiet_since < QUIET and time.monotonic() - stop_at < DRAIN_MAX:
+            for sub in subs:
+                while (sample := sub.try_recv()) is not None:
+                    sink.write(str(sample.key_expr), sample.payload.to_bytes(),
+                               time.time_ns())
+                    quiet_since = time.monotonic()
+            time.sleep(0.005)
     finally:
         token.undeclare()
         alive_sub.undeclare()
@@ -210,13 +219,24 @@ def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
     return sink.stats
 
 
-def run_record(args) -> int:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    rec = sub.add_parser("record", help="record every fleet message to MCAP",
+                         description="Record every message on fleet/** and sim/** plus "
+                                     "liveliness changes to an MCAP file (one channel per key, "
+                                     "JSON with jsonschema schemas, Foxglove-ready). Stops "
+                                     "cleanly on Ctrl-C/SIGTERM; flushed every second.")
+    rec.add_argument("-o", "--output", required=True, metavar="FILE.mcap")
+    rec.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
+    rec.add_argument("--scenario", default=None, help="scenario name for the metadata")
+    rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
+    add_zenoh_args(rec)
+    rec.set_defaults(func=run_record, gains_json=None)
+
+
+def run_record(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.live import Live
     from rich.text import Text
-
-    from bus.node import Stopper
-    from bus.session import config_from_args
 
     stopper = Stopper()
     meta = {"fleetform_version": version("fleetform"), "command_line": " ".join(sys.argv),

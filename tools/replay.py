@@ -8,6 +8,7 @@ recorder's own Foxglove channel is not re-published.
 
 from __future__ import annotations
 
+import argparse
 import fnmatch
 import os
 import select
@@ -22,11 +23,11 @@ import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
-from bus import keys
-from bus.messages import Liveliness
-from bus.node import Stopper
-from bus.session import config_from_args
-from tools.mcapio import Record, records
+from fleetform.bus import keys
+from fleetform.bus.messages import Liveliness
+from fleetform.bus.node import Stopper
+from fleetform.bus.session import add_zenoh_args, config_from_args
+from fleetform.tools.mcapio import Record, records
 
 
 def select_records(path: str, topics: list[str] | None, start_offset: float) -> list[Record]:
@@ -115,7 +116,25 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
     return sent
 
 
-def run_replay(args) -> int:
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    rp = sub.add_parser("replay", help="re-publish a recording",
+                        description="Re-publish a recording's payloads byte for byte on their "
+                                    "keys with the recorded timing; space pauses on a TTY.")
+    rp.add_argument("file", metavar="FILE.mcap")
+    rp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    rp.add_argument("--loop", action="store_true", help="start again at the end")
+    rp.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+                    help="skip the first S seconds")
+    rp.add_argument("--topics", nargs="+", metavar="PATTERN",
+                    help="only keys matching these shell patterns, e.g. 'fleet/*/state'")
+    rp.add_argument("--prefix", default="", metavar="P",
+                    help="publish under P + key, e.g. 'replay/' (default: the recorded keys)")
+    rp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
+    add_zenoh_args(rp)
+    rp.set_defaults(func=run_replay)
+
+
+def run_replay(args: argparse.Namespace) -> int:
     if args.rate <= 0:
         raise ValueError("--rate must be > 0")
     recs = select_records(args.file, args.topics, args.start_offset)

@@ -1,16 +1,28 @@
-"""``fleet report``: per phase of a recording, time to 5 cm and 1 cm formation error, steady
-RMS error, max tilt; per link, data used, lost and its age. A rich table or JSON."""
+"""``fleet report``: per phase of a recording, the phase table (tools/analysis.py: when the
+formation error settled below 5 cm and 1 cm, steady RMS and maximum, leader tracking, max
+tilt); per link, data used, lost and its age. A rich table or JSON."""
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import msgspec
 from rich.console import Console
 from rich.table import Table
 
-from tools.analysis import link_rows, phase_rows
-from tools.mcapio import load_run, metadata
+from fleetform.tools.analysis import fmt_value, link_rows, phase_rows, phase_table
+from fleetform.tools.mcapio import load_run, metadata
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    rr = sub.add_parser("report", help="per-phase and per-link figures of a recording",
+                        description="Per phase: when the formation error settled below 5 cm "
+                                    "and 1 cm, its steady RMS and maximum, leader tracking "
+                                    "and max tilt; per link: data used, lost, and its age.")
+    rr.add_argument("file", metavar="FILE.mcap")
+    rr.add_argument("--json", action="store_true", help="JSON instead of tables")
+    rr.set_defaults(func=run_report)
 
 
 def report(path: str) -> dict:
@@ -37,32 +49,22 @@ def _rule(r: dict) -> str:
     return f"{who}: {', '.join(parts) or 'nothing'}"
 
 
-def _fmt(v, unit="", scale=1.0, digits=2) -> str:
-    return "-" if v is None else f"{v * scale:.{digits}f}{unit}"
-
-
-def run_report(args) -> int:
+def run_report(args: argparse.Namespace) -> int:
     rep = report(args.file)
     if args.json:
         print(json.dumps(rep, indent=2))
         return 0
     con = Console()
-    t = Table(title=f"{args.file}: {len(rep['agents'])} agents, {rep['duration']:.1f} s")
-    for col in ("phase", "from", "to 5 cm", "to 1 cm", "steady RMS", "leader RMS", "max tilt"):
-        t.add_column(col, justify="left" if col == "phase" else "right")
-    for r in rep["phases"]:
-        t.add_row(r["phase"], f"{r['start']:.1f} s", _fmt(r["t_5cm"], " s", digits=1),
-                  _fmt(r["t_1cm"], " s", digits=1), _fmt(r["steady_rms"], " cm", 100, 3),
-                  _fmt(r["leader_rms"], " cm", 100, 3), f"{r['max_tilt_deg']:.1f} deg")
-    con.print(t)
+    con.print(phase_table(rep["phases"], f"{args.file}: {len(rep['agents'])} agents, "
+                                         f"{rep['duration']:.1f} s"))
     lt = Table(title="links j -> i (data the controller of i used from j)")
     for col in ("link", "ticks", "used", "none to use", "lost on link", "loss", "age p50",
                 "age p99"):
         lt.add_column(col, justify="right")
     for r in rep["links"]:
         lt.add_row(r["link"], str(r["ticks"]), str(r["used"]), str(r["unused"]), str(r["lost"]),
-                   f"{r['loss_rate'] * 100:.1f} %", _fmt(r["age_p50_ms"], " ms", digits=1),
-                   _fmt(r["age_p99_ms"], " ms", digits=1))
+                   f"{r['loss_rate'] * 100:.1f} %", fmt_value(r["age_p50_ms"], " ms", digits=1),
+                   fmt_value(r["age_p99_ms"], " ms", digits=1))
     for f in rep["faults"]:
         con.print(f"faults v{f['version']} from t={f['t_apply']:.1f} s: "
                   + ("; ".join(_rule(r) for r in f["rules"]) or "cleared"))

@@ -13,7 +13,7 @@ from collections.abc import Callable, Mapping
 
 import numpy as np
 
-from topology.graph import TopologyError
+from fleetform.topology.graph import TopologyError
 
 Offsets = dict[int, tuple[float, float]]
 
@@ -99,7 +99,7 @@ def check_offsets(offsets: Mapping[int, tuple[float, float]], n: int) -> None:
 
 
 def formation_error(positions: np.ndarray, offsets: np.ndarray) -> float:
-    """RMS distance of (p_i - delta_i) about its centroid (control.md section 6), metres.
+    """RMS distance of (p_i - delta_i) about its centroid (docs/control-law.md section 6), metres.
 
     Zero exactly when the agents sit in the formation, wherever it is and however it moves.
     """

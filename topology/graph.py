@@ -94,7 +94,7 @@ class Graph:
 
     def check_flyable(self) -> None:
         """With pins, every agent needs a path from a pinned agent; without, strong
-        connectivity (control.md section 5). Raises TopologyError."""
+        connectivity (docs/control-law.md section 5). Raises TopologyError."""
         if self.pinned:
             missing = sorted(set(range(self.n)) - self.reachable_from(self.pinned))
             if missing:

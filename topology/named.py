@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Mapping
 
-from topology.graph import Graph, TopologyError
+from fleetform.topology.graph import Graph, TopologyError
 
 
 def _l1(n: int) -> list[tuple[int, int]]:

@@ -1,7 +1,7 @@
 import numpy as np
 
-from agentd.core import AgentCore, ConfigBook
-from bus.messages import Formation, Reference, Sensor, State, Topology
+from fleetform.agentd.core import AgentCore
+from fleetform.bus.messages import Formation, Sensor, State, Topology
 
 
 def topo(version, t_apply=0.0, edges=((1, 0), (2, 1), (0, 2)), pinned=None, n=3):
@@ -23,39 +23,6 @@ def sensor(t=1.0, pos=(0.0, 0.0, 1.0), agent=0):
 def state_of(j, t, pos):
     return State(seq=1, t=t, stamp=0, id=j, tick=int(t * 100), pos=pos, vel=(0, 0, 0),
                  acc=(0, 0, 0), att=(0, 0, 0), topology_version=1, formation_version=2)
-
-
-def test_book_applies_highest_version_due():
-    b = ConfigBook()
-    assert b.add(topo(1)) is None
-    assert b.add(topo(4, t_apply=15.0)) is None
-    assert b.active("topology", 14.99).version == 1
-    assert b.active("topology", 15.0).version == 4
-    assert b.add(topo(4, t_apply=99.0)) is None  # known version: ignored
-    assert b.active("topology", 15.0).t_apply == 15.0
-
-
-def test_book_rejects_bad_topology_and_keeps_previous():
-    b = ConfigBook()
-    b.add(topo(1))
-    why = b.add(topo(2, edges=[(1, 0)], pinned={0: 1.0}))
-    assert why and "no directed path" in why
-    assert b.active("topology", 100).version == 1
-
-
-def test_book_rejects_bad_reference():
-    b = ConfigBook()
-    why = b.add(Reference(seq=1, t=0, stamp=0, version=1, kind="circle",
-                          params={"period": 0.0}))
-    assert "period" in why
-
-
-def test_wanted_neighbours_include_pending_switch():
-    b = ConfigBook()
-    b.add(topo(1))  # L1: 0 listens to 1
-    b.add(topo(2, t_apply=15.0, edges=[(2, 0), (0, 1), (1, 2)]))  # L2: 0 listens to 2
-    assert b.wanted_neighbours(0, 10.0) == {1, 2}  # subscribed early to 2
-    assert b.wanted_neighbours(0, 16.0) == {2}
 
 
 def test_waiting_without_formation_commands_nothing():

@@ -1,16 +1,16 @@
-"""What the paper's uniform alpha_i = 5 does (control.md section 2), kept as documentation:
+"""What the paper's uniform alpha_i = 5 does (docs/control-law.md section 2), kept as documentation:
 without the desired-angle rate one vehicle diverges from a 0.3 m offset; with it one
 vehicle converges but three limit-cycle; the shipped defaults converge below 1 mm."""
 
 import numpy as np
 
-import scenarios
-from agentd.control.backstepping import Gains
-from agentd.core import AgentCore
-from bus.messages import Formation, Reference, Topology
-from simd.params import Z
-from simd.physics import Physics
-from tools.offline import fly
+from fleetform.agentd.core import AgentCore
+from fleetform.bus.messages import Formation, Reference, Topology
+from fleetform.control.backstepping import Gains
+from fleetform.control.vehicle import Z
+from fleetform.scenarios import scenario as scenarios
+from fleetform.simd.physics import Physics
+from fleetform.tools.offline import fly
 
 UNIFORM_5 = dict(alt_a1=5.0, alt_a2=5.0, att_a1=5.0, att_a2=5.0, yaw_a1=5.0, yaw_a2=5.0,
                  pos_a1=5.0, pos_a2=5.0)

@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from bus.faults import FaultyLink, matching_rule
-from bus.messages import FaultRule, Faults
+from fleetform.bus.faults import FaultyLink, matching_rule
+from fleetform.bus.messages import FaultRule, Faults
 
 
 def faults(*rules, seed=0):

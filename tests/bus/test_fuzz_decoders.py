@@ -9,8 +9,8 @@ import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from bus.messages import (
-    CONFIG_TYPES,
+from fleetform.bus.messages import (
+    CONFIG_KINDS,
     Command,
     DecodeError,
     Sensor,
@@ -20,7 +20,7 @@ from bus.messages import (
     encode,
 )
 
-TYPES = [Sensor, Command, State, SimStatus, *CONFIG_TYPES.values()]
+TYPES = [Sensor, Command, State, SimStatus, *(k.type for k in CONFIG_KINDS)]
 
 VALID = {
     Sensor: Sensor(seq=1, t=0.5, stamp=1, id=2, tick=50, pos=(1.0, 2.0, 1.0),

@@ -3,13 +3,14 @@ import math
 import msgspec
 import pytest
 
-from bus.messages import (
-    CONFIG_TYPES,
+from fleetform.bus.messages import (
+    CONFIG_KINDS,
     Command,
     DecodeError,
     Sensor,
     SimStatus,
     State,
+    config_kind,
     decode,
     encode,
     json_schema,
@@ -46,7 +47,8 @@ def test_nan_cannot_be_encoded_into_a_valid_message():
         decode(encode(bad), Sensor)  # NaN encodes as null, which the decoder refuses
 
 
-@pytest.mark.parametrize("kind", [Sensor, Command, State, SimStatus, *CONFIG_TYPES.values()])
+@pytest.mark.parametrize("kind", [Sensor, Command, State, SimStatus,
+                                  *(k.type for k in CONFIG_KINDS)])
 def test_schema_has_object_root_for_foxglove(kind):
     s = json_schema(kind)
     assert s["type"] == "object" and "properties" in s and "seq" in s["properties"]
@@ -58,8 +60,8 @@ def test_design_minimum_fields_present():
         Command: {"seq", "t", "stamp", "id", "sensor_seq", "u"},
         State: {"seq", "t", "stamp", "id", "pos", "vel", "acc", "att", "topology_version",
                 "formation_version", "neighbours"},
-        CONFIG_TYPES["topology"]: {"version", "name", "n", "edges", "pinned"},
-        CONFIG_TYPES["formation"]: {"version", "name", "offsets", "altitude"},
+        config_kind("topology").type: {"version", "name", "n", "edges", "pinned"},
+        config_kind("formation").type: {"version", "name", "offsets", "altitude"},
     }
     for kind, fields in need.items():
         assert fields <= set(kind.__struct_fields__), kind

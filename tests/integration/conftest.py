@@ -12,9 +12,9 @@ def lockstep_recording(tmp_path_factory):
     out = tmp / "paper.mcap"
     ps = Procs(tmp)
     try:
-        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--meeting",
+        p = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--meeting",
                      f"tcp/127.0.0.1:{free_port()}", "--record", str(out))
         assert p.wait(300) == 0, ps.log("fleet")
         yield out
     finally:
-        ps.stop_all()
+        ps.stop()

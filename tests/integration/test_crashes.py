@@ -6,8 +6,9 @@ import time
 import numpy as np
 import pytest
 
-from tests.conftest import free_port
-from topology.formations import formation_error, formation_offsets
+from fleetform.tools import harness
+from fleetform.topology.formations import formation_error, formation_offsets
+from tests.conftest import FLEET, free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 
@@ -27,12 +28,10 @@ reference = { kind = "hold", x = 0.0, y = 0.0 }
 
 
 def start_fleet(procs, tmp_path, ep, *simd_args):
+    """Router, three agents and simd holding a line (a 600 s scenario): its file."""
     sc = tmp_path / "hold.toml"
     sc.write_text(HOLD)
-    procs.start("router", "tools.cli", "router", "-l", ep)
-    for i in range(3):
-        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
-    procs.start("simd", "simd.daemon", "--scenario", str(sc), *simd_args, "-e", ep)
+    harness.start_fleet(procs, ep, 3, simd_args=("--scenario", str(sc), *simd_args))
     return sc
 
 
@@ -47,8 +46,7 @@ def hline_error(w):
 
 def publish_scenario(ep, sc):
     import subprocess
-    import sys
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", str(sc), "--no-wait",
+    r = subprocess.run([*FLEET, "scenario", str(sc), "--no-wait",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
 
@@ -91,7 +89,7 @@ def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
     assert np.linalg.norm(p0[:2] - (0.0, 0.0)) < 0.05 and np.linalg.norm(p1[:2] - (1, 0)) < 0.05
     # restarted, it takes its vehicle back and rejoins the formation
     t_restart = time.monotonic()
-    procs.start("agent2b", "agentd.daemon", "--id", "2", "-e", ep)
+    procs.module("agent2b", "agentd.daemon", "--id", "2", "-e", ep)
     w.wait_for(lambda: w.status is not None and 2 not in w.status.failsafe
                and 2 not in w.status.landed, 20, "vehicle 2 flying again")
     w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed again")
@@ -110,7 +108,7 @@ def test_simd_killed_and_restarted(procs, watcher_factory, tmp_path):
                "agents saying simd is gone")  # ...and say what they wait for
     with w.lock:
         w.latest.clear()
-    procs.start("simd2", "simd.daemon", "--scenario", str(sc), "-e", ep)
+    procs.module("simd2", "simd.daemon", "--scenario", str(sc), "-e", ep)
     w.wait_for(lambda: len(w.latest) == 3, 20, "states flowing again")
     w.wait_for(lambda: hline_error(w) < 0.01, 40, "the fleet flying its formation again")
 
@@ -131,5 +129,5 @@ def test_meeting_point_holder_killed(procs, watcher_factory, tmp_path):
     late = watcher_factory(ep)
     time.sleep(1.0)
     assert not late.latest
-    procs.start("router2", "tools.cli", "router", "-l", ep)
+    procs.module("router2", "tools.cli", "router", "-l", ep)
     late.wait_for(lambda: len(late.latest) == 3, 20, "the fleet, seen through the new router")

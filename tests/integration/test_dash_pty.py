@@ -8,13 +8,12 @@ import select
 import signal
 import struct
 import subprocess
-import sys
 import termios
 import time
 
 import pytest
 
-from tests.conftest import free_port
+from tests.conftest import FLEET, free_port
 
 pytestmark = pytest.mark.integration
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>]")
@@ -55,12 +54,12 @@ def all_flying(text):
 
 def test_dash_shows_fleet_and_a_lost_link(procs):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
     for i in range(3):
-        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
-    procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "--clock", "lockstep",
+        procs.module(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+    procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "--clock", "lockstep",
                 "-e", ep)
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", "paper", "--no-wait",
+    r = subprocess.run([*FLEET, "scenario", "paper", "--no-wait",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     dash, master = spawn_dash("-e", ep)
@@ -75,7 +74,7 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
         # a link fault: everything agent 0 receives is lost, and its row of the link matrix
         # says so (agent 0 is the pinned leader: its row reads "0*")
         assert not ROW0_LOST.search(first[-6000:])
-        r = subprocess.run([sys.executable, "-m", "tools.cli", "faults", "set", "--to", "0",
+        r = subprocess.run([*FLEET, "faults", "set", "--to", "0",
                             "--loss", "1", "-e", ep], capture_output=True, text=True,
                            timeout=60)
         assert r.returncode == 0, r.stderr
@@ -96,11 +95,11 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
 def test_dash_on_a_replay(lockstep_recording, procs):
     """The same dashboard on `fleet replay --prefix replay/` of a recorded lockstep flight."""
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
     dash, master = spawn_dash("--prefix", "replay/", "-e", ep)
     try:
         time.sleep(2.0)  # the dashboard's subscriptions are in place before the replay starts
-        procs.start("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "2",
+        procs.module("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "2",
                     "--prefix", "replay/", "-q", "-e", ep)
         seen = read_for(master, 40.0, until=all_flying)
         seen += read_for(master, 2.0)
@@ -140,7 +139,7 @@ def spawn_dash(*args, command="dash"):
     env = {**os.environ, "TERM": "xterm-256color"}
     for name in ("CI", "COLUMNS", "LINES"):  # CI: "not interactive"; the others fix the size
         env.pop(name, None)
-    dash = subprocess.Popen([sys.executable, "-m", "tools.cli", command, *args],
+    dash = subprocess.Popen([*FLEET, command, *args],
                             stdin=slave, stdout=slave, stderr=slave, env=env,
                             start_new_session=True)
     os.close(slave)

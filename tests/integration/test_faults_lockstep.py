@@ -3,16 +3,15 @@ fleet with the same faults (reproducible message for message), and the report sh
 
 import json
 import subprocess
-import sys
 
 import numpy as np
 import pytest
 
-import scenarios
-from bus.messages import FaultRule, Faults, Sensor, State, decode
-from tests.conftest import Procs, free_port
-from tools.mcapio import records
-from tools.offline import fly
+from fleetform.bus.messages import FaultRule, Faults, Sensor, State, decode
+from fleetform.scenarios import scenario as scenarios
+from fleetform.tools.mcapio import records
+from fleetform.tools.offline import fly
+from tests.conftest import FLEET, Procs, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -22,11 +21,11 @@ def fly_recorded(tmp_path, *args):
     out = tmp_path / "run.mcap"
     ps = Procs(tmp_path)
     try:
-        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration", "20",
+        p = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration", "20",
                      "--meeting", f"tcp/127.0.0.1:{free_port()}", "--record", str(out), *args)
         assert p.wait(300) == 0, ps.log("fleet")
     finally:
-        ps.stop_all()
+        ps.stop()
     return out
 
 
@@ -76,7 +75,7 @@ def test_lockstep_with_loss_and_delay_matches_in_process(tmp_path):
     lost = states[max(states)][0].lost
     assert 0 < lost[1] < 2000 * 0.4  # ~30 % of agent 1's states to agent 0 were lost
 
-    rep = json.loads(subprocess.run([sys.executable, "-m", "tools.cli", "report", str(out),
+    rep = json.loads(subprocess.run([*FLEET, "report", str(out),
                                      "--json"], capture_output=True, text=True,
                                     timeout=120).stdout)
     assert rep["faults"][0]["rules"][0]["loss"] == 0.3

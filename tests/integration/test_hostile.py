@@ -3,29 +3,32 @@ exactly as without it (bit for bit, in lockstep), every daemon stays up, and the
 are counted in the daemons' status."""
 
 
+import sys
+
 import numpy as np
 import pytest
 
-import scenarios
-from bus.messages import DecodeError, State, decode
+from fleetform.bus.messages import DecodeError, State, decode
+from fleetform.scenarios import scenario as scenarios
+from fleetform.tools.mcapio import records
+from fleetform.tools.offline import fly
 from tests.conftest import free_port
-from tools.mcapio import records
-from tools.offline import fly
 
 pytestmark = pytest.mark.integration
 
 
 def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
     w = watcher_factory(ep)
     w.wait_connected()
     rec = tmp_path / "hostile.mcap"
-    fleet = procs.start("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
+    fleet = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
                         "--duration", "30", "--meeting", ep, "--record", str(rec))
     w.wait_for(lambda: w.status is not None and w.status.t > 0.5, 60, "the fleet flying")
-    flood = procs.start("hostile", "tests.hostile", ep, "60", "1500", "3")
+    flood = procs.start("hostile", [sys.executable, "-m", "tests.hostile", ep, "60", "1500", "3"])
     assert fleet.wait(300) == 0, procs.log("fleet")
+    flood_alive_at_end = flood.poll() is None
     procs.kill("hostile")
     status = w.status
     states = {}
@@ -51,4 +54,5 @@ def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
     assert any(k in ("fleet/topology", "fleet/formation", "fleet/reference", "fleet/faults")
                for k in rejected)
     assert status is not None and any(k.endswith("/cmd") for k in status.rejected)
-    assert flood.returncode is not None
+    # the flood was still running when the fleet finished: it really flew under it
+    assert flood_alive_at_end

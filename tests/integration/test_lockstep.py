@@ -6,14 +6,14 @@ import time
 import numpy as np
 import pytest
 
-import scenarios
-from bus.messages import Formation
-from scenarios import timeline
+from fleetform.bus.messages import Formation
+from fleetform.scenarios import scenario as scenarios
+from fleetform.scenarios.scenario import timeline
+from fleetform.tools.analysis import formation_errors
+from fleetform.tools.offline import fly
+from fleetform.topology.named import named_topology
 from tests.conftest import free_port
 from tests.integration.test_crashes import hline_error, publish_scenario, start_fleet
-from tools.analysis import formation_errors
-from tools.offline import fly
-from topology.named import named_topology
 
 pytestmark = pytest.mark.integration
 
@@ -24,11 +24,11 @@ def paper_run(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("lockstep")
     ep = f"tcp/127.0.0.1:{free_port()}"
     ps = Procs(tmp)
-    ps.start("router", "tools.cli", "router", "-l", ep)
+    ps.module("router", "tools.cli", "router", "-l", ep)
     w = Watcher(ep)
     try:
         w.wait_connected()
-        p = ps.start("fleet", "tools.cli", "up", "--clock", "lockstep", "--meeting", ep, "-q",
+        p = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--meeting", ep, "-q",
                      "--no-router", "--log-dir", str(tmp / "logs"))
         rc = p.wait(300)
         assert rc == 0, ps.log("fleet")
@@ -37,7 +37,7 @@ def paper_run(tmp_path_factory):
         yield states, ps.log("fleet")
     finally:
         w.close()
-        ps.stop_all()
+        ps.stop()
 
 
 def series(states, n=3):
@@ -126,6 +126,6 @@ def test_stalled_agent_gets_its_vehicle_back_at_the_current_tick(procs, watcher_
     tick0 = w.status.tick
     w.wait_for(lambda: w.status.tick > tick0 + 300, 60, "simd running on without agent 1")
     procs.kill("agent1")
-    procs.start("agent1", "agentd.daemon", "--id", "1", "-e", ep)
+    procs.module("agent1", "agentd.daemon", "--id", "1", "-e", ep)
     w.wait_for(lambda: lag() <= 5, 60, "the restarted agent 1 flying at the current tick")
     w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line formed with the new agent 1")

@@ -1,20 +1,19 @@
 """Realtime fleets of real processes: started in any order, driven by the fleet CLI."""
 
 import subprocess
-import sys
 import time
 
 import numpy as np
 import pytest
 
-from tests.conftest import free_port
-from topology.formations import formation_error, formation_offsets
+from fleetform.topology.formations import formation_error, formation_offsets
+from tests.conftest import FLEET, free_port
 
 pytestmark = [pytest.mark.integration, pytest.mark.realtime]
 
 
 def fleet_cli(ep, *args, timeout=30):
-    return subprocess.run([sys.executable, "-m", "tools.cli", *args, "-e", ep],
+    return subprocess.run([*FLEET, *args, "-e", ep],
                           capture_output=True, text=True, timeout=timeout,
                           start_new_session=True)
 
@@ -30,10 +29,10 @@ def test_any_start_order_then_cli_changes(procs, watcher_factory):
     ep = f"tcp/127.0.0.1:{free_port()}"
     # agents first, then simd, the meeting point last: nobody may care
     for i in range(3):
-        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
-    procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "-e", ep)
+        procs.module(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+    procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "-e", ep)
     time.sleep(1.0)
-    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
     w = watcher_factory(ep)
     w.wait_connected()
     r = fleet_cli(ep, "scenario", "paper", "--no-wait")
@@ -60,10 +59,10 @@ def test_any_start_order_then_cli_changes(procs, watcher_factory):
 
 def test_fleet_up_realtime_converges(procs, watcher_factory):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
     w = watcher_factory(ep)
     w.wait_connected()
-    p = procs.start("fleet", "tools.cli", "up", "--meeting", ep, "--no-router", "-q",
+    p = procs.module("fleet", "tools.cli", "up", "--meeting", ep, "--no-router", "-q",
                     "--duration", "10")
     assert p.wait(60) == 0, procs.log("fleet")
     with w.lock:
@@ -77,19 +76,19 @@ def test_fleet_up_realtime_converges(procs, watcher_factory):
 
 def test_late_joiner_fetches_configuration_by_itself(procs, watcher_factory):
     ep = f"tcp/127.0.0.1:{free_port()}"
-    procs.start("router", "tools.cli", "router", "-l", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
     w = watcher_factory(ep)
     w.wait_connected()
-    procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "-e", ep)
+    procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "-e", ep)
     for i in range(2):
-        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+        procs.module(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
     w.wait_for(lambda: len(w.latest) == 2, 20, "agents 0 and 1")
     r = fleet_cli(ep, "scenario", "paper", "--no-wait")
     assert r.returncode == 0, r.stderr
     w.wait_for(lambda: all(s.topology_version > 0 for s in w.latest.values()), 10,
                "agents 0 and 1 configured")
     time.sleep(1.0)  # nobody publishes the configuration again after this
-    procs.start("agent2", "agentd.daemon", "--id", "2", "-e", ep)
+    procs.module("agent2", "agentd.daemon", "--id", "2", "-e", ep)
     w.wait_for(lambda: 2 in w.latest and w.latest[2].topology_version > 0, 20,
                "agent 2 to obtain the topology by itself")
     assert "late join: got topology" in procs.log("agent2")

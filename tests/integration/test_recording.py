@@ -4,7 +4,6 @@ import json
 import os
 import signal
 import subprocess
-import sys
 import time
 
 import msgspec
@@ -13,11 +12,11 @@ import pytest
 import zenoh
 from mcap.reader import make_reader
 
-from bus.messages import State, decode
-from bus.session import make_config
-from tests.conftest import Procs, free_port
-from tools.mcapio import records, recover
-from topology.formations import formation_error, formation_offsets
+from fleetform.bus.messages import State, decode
+from fleetform.bus.session import make_config
+from fleetform.tools.mcapio import records, recover
+from fleetform.topology.formations import formation_error, formation_offsets
+from tests.conftest import FLEET, Procs, free_port
 
 pytestmark = pytest.mark.integration
 
@@ -75,7 +74,7 @@ def test_metadata_and_foxglove_channel(lockstep_recording):
 
 
 def test_report_matches_raw_messages(lockstep_recording):
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "report", str(lockstep_recording),
+    r = subprocess.run([*FLEET, "report", str(lockstep_recording),
                         "--json"], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     rep = json.loads(r.stdout)
@@ -102,7 +101,7 @@ def test_report_matches_raw_messages(lockstep_recording):
 
 def test_plot_writes_a_figure(lockstep_recording, tmp_path):
     out = tmp_path / "fig.png"
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "plot", str(lockstep_recording),
+    r = subprocess.run([*FLEET, "plot", str(lockstep_recording),
                         "-o", str(out)], capture_output=True, text=True, timeout=120)
     assert r.returncode == 0, r.stderr
     assert out.stat().st_size > 20_000 and out.read_bytes()[:4] == b"\x89PNG"
@@ -114,20 +113,20 @@ def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
     ps = Procs(tmp_path)
     got = {}
     try:
-        ps.start("router", "tools.cli", "router", "-l", ep)
+        ps.module("router", "tools.cli", "router", "-l", ep)
         with zenoh.open(make_config(connect=[ep])) as s:
             sub = s.declare_subscriber("replay/**", zenoh.handlers.FifoChannel(1 << 17))
             deadline = time.monotonic() + 15
             while not list(s.info.routers_zid()) and time.monotonic() < deadline:
                 time.sleep(0.05)
-            p = ps.start("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "50",
+            p = ps.module("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "50",
                          "--prefix", "replay/", "--topics", "fleet/*/state", "-q", "-e", ep)
             assert p.wait(120) == 0, ps.log("replay")
             time.sleep(0.5)
             while (smp := sub.try_recv()) is not None:
                 got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
     finally:
-        ps.stop_all()
+        ps.stop()
     want = {}
     for r in records(lockstep_recording):
         if r.topic.endswith("/state"):
@@ -138,16 +137,16 @@ def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
 def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     full, cut = tmp_path / "full.mcap", tmp_path / "killed.mcap"
-    procs.start("router", "tools.cli", "router", "-l", ep)
-    procs.start("rec_full", "tools.cli", "record", "-o", str(full), "-q", "-e", ep)
-    procs.start("rec_cut", "tools.cli", "record", "-o", str(cut), "-q", "-e", ep)
+    procs.module("router", "tools.cli", "router", "-l", ep)
+    procs.module("rec_full", "tools.cli", "record", "-o", str(full), "-q", "-e", ep)
+    procs.module("rec_cut", "tools.cli", "record", "-o", str(cut), "-q", "-e", ep)
     time.sleep(2.0)
     for i in range(3):
-        procs.start(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
+        procs.module(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
     time.sleep(1.0)
-    sim = procs.start("simd", "simd.daemon", "-n", "3", "--seed", "7", "--duration", "20",
+    sim = procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "--duration", "20",
                       "-e", ep)
-    r = subprocess.run([sys.executable, "-m", "tools.cli", "scenario", "paper", "--no-wait",
+    r = subprocess.run([*FLEET, "scenario", "paper", "--no-wait",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     time.sleep(8.0)

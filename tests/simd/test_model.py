@@ -3,8 +3,9 @@ import math
 import numpy as np
 import pytest
 
-from simd.model import VehicleParams, derivative, rk4_hold
-from simd.physics import Physics, random_spawn
+from fleetform.control.failsafe import LevelDescent
+from fleetform.simd.model import VehicleParams, derivative, rk4_hold
+from fleetform.simd.physics import Physics, random_spawn
 
 P = VehicleParams()
 
@@ -78,7 +79,7 @@ def test_takeoff_with_thrust():
 
 
 def test_failsafe_lands_a_silent_vehicle():
-    ph = Physics([(0.0, 0.0)])
+    ph = Physics([(0.0, 0.0)], failsafe=LevelDescent())
     ph.states[0, 2] = 2.0
     ph.landed[:] = False
     ph.inputs[0] = (P.m * P.g, 0.0, 0.0, 0.0)
@@ -93,6 +94,17 @@ def test_failsafe_lands_a_silent_vehicle():
     assert ph.failsafe[0] and ph.landed[0]
     assert max(zs) < 2.05 and np.all(np.diff(zs) <= 1e-3)  # descends, never climbs
     assert np.allclose(ph.inputs[0], 0.0)  # motors cut on the ground
+
+
+def test_without_a_failsafe_a_silent_vehicle_keeps_its_last_input():
+    ph = Physics([(0.0, 0.0)])
+    ph.states[0, 2] = 2.0
+    ph.landed[:] = False
+    ph.inputs[0] = (P.m * P.g, 0.0, 0.0, 0.0)
+    for _ in range(100):
+        ph.advance()
+    assert ph.failsafe[0] and np.allclose(ph.inputs[0], (P.m * P.g, 0.0, 0.0, 0.0))
+    assert ph.states[0, 2] == pytest.approx(2.0)  # hovers on its last command
 
 
 def test_random_spawn_is_seeded_and_separated():

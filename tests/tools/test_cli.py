@@ -17,18 +17,18 @@ def run(module, *args, timeout=30):
 
 
 @pytest.mark.parametrize("module,args,why", [
-    ("agentd.daemon", ["--id", "-1"], "--id must be >= 0"),
-    ("agentd.daemon", ["--id", "1", "--gain", "att_a1=-3"], "att_a1 must be a positive"),
-    ("agentd.daemon", ["--id", "1", "--gain", "nonsense=3"], "unknown field"),
-    ("simd.daemon", ["-n", "0"], "-n must be >= 1"),
-    ("simd.daemon", ["--scenario", "nope"], "no scenario 'nope'"),
-    ("tools.cli", ["up", "--scenario", "nope"], "no scenario 'nope'"),
-    ("tools.cli", ["up", "-n", "4"], "is for 3 agents"),
-    ("tools.cli", ["up", "--scenario", "ring"], "give -n"),
-    ("tools.cli", ["formation", "blob"], "unknown formation 'blob'"),
-    ("tools.cli", ["topology", "hypercube"], "unknown topology 'hypercube'"),
-    ("tools.cli", ["reference", "circle", "speed=3"], "no parameter 'speed'"),
-    ("tools.cli", ["up", "--meeting", "udp/x"], "meeting point must look like"),
+    ("fleetform.agentd.daemon", ["--id", "-1"], "--id must be >= 0"),
+    ("fleetform.agentd.daemon", ["--id", "1", "--gain", "att_a1=-3"], "att_a1 must be a positive"),
+    ("fleetform.agentd.daemon", ["--id", "1", "--gain", "nonsense=3"], "unknown field"),
+    ("fleetform.simd.daemon", ["-n", "0"], "-n must be >= 1"),
+    ("fleetform.simd.daemon", ["--scenario", "nope"], "no scenario 'nope'"),
+    ("fleetform.tools.cli", ["up", "--scenario", "nope"], "no scenario 'nope'"),
+    ("fleetform.tools.cli", ["up", "-n", "4"], "is for 3 agents"),
+    ("fleetform.tools.cli", ["up", "--scenario", "ring"], "give -n"),
+    ("fleetform.tools.cli", ["formation", "blob"], "unknown formation 'blob'"),
+    ("fleetform.tools.cli", ["topology", "hypercube"], "unknown topology 'hypercube'"),
+    ("fleetform.tools.cli", ["reference", "circle", "speed=3"], "no parameter 'speed'"),
+    ("fleetform.tools.cli", ["up", "--meeting", "udp/x"], "meeting point must look like"),
 ])
 def test_bad_input_is_one_line_and_nonzero(module, args, why):
     r = run(module, *args)
@@ -41,19 +41,21 @@ def test_bad_scenario_file(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text('name = "bad"\nduration = 5\n[[events]]\nt = 0\ntopology = "chain"\n'
                  'pinned = "none"\nformation = "line"\naltitude = 1\n')
-    r = run("tools.cli", "up", "-n", "3", "--scenario", str(f))
+    r = run("fleetform.tools.cli", "up", "-n", "3", "--scenario", str(f))
     assert r.returncode == 2 and "strongly connected" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
 
-@pytest.mark.parametrize("module", ["agentd.daemon", "simd.daemon", "tools.cli"])
+@pytest.mark.parametrize("module", ["fleetform.agentd.daemon", "fleetform.simd.daemon",
+                                    "fleetform.tools.cli"])
 def test_help_explains(module):
     r = run(module, "--help")
-    assert r.returncode == 0 and "--connect" in r.stdout or "COMMAND" in r.stdout
+    assert r.returncode == 0, r.stderr
+    assert ("COMMAND" if module.endswith("cli") else "--connect") in r.stdout
 
 
 def test_fleet_up_help_lists_options():
-    r = run("tools.cli", "up", "--help")
+    r = run("fleetform.tools.cli", "up", "--help")
     for opt in ("-n", "--scenario", "--clock", "--meeting"):
         assert opt in r.stdout
 
@@ -61,7 +63,7 @@ def test_fleet_up_help_lists_options():
 def test_agentd_alone_says_what_it_waits_for(tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     log = open(tmp_path / "agentd.log", "wb")
-    p = subprocess.Popen([sys.executable, "-m", "agentd.daemon", "--id", "2", "-e", ep],
+    p = subprocess.Popen([sys.executable, "-m", "fleetform.agentd.daemon", "--id", "2", "-e", ep],
                          stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
     try:
         deadline = time.monotonic() + 15
@@ -80,12 +82,13 @@ def test_agentd_alone_says_what_it_waits_for(tmp_path):
 
 
 def test_dash_without_a_terminal_refuses_in_one_line():
-    r = run("tools.cli", "dash", "-e", f"tcp/127.0.0.1:{free_port()}")
+    r = run("fleetform.tools.cli", "dash", "-e", f"tcp/127.0.0.1:{free_port()}")
     assert r.returncode == 2 and "needs a terminal" in r.stderr and "--plain" in r.stderr
     assert len(r.stderr.strip().splitlines()) == 1
 
 
 def test_dash_plain_mode_says_it_waits_for_the_fleet():
     ep = f"tcp/127.0.0.1:{free_port()}"
-    r = run("tools.cli", "dash", "--plain", "--plain-every", "0.5", "--duration", "1.5", "-e", ep)
+    r = run("fleetform.tools.cli", "dash", "--plain", "--plain-every", "0.5", "--duration", "1.5",
+            "-e", ep)
     assert r.returncode == 0 and f"waiting for fleet at {ep}" in r.stdout

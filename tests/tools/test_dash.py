@@ -3,9 +3,17 @@
 import msgspec
 from rich.console import Console
 
-from bus.messages import FaultRule, Faults, Formation, NeighbourUse, SimStatus, State, Topology
-from tools.dash.model import FleetModel
-from tools.dash.render import render
+from fleetform.bus.messages import (
+    FaultRule,
+    Faults,
+    Formation,
+    NeighbourUse,
+    SimStatus,
+    State,
+    Topology,
+)
+from fleetform.tools.dash.model import FleetModel
+from fleetform.tools.dash.render import render
 
 NOW = 1000.0
 L1 = Topology(seq=1, t=0, stamp=0, version=1, name="L1", n=3, edges=[(1, 0), (2, 1), (0, 2)],
@@ -124,7 +132,7 @@ def test_every_frame_fills_the_terminal_exactly():
     closed on both sides."""
     from rich.cells import cell_len
 
-    from tools.dash.render import compose
+    from fleetform.tools.dash.render import compose
     m = model()
     feed(m, silent=(2,))
     for width, height in [(150, 45), (131, 38), (80, 24), (60, 20), (40, 12), (200, 60),

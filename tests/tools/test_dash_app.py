@@ -5,12 +5,12 @@ import time
 
 import zenoh
 
-from bus import keys
-from bus.messages import SimStatus, State, encode
-from bus.session import make_config
+from fleetform.bus import keys
+from fleetform.bus.messages import SimStatus, State, encode
+from fleetform.bus.session import make_config
+from fleetform.tools.dash.app import FALLBACK_TICKS, DashFeed
+from fleetform.tools.dash.model import FleetModel
 from tests.conftest import free_port
-from tools.dash.app import FALLBACK_TICKS, DashFeed
-from tools.dash.model import FleetModel
 
 
 def state(i, tick, seq):

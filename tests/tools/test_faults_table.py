@@ -1,13 +1,13 @@
-"""The fault rows of control.md section 6 and the latency-compensation comparison of its
+"""The fault rows of docs/control-law.md section 6 and the latency-compensation comparison of its
 section 7, in lockstep semantics (the in-process fleet; tests/integration checks that a
 lockstep run over Zenoh gives the same numbers with faults on)."""
 
 import pytest
 
-import scenarios
-from agentd.control.backstepping import Gains
-from bus.messages import FaultRule, Faults
-from tools.offline import fly
+from fleetform.bus.messages import FaultRule, Faults
+from fleetform.control.backstepping import Gains
+from fleetform.scenarios import scenario as scenarios
+from fleetform.tools.offline import fly
 
 NAIVE = Gains(latency_compensation=False, predict_neighbours=False)  # eq. 38 as received
 

@@ -1,10 +1,10 @@
-"""The in-process fleet reproduces the no-fault row of control.md section 6."""
+"""The in-process fleet reproduces the no-fault row of docs/control-law.md section 6."""
 
 import numpy as np
 import pytest
 
-import scenarios
-from tools.offline import fly
+from fleetform.scenarios import scenario as scenarios
+from fleetform.tools.offline import fly
 
 
 @pytest.fixture(scope="module")

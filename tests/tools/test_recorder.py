@@ -5,9 +5,9 @@ import json
 
 from mcap.reader import make_reader
 
-from bus.messages import State, encode
-from tools.mcapio import recover
-from tools.recorder import McapSink
+from fleetform.bus.messages import State, encode
+from fleetform.tools.mcapio import recover
+from fleetform.tools.recorder import McapSink
 
 
 def state(i, seq, tick):

@@ -4,9 +4,9 @@ only, which a loaded machine cannot break."""
 
 import time
 
-from bus.node import Stopper
-from tools.mcapio import Record
-from tools.replay import replay
+from fleetform.bus.node import Stopper
+from fleetform.tools.mcapio import Record
+from fleetform.tools.replay import replay
 
 SPACING_NS = 50_000_000  # 50 ms between recorded messages
 

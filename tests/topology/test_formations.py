@@ -4,8 +4,13 @@ import math
 import numpy as np
 import pytest
 
-from topology.formations import FORMATIONS, check_offsets, formation_error, formation_offsets
-from topology.graph import TopologyError
+from fleetform.topology.formations import (
+    FORMATIONS,
+    check_offsets,
+    formation_error,
+    formation_offsets,
+)
+from fleetform.topology.graph import TopologyError
 
 
 def dists(off):

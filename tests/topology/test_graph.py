@@ -1,8 +1,8 @@
 import numpy as np
 import pytest
 
-from topology.graph import Graph, TopologyError
-from topology.named import TOPOLOGIES, named_topology
+from fleetform.topology.graph import Graph, TopologyError
+from fleetform.topology.named import TOPOLOGIES, named_topology
 
 PAPER_L1 = np.array([[1, -1, 0], [0, 1, -1], [-1, 0, 1]])
 PAPER_L2 = np.array([[1, 0, -1], [-1, 1, 0], [0, -1, 1]])
@@ -40,7 +40,7 @@ def test_reachability_follows_edge_direction():
 
 
 def test_pure_consensus_spectral_radius_is_one():
-    # no pin: D^-1 A is stochastic, rho = 1 (control.md: the implementation must cope)
+    # no pin: D^-1 A is stochastic, rho = 1 (docs/control-law.md: the implementation must cope)
     assert named_topology("L1", 3, "none").consensus_spectral_radius() == pytest.approx(1.0)
 
 

@@ -18,12 +18,12 @@ import zenoh
 from rich.console import Console
 from rich.live import Live
 
-from bus import keys
-from bus.messages import CONFIG_TYPES, DecodeError, SimStatus, State, decode
-from bus.node import Stopper, fetch_configs
-from bus.session import config_from_args, meeting_point
-from tools.dash.model import Event, FleetModel
-from tools.dash.render import fleet_table, render, sim_line
+from fleetform.bus import keys
+from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, State, decode
+from fleetform.bus.node import Stopper, fetch_configs
+from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.tools.dash.model import Event, FleetModel
+from fleetform.tools.dash.render import fleet_table, render, sim_line
 
 FALLBACK_TICKS = 100  # sim ticks without a view (10 would be expected): take the states
 
@@ -43,8 +43,8 @@ class DashFeed:
         self._viewed = False
         self._first_tick: int | None = None  # simd's tick when the dashboard first heard it
         self.status = session.declare_subscriber(prefix + keys.SIM_STATUS, ring(64))
-        self.configs = {kind: session.declare_subscriber(prefix + key, ring(256))
-                        for kind, key in keys.CONFIG_KEYS.items()}
+        self.configs = {kind: session.declare_subscriber(prefix + kind.key, ring(256))
+                        for kind in CONFIG_KINDS}
         self.alive_q: queue.SimpleQueue = queue.SimpleQueue()
         self.alive = session.liveliness().declare_subscriber(
             prefix + keys.AGENT_ALIVE, lambda s: self.alive_q.put(
@@ -105,7 +105,7 @@ class DashFeed:
         for kind, sub in self.configs.items():
             while (s := sub.try_recv()) is not None:
                 try:
-                    m.on_config(decode(s.payload.to_bytes(), CONFIG_TYPES[kind]), now)
+                    m.on_config(decode(s.payload.to_bytes(), kind.type), now)
                 except DecodeError:
                     pass
         while not self.alive_q.empty():
@@ -130,6 +130,32 @@ def viewer_config(args: argparse.Namespace, rate_hz: float):
         conf.insert_json5("downsampling", _json.dumps(
             [{"flows": ["ingress"], "messages": ["put"], "rules": rules}]))
     return conf
+
+
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    d = sub.add_parser("dash", help="live terminal dashboard of a fleet (or a replay)",
+                       description="A rich live dashboard: fleet table, link matrix, map, sim "
+                                   "status, formation/reference/faults, events. Attaches to a "
+                                   "running fleet or a 'fleet replay' (--prefix).")
+    d.add_argument("--refresh", type=float, default=10.0, help="frames per second (default 10)")
+    d.add_argument("--prefix", default="", help="watch keys under this prefix (a replay's)")
+    d.add_argument("--full-states", action="store_true",
+                   help="watch every agent's fleet/<id>/state instead of its 10 Hz "
+                        "fleet/<id>/view (done by itself when agents publish no view)")
+    d.add_argument("--state-rate", type=float, default=20.0, metavar="HZ",
+                   help="with full states: states per second taken from each agent (zenoh "
+                        "downsampling; 0 = all; default 20)")
+    d.add_argument("--plain", action="store_true",
+                   help="no TTY needed: print a text table periodically")
+    d.add_argument("--plain-every", type=float, default=2.0, metavar="S",
+                   help="seconds between plain reports (default 2)")
+    d.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    d.add_argument("--svg", default=None, metavar="FILE.svg",
+                   help="at the end, save the last frame as an SVG screenshot")
+    d.add_argument("--width", type=int, default=130, help="SVG width in columns")
+    d.add_argument("--height", type=int, default=38, help="SVG height in rows")
+    add_zenoh_args(d)
+    d.set_defaults(func=run_dash)
 
 
 def run_dash(args: argparse.Namespace) -> int:

@@ -10,10 +10,19 @@ import math
 from collections import deque
 from dataclasses import dataclass, field
 
-from bus import keys
-from bus.messages import Faults, Formation, Reference, SimStatus, State, Topology, active_at
+from fleetform.bus.messages import (
+    KIND_NAMES,
+    Faults,
+    Formation,
+    Reference,
+    SimStatus,
+    State,
+    Topology,
+    config_kind,
+    describe_version,
+)
+from fleetform.scenarios.book import active_at
 
-CONFIG_KINDS = tuple(keys.CONFIG_KEYS)  # topology, formation, reference, faults
 LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
 STALE_AGE = 0.1  # s: a link whose data is older than this is stale
 WINDOW = 100  # ticks for loss rate, loop rate and jitter
@@ -97,7 +106,7 @@ class FleetModel:
         self.faults: dict[int, Faults] = {}
         self.events: deque[Event] = deque(maxlen=200)
         self.rejected: dict[str, int] = {}
-        self._in_force: dict[str, int | None] = dict.fromkeys(CONFIG_KINDS)
+        self._in_force: dict[str, int | None] = dict.fromkeys(KIND_NAMES)
         self._stores = {"topology": self.topologies, "formation": self.formations,
                         "reference": self.references, "faults": self.faults}
 
@@ -147,21 +156,22 @@ class FleetModel:
         """An event when the configuration in force changes (a switch at its t_apply), not
         only when a message announcing it arrives (a scenario announces all in advance)."""
         t = self.sim_time()
-        for kind in CONFIG_KINDS:
+        for kind in KIND_NAMES:
             msg = self.active(kind, t)
             v = msg.version if msg is not None else None
             if v != self._in_force[kind]:
                 self._in_force[kind] = v
                 if msg is not None:
                     self.events.append(Event(now, f"t={msg.t_apply:.2f} {kind} now "
-                                                  f"{_name(msg)} v{v}"))
+                                                  f"{_name(msg)} v{describe_version(v)}"))
 
     def on_config(self, msg, now: float) -> None:
-        store = self._stores[type(msg).__name__.lower()]
+        kind = config_kind(msg).name
+        store = self._stores[kind]
         if msg.version in store:
             return
         store[msg.version] = msg
-        self.events.append(Event(now, f"{type(msg).__name__.lower()} v{msg.version} "
+        self.events.append(Event(now, f"{kind} v{describe_version(msg.version)} "
                                       f"{_name(msg)} at t={msg.t_apply:.2f}"))
         self._note_switches(now)
 

@@ -8,8 +8,8 @@ import math
 from rich.console import Console, ConsoleOptions, RenderableType, RenderResult
 from rich.text import Text
 
-from tools.dash.frame import Frame, Line, beside, box
-from tools.dash.model import STALE_AGE, FleetModel
+from fleetform.tools.dash.frame import Frame, Line, beside, box
+from fleetform.tools.dash.model import STALE_AGE, FleetModel
 
 MODE_STYLE = {"flying": "green", "holding": "yellow", "lost": "bold red", "landed": "blue"}
 

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agentd.control.reference import DEFAULTS, ReferenceError, check_reference, evaluate
+from fleetform.control.reference import DEFAULTS, ReferenceError, check_reference, evaluate
 
 CASES = {
     "hold": {"x": 1.0, "y": -2.0},

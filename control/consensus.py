@@ -1,7 +1,7 @@
 """Consensus and formation laws for one agent, both horizontal axes at once (2-vectors).
 
 ``consensus_acceleration`` is the backstepping law of paper eq. 22-38 as corrected in
-control.md section 4; ``tanh_velocity`` is the first-order protocol of eq. 20-21, kept as a
+docs/control-law.md section 4; ``tanh_velocity`` is the first-order protocol of eq. 20-21, kept as a
 selectable alternative. Neighbour arrays have one row per in-neighbour j used this tick.
 """
 

@@ -1,4 +1,4 @@
-"""Second-order backstepping (paper eq. 5-13, corrected in control.md section 2) and the
+"""Second-order backstepping (paper eq. 5-13, corrected in docs/control-law.md section 2) and the
 position-to-attitude mapping (eq. 14-16, section 3).
 
 For eta1' = eta2, eta2' = f + h u tracking eta_d(t):
@@ -11,15 +11,17 @@ For eta1' = eta2, eta2' = f + h u tracking eta_d(t):
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+import tomllib
+from collections.abc import Mapping, Sequence
+from typing import Any
 
 import msgspec
 
-from simd.params import VehicleParams
+from fleetform.control.vehicle import VehicleParams
 
 
 class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=True):
-    """Every gain of the agent's controller. Defaults converge (control.md section 2).
+    """Every gain of the agent's controller. Defaults converge (docs/control-law.md section 2).
 
     The paper prints alpha_i = 5 everywhere with no desired-angle rate; that diverges
     (tests/agentd/test_paper_gains.py documents it). Attitude loops need to be faster than
@@ -46,7 +48,7 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     tanh_kv: float = 3.0  # tanh protocol: velocity-loop gain, 1/s
     neighbour_acc: bool = True  # the S_a term of eq. 38
     stale_after: float = 0.5  # s: older neighbour data leaves the sums
-    # Latency compensation (control.md section 7; our measurements in docs/faults.md):
+    # Latency compensation (docs/control-law.md section 7; our measurements in docs/faults.md):
     # a neighbour's acceleration enters S_a (eq. 38) only from data at most
     # ``fresh_acc_ticks`` old (delayed accelerations fed forward close a loop with too little
     # phase margin), and a neighbour's position is predicted to now, p + v tau, only from
@@ -67,6 +69,34 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
         if not self.tilt_max < math.pi / 2:
             raise ValueError("tilt_max must be below pi/2")
         return self
+
+
+def gains_with(overrides: Mapping[str, Any], base: Gains | None = None) -> Gains:
+    """``base`` (default: the defaults) with some gains replaced, validated; ValueError with
+    a one-line reason for an unknown name or a bad value."""
+    raw = msgspec.structs.asdict(base) if base is not None else {}
+    raw.update(overrides)
+    try:
+        return msgspec.convert(raw, Gains, strict=False).check()
+    except msgspec.ValidationError as exc:
+        raise ValueError(f"bad gains: {exc}") from None
+
+
+def gains_from(files: Sequence[str], items: Sequence[str]) -> Gains:
+    """Gains from TOML files and NAME=VALUE overrides (values parsed as TOML literals)."""
+    raw: dict[str, Any] = {}
+    for f in files:
+        with open(f, "rb") as fh:
+            raw.update(tomllib.load(fh))
+    for item in items:
+        name, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"--gain expects NAME=VALUE, got {item!r}")
+        try:
+            raw[name.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
+        except tomllib.TOMLDecodeError:
+            raw[name.strip()] = value.strip()
+    return gains_with(raw)
 
 
 def backstepping_input(eta_d: float, eta_d_dot: float, eta_d_ddot: float, eta1: float,

@@ -1,11 +1,11 @@
-"""The consensus backstepping law (control.md section 4): V' = -a1 e1^2 - a2 e2^2 for agent
+"""The consensus backstepping law (docs/control-law.md section 4): V' = -a1 e1^2 - a2 e2^2 for agent
 i whose neighbours move along known trajectories; and the tanh protocol's fixed point."""
 
 import numpy as np
 import pytest
 
-from agentd.control.consensus import consensus_acceleration, tanh_velocity
-from agentd.control.reference import evaluate
+from fleetform.control.consensus import consensus_acceleration, tanh_velocity
+from fleetform.control.reference import evaluate
 from tests.integrate import rk4_step
 
 

@@ -5,14 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from agentd.control.backstepping import (
+from fleetform.control.backstepping import (
     Gains,
     altitude_thrust,
     backstepping_input,
     desired_attitude,
     lyapunov_rate,
 )
-from simd.params import VehicleParams
+from fleetform.control.vehicle import VehicleParams
 from tests.integrate import rk4_step
 
 P = VehicleParams()

@@ -1,0 +1,76 @@
+"""The neighbour tracker: what a transport delivered, checked and through the link layer;
+what a lockstep agent waits for; death and restart of a neighbour."""
+
+from fleetform.agentd.neighbours import SUB_SETTLE, NeighbourTracker
+from fleetform.bus.messages import FaultRule, Faults, State
+
+
+def st(j, seq, tick):
+    return State(seq=seq, t=tick / 100, stamp=0, id=j, tick=tick, pos=(0, 0, 1), vel=(0, 0, 0),
+                 acc=(0, 0, 0), att=(0, 0, 0), topology_version=1, formation_version=2)
+
+
+def tracker():
+    tr = NeighbourTracker(0, 100.0)
+    tr.subscribed(1, now=0.0)
+    tr.alive(1, True)
+    return tr
+
+
+def test_usable_one_tick_later_and_newest_kept():
+    tr = tracker()
+    assert tr.offer(st(1, 1, 10), None) is None
+    assert tr.view(0.10) == {}  # sent at t = 0.10: usable from the next tick
+    assert tr.view(0.11)[1].tick == 10
+    tr.offer(st(1, 2, 11), None)
+    assert tr.view(0.12)[1].tick == 11
+
+
+def test_out_of_order_and_duplicate_rejected():
+    tr = tracker()
+    tr.offer(st(1, 5, 10), None)
+    assert "seq 5 after 5" in tr.offer(st(1, 5, 10), None)
+    assert "seq 4 after 5" in tr.offer(st(1, 4, 9), None)
+
+
+def test_gone_neighbour_leaves_at_once_and_a_restart_counts_from_one():
+    tr = tracker()
+    tr.offer(st(1, 50, 10), None)
+    tr.alive(1, False)
+    assert tr.view(1.0) == {}
+    assert tr.offer(st(1, 51, 11), None) is None and tr.view(1.0) == {}  # drained after death
+    tr.alive(1, True)
+    assert tr.offer(st(1, 1, 300), None) is None  # restarted: seq 1 again
+    assert tr.view(3.01)[1].seq == 1
+
+
+def test_lockstep_waits_for_the_answered_state_of_live_heard_neighbours():
+    tr = tracker()
+    tr.subscribed(2, now=0.0)
+    tr.alive(2, True)
+    tr.offer(st(1, 7, 10), None)
+    # simd says agent 1 answered up to seq 8 and agent 2 up to 3: both are awaited
+    # (2 was subscribed long enough ago, so it would have been heard)
+    assert tr.missing({1: 8, 2: 3}, now=1.0) == {1, 2}
+    tr.offer(st(1, 8, 11), None)
+    assert tr.missing({1: 8, 2: 3}, now=1.0) == {2}
+    tr.alive(2, False)  # a dead neighbour is not waited for
+    assert tr.missing({1: 8, 2: 3}, now=1.0) == set()
+
+
+def test_a_neighbour_subscribed_a_moment_ago_is_not_awaited_until_heard():
+    tr = tracker()
+    tr.subscribed(3, now=10.0)
+    tr.alive(3, True)
+    assert tr.missing({3: 4}, now=10.0 + SUB_SETTLE / 2) == set()
+    assert tr.missing({3: 4}, now=10.0 + 2 * SUB_SETTLE) == {3}
+
+
+def test_link_faults_apply_with_seeded_draws():
+    rule = FaultRule(loss=0.5)
+    faults = Faults(seq=1, t=0, stamp=0, version=1, rules=[rule], seed=3)
+    a, b = tracker(), tracker()
+    for k in range(1, 201):
+        a.offer(st(1, k, k), faults)
+        b.offer(st(1, k, k), faults)
+    assert a.lost() == b.lost() and 60 < a.lost()[1] < 140

@@ -1,0 +1,52 @@
+"""argparse value types shared by several ``fleet`` commands: each gives a one-line error."""
+
+from __future__ import annotations
+
+import argparse
+
+
+def _number(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+
+
+def probability(text: str) -> float:
+    v = _number(text)
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"a probability is between 0 and 1, got {v}")
+    return v
+
+
+def nonneg(text: str) -> float:
+    v = _number(text)
+    if not (v >= 0.0 and v < 1e6):
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {v}")
+    return v
+
+
+def window(text: str) -> tuple[float, float]:
+    """T0:T1 (sim seconds, T1 > T0): an outage window."""
+    a, sep, b = text.partition(":")
+    try:
+        t0, t1 = float(a), float(b)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"an outage is T0:T1 in sim seconds, got {text!r}") \
+            from None
+    if not sep or not t1 > t0:
+        raise argparse.ArgumentTypeError(f"an outage is T0:T1 with T1 > T0, got {text!r}")
+    return t0, t1
+
+
+def burst(text: str) -> tuple[float, float, float]:
+    """ENTER:LEAVE[:LOSS], probabilities of the Gilbert-Elliott burst loss model."""
+    parts = text.split(":")
+    try:
+        vals = [float(p) for p in parts]
+    except ValueError:
+        vals = []
+    if len(vals) not in (2, 3) or not all(0.0 <= v <= 1.0 for v in vals):
+        raise argparse.ArgumentTypeError("--burst is ENTER:LEAVE[:LOSS], probabilities "
+                                         f"(Gilbert-Elliott), got {text!r}")
+    return vals[0], vals[1], vals[2] if len(vals) == 3 else 1.0

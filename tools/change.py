@@ -1,0 +1,328 @@
+"""``fleet formation / topology / reference / faults / scenario``: change a running fleet, and
+know that it took.
+
+Each command builds its configuration message(s) with the fleet's size, numbers them with
+versions no other operator can pick (a counter above every version the fleet holds, and this
+session's own 32-bit tag: ``bus.messages.make_version``), publishes them, and waits until
+every live agent says through ``fleet/<id>/config`` that it holds them, publishing again
+while one does not. It exits 0 with "applied by 3/3 agents", or 1 naming the agents that
+did not confirm within ``--timeout``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+from collections.abc import Callable
+
+import zenoh
+
+from fleetform.bus import keys
+from fleetform.bus.messages import (
+    ConfigMessage,
+    FaultRule,
+    Faults,
+    Formation,
+    Reference,
+    Topology,
+    config_kind,
+    describe_version,
+    make_version,
+    version_counter,
+)
+from fleetform.bus.node import Stopper, fetch_configs
+from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
+from fleetform.control.reference import check_reference
+from fleetform.scenarios.scenario import Scenario, load, timeline
+from fleetform.tools.argtypes import burst, nonneg, probability, window
+from fleetform.tools.client import FleetClient
+from fleetform.tools.harness import Tokens, configs_held
+from fleetform.topology.formations import FORMATIONS, formation_offsets
+from fleetform.topology.graph import Graph
+from fleetform.topology.named import TOPOLOGIES, named_topology, pinning
+
+APPLY_LEAD = 0.1  # s of sim time between publishing a change and applying it
+REPUBLISH = 0.5  # s between publications while an agent has not confirmed
+
+
+# -- the common path -----------------------------------------------------------------------
+class Change:
+    """An open session on the fleet: what it holds, its size and time, and the versions
+    this operator may use."""
+
+    def __init__(self, session: zenoh.Session, args: argparse.Namespace) -> None:
+        self.session = session
+        self.args = args
+        self.client = FleetClient(session)
+        self.agents = Tokens(session, keys.AGENT_ALIVE)
+        self.known = fetch_configs(session)
+        # this session's tag: distinct for two operators, or two commands at once
+        self.operator = int(str(session.zid()), 16) & 0xFFFFFFFF
+        counters = [version_counter(m.version) for ms in self.known.values() for m in ms]
+        self._counters = itertools.count(max(counters, default=0) + 1)
+
+    def versions(self):
+        """Fresh versions, in order (each above every version known)."""
+        return (make_version(c, self.operator) for c in self._counters)
+
+    def fleet_size(self) -> int:
+        if self.known.get("topology"):
+            return self.known["topology"][-1].n
+        st = self.client.wait_status(3.0)
+        if st is None:
+            raise ValueError(f"no fleet answers at {meeting_point(self.args)} (no sim/status, "
+                             "no topology): is one running? (fleet up)")
+        return len(st.vehicles)
+
+    def t_apply(self) -> float:
+        return self.args.at if self.args.at is not None else \
+            self.client.sim_time() + APPLY_LEAD
+
+    def publish_confirmed(self, msgs: list[ConfigMessage]) -> tuple[set[int], set[int]]:
+        """Publish until every live agent holds every message: (confirmed, not confirmed)."""
+        want = {m.version for m in msgs}
+        stopper = Stopper()
+        deadline = time.monotonic() + self.args.timeout
+        while True:
+            self.client.publish(msgs)
+            end = min(time.monotonic() + REPUBLISH, deadline)
+            while True:
+                held = configs_held(self.session, timeout=0.3)
+                live = self.agents.ids()
+                ok = {i for i in live if want <= held.get(i, set())}
+                if live and ok == live:
+                    return ok, set()
+                if stopper.stopped or time.monotonic() >= end:
+                    break
+                time.sleep(0.05)
+            if stopper.stopped or time.monotonic() >= deadline:
+                return ok, live - ok
+
+
+def _report(msgs: list[ConfigMessage], ok: set[int], missing: set[int]) -> int:
+    what = ", ".join(f"{config_kind(m).name} v{describe_version(m.version)}" for m in msgs[:4])
+    if len(msgs) > 4:
+        what += f" and {len(msgs) - 4} more"
+    t_apply = min(m.t_apply for m in msgs)
+    total = len(ok) + len(missing)
+    if missing or not ok:
+        who = ", ".join(str(i) for i in sorted(missing)) or "any agent (none is running)"
+        print(f"{what}: applied by {len(ok)}/{total} agents; not confirmed by {who}")
+        return 1
+    print(f"{what}: applied by {len(ok)}/{total} agents (applies at t={t_apply:.2f} s)")
+    return 0
+
+
+def _change(args: argparse.Namespace,
+            build: Callable[[Change, int, float], list[ConfigMessage]]) -> int:
+    """Open a session, build the messages for the fleet's size, publish them confirmed."""
+    if args.timeout <= 0:
+        raise ValueError("--timeout must be > 0")
+    with zenoh.open(config_from_args(args)) as session:
+        ch = Change(session, args)
+        msgs = build(ch, ch.fleet_size(), ch.t_apply())
+        return _report(msgs, *ch.publish_confirmed(msgs))
+
+
+# -- the commands --------------------------------------------------------------------------
+def cmd_formation(args: argparse.Namespace) -> int:
+    if args.name not in FORMATIONS:
+        raise ValueError(f"unknown formation {args.name!r} (known: {', '.join(FORMATIONS)})")
+
+    def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
+        offsets = formation_offsets(args.name, n, args.spacing)
+        alt = args.altitude
+        if alt is None:
+            alt = ch.known["formation"][-1].altitude if ch.known.get("formation") else 1.0
+        return [Formation(seq=0, t=t_apply, stamp=0, version=next(ch.versions()),
+                          name=args.name, offsets=offsets, altitude=alt, t_apply=t_apply)]
+    return _change(args, build)
+
+
+def cmd_topology(args: argparse.Namespace) -> int:
+    if not args.edges and args.name not in TOPOLOGIES:
+        raise ValueError(f"unknown topology {args.name!r} (known: {', '.join(TOPOLOGIES)}; "
+                         "or --edges)")
+
+    def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
+        pins = pinning(_pin_arg(args.pin), n)
+        if args.edges:
+            g = Graph.build(n, _parse_edges(args.edges), pins)
+        else:
+            g = named_topology(args.name, n, pins)
+        return [Topology(seq=0, t=t_apply, stamp=0, version=next(ch.versions()),
+                         name=args.name, n=n, edges=list(g.edges), pinned=dict(g.pinned),
+                         t_apply=t_apply)]
+    return _change(args, build)
+
+
+def cmd_reference(args: argparse.Namespace) -> int:
+    params: dict[str, float] = {}
+    for item in args.params:
+        k, sep, v = item.partition("=")
+        try:
+            params[k] = float(v)
+        except ValueError:
+            raise ValueError(f"reference parameter must be NAME=NUMBER, got {item!r}") from None
+        if not sep:
+            raise ValueError(f"reference parameter must be NAME=NUMBER, got {item!r}")
+    check_reference(args.kind, params)
+
+    def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
+        full = check_reference(args.kind, params)
+        if args.kind != "hold" and "t0" not in params:
+            full["t0"] = t_apply
+        return [Reference(seq=0, t=t_apply, stamp=0, version=next(ch.versions()),
+                          kind=args.kind, params=full, t_apply=t_apply)]
+    return _change(args, build)
+
+
+def cmd_faults(args: argparse.Namespace) -> int:
+    """Set or clear link-fault rules on a running fleet (a new fleet/faults version)."""
+    def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
+        current = ch.known.get("faults", [])
+        rules = list(current[-1].rules) if current and args.action == "set" and not \
+            args.replace else []
+        seed = current[-1].seed if current else 0
+        if args.action == "set":
+            enter, leave, bloss = args.burst or (0.0, 1.0, 1.0)
+            rules.append(FaultRule(link=args.link, src=args.src, dst=args.dst, loss=args.loss,
+                                   burst_enter=enter, burst_leave=leave, burst_loss=bloss,
+                                   delay_ms=args.delay, jitter_ms=args.jitter,
+                                   duplicate=args.duplicate, outages=args.outage or []))
+        if args.seed is not None:
+            seed = args.seed
+        return [Faults(seq=0, t=t_apply, stamp=0, version=next(ch.versions()), rules=rules,
+                       seed=seed, t_apply=t_apply)]
+    return _change(args, build)
+
+
+def cmd_scenario(args: argparse.Namespace) -> int:
+    """Drive a running fleet through a scenario's timeline, starting a moment from now."""
+    sc: Scenario = load(args.scenario)
+
+    def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
+        n = sc.n_agents(args.n if args.n is not None else n)
+        return timeline(sc, n, t0=t_apply, versions=ch.versions())
+
+    if args.timeout <= 0:
+        raise ValueError("--timeout must be > 0")
+    with zenoh.open(config_from_args(args)) as session:
+        ch = Change(session, args)
+        msgs = build(ch, ch.fleet_size(), ch.t_apply())
+        t0 = min(m.t_apply for m in msgs)
+        rc = _report(msgs, *ch.publish_confirmed(msgs))
+        print(f"scenario {sc.name}: {len(msgs)} changes, t={t0:.2f} .. {t0 + sc.duration:.2f} s")
+        if rc or args.no_wait:
+            return rc
+        stopper = Stopper()
+        while not stopper.stopped and ch.client.sim_time() < t0 + sc.duration:
+            time.sleep(0.2)
+        return 130 if stopper.stopped else 0
+
+
+def _pin_arg(pin: str):
+    if pin in ("leader", "all", "none"):
+        return pin
+    out = {}
+    for part in pin.split(","):
+        k, _, v = part.partition("=")
+        try:
+            out[int(k)] = float(v or 1.0)
+        except ValueError:
+            raise ValueError(f"--pin takes leader, all, none or ID[=B],...; got {pin!r}") from None
+    return out
+
+
+def _parse_edges(text: str) -> list[tuple[int, int]]:
+    """'1>0,2>1,0>2' (j>i: i listens to j)."""
+    edges = []
+    for part in text.split(","):
+        j, sep, i = part.partition(">")
+        if not sep or not j.strip().isdigit() or not i.strip().isdigit():
+            raise ValueError(f"--edges takes J>I,... (i listens to j); bad part {part!r}")
+        edges.append((int(j), int(i)))
+    return edges
+
+
+# -- parsers -------------------------------------------------------------------------------
+def _confirm_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+                   help="s to wait for every live agent to confirm (default 10); exit 1 "
+                        "naming those that did not")
+    add_zenoh_args(p)
+
+
+def add_parsers(sub: argparse._SubParsersAction) -> None:
+    def change_parser(name: str, help_: str) -> argparse.ArgumentParser:
+        c = sub.add_parser(name, help=help_, description=help_ + ". Applies on the same sim "
+                           "tick in every agent: --at T, or a moment after now. Waits until "
+                           "every live agent holds it.")
+        c.add_argument("--at", type=float, default=None, metavar="T",
+                       help="sim time at which it applies (default: now + 0.1 s)")
+        _confirm_args(c)
+        return c
+
+    f = change_parser("formation", "change the running fleet's formation")
+    f.add_argument("name", help=f"one of: {', '.join(FORMATIONS)}")
+    f.add_argument("--spacing", type=float, default=1.0, help="m between agents (default 1)")
+    f.add_argument("--altitude", type=float, default=None, help="m (default: keep)")
+    f.set_defaults(func=cmd_formation)
+
+    t = change_parser("topology", "change the running fleet's communication graph")
+    t.add_argument("name", help=f"one of: {', '.join(TOPOLOGIES)} (or a label with --edges)")
+    t.add_argument("--pin", default="leader",
+                   help="who sees the reference: leader (agent 0), all, none, or ID[=B],...")
+    t.add_argument("--edges", default=None, metavar="J>I,...",
+                   help="explicit directed edges instead of a named graph")
+    t.set_defaults(func=cmd_topology)
+
+    rf = change_parser("reference", "change the leader's reference trajectory")
+    rf.add_argument("kind", choices=list(REFERENCE_DEFAULTS),
+                    help="; ".join(f"{k}: {', '.join(v)}" for k, v in REFERENCE_DEFAULTS.items()))
+    rf.add_argument("params", nargs="*", metavar="NAME=VALUE",
+                    help="parameters, e.g. radius=2 period=20 (t0 defaults to when it applies)")
+    rf.set_defaults(func=cmd_reference)
+
+    fl = sub.add_parser("faults", help="inject link faults into a running fleet",
+                        description="Set (added to the active rules, or --replace) or clear "
+                                    "link-fault rules. Links: state (agent J -> agent I), "
+                                    "sensor (simd -> agent I), cmd (agent J -> simd).")
+    fls = fl.add_subparsers(dest="action", required=True, metavar="ACTION")
+    fs = fls.add_parser("set", help="add a fault rule")
+    fs.add_argument("--from", dest="src", type=int, default=None, metavar="J",
+                    help="sending agent (default: any)")
+    fs.add_argument("--to", dest="dst", type=int, default=None, metavar="I",
+                    help="receiving agent (default: any)")
+    fs.add_argument("--link", choices=["state", "sensor", "cmd"], default="state")
+    fs.add_argument("--loss", type=probability, default=0.0, metavar="P")
+    fs.add_argument("--burst", type=burst, default=None, metavar="ENTER:LEAVE[:LOSS]",
+                    help="Gilbert-Elliott burst loss: P(good->bad), P(bad->good), loss when bad")
+    fs.add_argument("--delay", type=nonneg, default=0.0, metavar="MS")
+    fs.add_argument("--jitter", type=nonneg, default=0.0, metavar="MS")
+    fs.add_argument("--duplicate", type=probability, default=0.0, metavar="P")
+    fs.add_argument("--outage", type=window, action="append", metavar="T0:T1",
+                    help="lose everything between these sim times (repeatable)")
+    fs.add_argument("--replace", action="store_true", help="drop the rules active so far")
+    fs.add_argument("--seed", type=int, default=None, help="seed of every random draw")
+    fs.add_argument("--at", type=float, default=None, metavar="T")
+    _confirm_args(fs)
+    fc = fls.add_parser("clear", help="remove every fault rule")
+    fc.add_argument("--seed", type=int, default=None)
+    fc.add_argument("--at", type=float, default=None, metavar="T")
+    _confirm_args(fc)
+    fl.set_defaults(func=cmd_faults)
+
+    s = sub.add_parser("scenario", help="drive a running fleet through a scenario",
+                       description="Publish a scenario's timeline to a running fleet, starting "
+                                   "a moment from now, wait until every live agent holds it, "
+                                   "then until it has been flown.")
+    s.add_argument("scenario", metavar="NAME|FILE")
+    s.add_argument("-n", type=int, default=None, help="fleet size (default: the fleet's)")
+    s.add_argument("--no-wait", action="store_true",
+                   help="return once every agent holds it, not after it was flown")
+    s.set_defaults(at=None)
+    _confirm_args(s)
+    s.set_defaults(func=cmd_scenario)

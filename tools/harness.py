@@ -1,0 +1,198 @@
+"""The one fleet harness: start fleetform processes, know when they are ready, stop them.
+
+``Supervisor`` starts each child in its own session (process group, so a terminal's Ctrl-C
+reaches only the parent), logs each to a file, and stops them by PID (SIGTERM, then
+SIGKILL of the group). Readiness is observed, never slept for: ``wait_tokens`` waits for
+liveliness tokens (an agent's token means "linked and configured"), ``wait_until`` for any
+condition, each with a timeout and a check that nothing the caller depends on has died.
+Used by ``fleet up``, ``fleet bench`` and the tests.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterable
+from pathlib import Path
+
+import zenoh
+
+
+def module_argv(module: str, *args: str) -> list[str]:
+    """The command line of a fleetform module (``tools.cli``, ``agentd.daemon``, ...) run
+    with this interpreter: the installed package's, never a folder of the same name."""
+    return [sys.executable, "-m", f"fleetform.{module}", *args]
+
+
+class ChildDiedError(RuntimeError):
+    """A supervised process the caller depends on exited."""
+
+
+class Supervisor:
+    """Child processes, each in its own session, stopped by PID."""
+
+    def __init__(self, log_dir: Path | None = None) -> None:
+        self.procs: dict[str, subprocess.Popen] = {}
+        self.log_dir = Path(log_dir) if log_dir is not None else None
+        self._logs: dict[str, object] = {}
+
+    def __enter__(self) -> Supervisor:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.stop()
+
+    def start(self, name: str, argv: list[str], **popen: object) -> subprocess.Popen:
+        """Start ``argv`` as ``name`` (a name already used is replaced: a restart)."""
+        out = popen.pop("stdout", None)
+        if out is None and self.log_dir is not None:
+            self.log_dir.mkdir(parents=True, exist_ok=True)
+            out = open(self.log_dir / f"{name}.log", "ab")  # noqa: SIM115 - closed in stop
+            self._logs[name] = out
+        p = subprocess.Popen(argv, stdin=popen.pop("stdin", subprocess.DEVNULL), stdout=out,
+                             stderr=popen.pop("stderr", subprocess.STDOUT if out else None),
+                             start_new_session=True, **popen)
+        self.procs[name] = p
+        return p
+
+    def module(self, name: str, module: str, *args: str) -> subprocess.Popen:
+        return self.start(name, module_argv(module, *args))
+
+    def log(self, name: str) -> str:
+        if self.log_dir is None:
+            return ""
+        try:
+            return (self.log_dir / f"{name}.log").read_text(errors="replace")
+        except OSError:
+            return ""
+
+    def log_hint(self, name: str) -> str:
+        return f" (see {self.log_dir}/{name}.log)" if self.log_dir is not None else ""
+
+    def check(self, names: Iterable[str]) -> None:
+        """Raise ChildDiedError if one of ``names`` (those started) has exited."""
+        for n in names:
+            p = self.procs.get(n)
+            if p is not None and p.poll() is not None:
+                raise ChildDiedError(f"{n} exited early with status {p.returncode}"
+                                + self.log_hint(n))
+
+    def kill(self, name: str, sig: int = signal.SIGKILL) -> None:
+        """Send ``sig`` to ``name``'s process group (SIGKILL waits for it; SIGSTOP and
+        SIGCONT hang and resume it in tests)."""
+        p = self.procs[name]
+        if p.poll() is None:
+            try:
+                os.killpg(p.pid, sig)
+            except ProcessLookupError:
+                pass
+        if sig == signal.SIGKILL:
+            p.wait(10)
+
+    def stop(self, names: Iterable[str] | None = None, timeout: float = 5.0) -> None:
+        """SIGTERM to each (by PID), then SIGKILL to the group of any still running."""
+        names = list(self.procs) if names is None else [n for n in names if n in self.procs]
+        for n in names:
+            p = self.procs[n]
+            if p.poll() is None:
+                try:
+                    os.kill(p.pid, signal.SIGCONT)  # a stopped process cannot handle SIGTERM
+                    p.send_signal(signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout
+        for n in names:
+            p = self.procs[n]
+            try:
+                p.wait(max(deadline - time.monotonic(), 0.1))
+            except subprocess.TimeoutExpired:
+                try:
+                    os.killpg(p.pid, signal.SIGKILL)
+                except ProcessLookupError:
+                    pass
+                p.wait()
+            log = self._logs.pop(n, None)
+            if log is not None:
+                log.close()
+
+
+def wait_until(pred: Callable[[], bool], timeout: float, what: str,
+               check: Callable[[], None] | None = None,
+               should_stop: Callable[[], bool] | None = None, every: float = 0.02) -> bool:
+    """Poll ``pred`` until true (True), ``should_stop()`` (False) or ``timeout`` s
+    (TimeoutError naming ``what``); ``check()`` may raise (a child died)."""
+    deadline = time.monotonic() + timeout
+    while not pred():
+        if check is not None:
+            check()
+        if should_stop is not None and should_stop():
+            return False
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout:.0f} s waiting for {what}")
+        time.sleep(every)
+    return True
+
+
+class Tokens:
+    """The liveliness tokens under a key expression, as a live set of their keys."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str) -> None:
+        self.keys: set[str] = set()
+        self._lock = threading.Lock()
+        self._sub = session.liveliness().declare_subscriber(key_expr, self._on, history=True)
+
+    def _on(self, sample: zenoh.Sample) -> None:
+        with self._lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.keys.add(str(sample.key_expr))
+            else:
+                self.keys.discard(str(sample.key_expr))
+
+    def __contains__(self, key: str) -> bool:
+        with self._lock:
+            return key in self.keys
+
+    def ids(self) -> set[int]:
+        """The ids at the end of the keys (``fleet/alive/agent/<id>``)."""
+        with self._lock:
+            return {int(k.rsplit("/", 1)[-1]) for k in self.keys
+                    if k.rsplit("/", 1)[-1].isdigit()}
+
+    def close(self) -> None:
+        self._sub.undeclare()
+
+
+def configs_held(session: zenoh.Session, timeout: float = 1.0) -> dict[int, set[int]]:
+    """Per agent that answers ``fleet/<id>/config``: every configuration version it holds."""
+    from fleetform.bus import keys
+    from fleetform.bus.messages import ConfigHeld, DecodeError, decode
+
+    out: dict[int, set[int]] = {}
+    for reply in session.get(keys.ALL_CONFIG_HELD, timeout=timeout,
+                             consolidation=zenoh.ConsolidationMode.NONE,
+                             target=zenoh.QueryTarget.ALL):
+        if reply.ok is None:
+            continue
+        try:
+            held = decode(reply.ok.payload.to_bytes(), ConfigHeld)
+        except DecodeError:
+            continue
+        if str(reply.ok.key_expr) != keys.config_held(held.id):
+            continue  # an answer on another agent's key: not this agent's word
+        out.setdefault(held.id, set()).update(v for vs in held.versions.values() for v in vs)
+    return out
+
+
+def start_fleet(sup: Supervisor, endpoint: str, n: int, simd_args: Iterable[str] = (),
+                agent_args: Iterable[str] = (), router: bool = True) -> None:
+    """A router on ``endpoint`` (unless one is there), ``n`` agents and simd, each its own
+    supervised process: ``router``, ``agent0`` .. ``agent<n-1>``, ``simd``."""
+    if router:
+        sup.module("router", "tools.cli", "router", "-l", endpoint)
+    for i in range(n):
+        sup.module(f"agent{i}", "agentd.daemon", "--id", str(i), *agent_args, "-e", endpoint)
+    sup.module("simd", "simd.daemon", "-n", str(n), *simd_args, "-e", endpoint)
