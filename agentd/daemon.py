@@ -1,16 +1,24 @@
-"""``agentd --id K``: one agent as its own process.
+"""``agentd --id K`` (one agent) or ``agentd --id 0-49`` (a host of many): agents as a process.
 
-Receive (sensor, neighbour states, configuration) -> ``AgentCore.step`` -> publish
-(``fleet/K/cmd`` then ``fleet/K/state``; every k-th state also on ``fleet/K/view``). Zenoh
-callbacks only decode, validate and hand over; the control step runs in the main thread.
-What it knows of its neighbours is a ``NeighbourTracker`` (agentd/neighbours.py).
+Each agent stays its own node on the bus, as if it flew on its own vehicle: its own
+``fleet/K/state`` and ``fleet/K/view``, its own liveliness token, configuration book and
+``fleet/K/config`` queryable, its own subscriptions exactly per its in-neighbours, and the
+link-fault layer on every incoming link. What a host shares is the transport: one Zenoh
+session, one sensor message and one command message per tick for all its agents
+(``fleet/<ids>/sensor``, ``fleet/<ids>/cmd``; a lone agent keeps ``fleet/K/sensor`` and
+``fleet/K/cmd``), and in-process delivery of a hosted neighbour's state (through the link
+layer, never around it).
+
+Receive (sensor) -> for each agent: neighbours' states, ``AgentCore.step`` -> publish the
+commands, then the states. The tick runs on the thread that receives the sensor (a blocking
+receive on a Zenoh FIFO, no hand-off to another thread); configuration and liveliness arrive
+in Zenoh callbacks, which only decode, validate and record under the host's lock.
 """
 
 from __future__ import annotations
 
 import argparse
 import logging
-import queue
 import threading
 import time
 from dataclasses import dataclass
@@ -23,14 +31,19 @@ from fleetform.agentd.neighbours import NeighbourTracker
 from fleetform.bus import keys
 from fleetform.bus.messages import (
     CONFIG_KINDS,
+    Command,
+    CommandBatch,
     ConfigHeld,
+    ConfigMessage,
     DecodeError,
     Sensor,
+    SensorBatch,
     State,
     decode,
     encode,
 )
 from fleetform.bus.node import (
+    Inbox,
     Rejects,
     Stopper,
     cli_main,
@@ -52,7 +65,7 @@ RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 class AgentSettings:
     """What ``agentd`` runs with, from its command line."""
 
-    id: int
+    ids: tuple[int, ...]
     control_hz: float
     gains: Gains
     view_every: int
@@ -62,212 +75,128 @@ class AgentSettings:
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> AgentSettings:
-        if args.id < 0:
-            raise ValueError(f"--id must be >= 0, got {args.id}")
+        ids = tuple(keys.parse_ids(args.id))
         if args.control_hz <= 0:
             raise ValueError("--control-hz must be > 0")
         if args.view_every < 0:
             raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
-        return cls(id=args.id, control_hz=args.control_hz,
+        return cls(ids=ids, control_hz=args.control_hz,
                    gains=gains_from(args.gains, args.gain), view_every=args.view_every,
                    log_level=args.log_level, zenoh=config_from_args(args),
                    meeting=meeting_point(args))
 
 
-class Agent:
-    """One agent on an open session: every zenoh entity it uses is declared in
-    ``_declare``; ``run`` is its loop."""
+class AgentNode:
+    """One hosted agent: its core, what it knows of its neighbours, and its own keys."""
 
-    def __init__(self, session: zenoh.Session, cfg: AgentSettings, stopper: Stopper) -> None:
-        self.id = cfg.id
-        self.cfg = cfg
-        self.session = session
-        self.stopper = stopper
-        self.log = setup_logging(f"agentd[{self.id}]", cfg.log_level)
-        self.core = AgentCore(self.id, cfg.gains, control_hz=cfg.control_hz)
-        self.neighbours = NeighbourTracker(self.id, cfg.control_hz)
-        self.lock = threading.Condition()
-        self.sensors: queue.SimpleQueue[Sensor] = queue.SimpleQueue()
-        self.simd_live = False
-        self.last_sensor_seq = 0
-        self.rejects = Rejects(self.log)
-        self.state_subs: dict[int, zenoh.Subscriber] = {}
+    def __init__(self, agent_id: int, cfg: AgentSettings, host: Host) -> None:
+        self.id = agent_id
+        self.host = host
+        self.core = AgentCore(agent_id, cfg.gains, control_hz=cfg.control_hz)
+        self.neighbours = NeighbourTracker(agent_id, cfg.control_hz)
+        self.remote: dict[int, zenoh.Subscriber] = {}  # in-neighbours heard over zenoh
+        self.local: set[int] = set()  # in-neighbours hosted here (delivered in-process)
+        self.handed: list[State] = []  # their states of the last tick, not yet taken
         self._subs_key: tuple | None = None
+        self.last_sensor_seq = 0
+        self._view_seq = 0
+        self._held_seq = 0
         self._last_tick_wall: float | None = None
         self._period: float | None = None
         self._period_var = 0.0
-        self._view_seq = 0
-        self._held_seq = 0
-        self._t = 0.0
 
-    # -- zenoh entities ------------------------------------------------------------------
-    def _declare(self) -> None:
-        sess = self.session
-        self._subs = [
-            sess.declare_subscriber(keys.sensor(self.id), self._on_sensor),
-            *[sess.declare_subscriber(k.key, self._on_config) for k in CONFIG_KINDS],
-            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
-            sess.liveliness().declare_subscriber(keys.SIMD_ALIVE, self._on_alive, history=True),
-        ]
-        self._queryables = [*serve_configs(sess, self._known),
-                            sess.declare_queryable(keys.config_held(self.id), self._on_held)]
+    # -- zenoh entities of this agent -----------------------------------------------------
+    def declare(self, sess: zenoh.Session) -> None:
         # BLOCK: a state is never lost to congestion (seq stays contiguous for recorders);
         # every fleetform subscriber drains into a channel, so none makes this wait long.
-        self._pub_state = sess.declare_publisher(
-            keys.state(self.id), express=True, priority=zenoh.Priority.INTERACTIVE_HIGH,
-            congestion_control=zenoh.CongestionControl.BLOCK)
-        self._pub_cmd = sess.declare_publisher(
-            keys.cmd(self.id), express=True, priority=zenoh.Priority.REAL_TIME,
+        self.pub_state = sess.declare_publisher(
+            keys.state(self.id), priority=zenoh.Priority.INTERACTIVE_HIGH,
             congestion_control=zenoh.CongestionControl.BLOCK)
         # the view stream is a convenience copy: it yields to everything else and is
         # dropped rather than ever holding up the control loop
-        self._pub_view = sess.declare_publisher(
+        self.pub_view = sess.declare_publisher(
             keys.view(self.id), priority=zenoh.Priority.DATA_LOW,
             congestion_control=zenoh.CongestionControl.DROP)
+        self.held = sess.declare_queryable(keys.config_held(self.id), self._on_held)
 
-    def _declare_token(self) -> None:
+    def declare_token(self, sess: zenoh.Session) -> None:
         # the token says "ready": a lockstep simd waits for every agent's token before tick
-        # 0, so it must not come before the link and the configuration are there (under
-        # load, those took longer than simd's answer timeout and the first tick stalled)
-        self.token = self.session.liveliness().declare_token(keys.agent_alive(self.id))
+        # 0, so it must not come before the link and the configuration are there
+        self.token = sess.liveliness().declare_token(keys.agent_alive(self.id))
 
-    def _subscribe_state(self, j: int) -> zenoh.Subscriber:
-        return self.session.declare_subscriber(keys.state(j), zenoh.handlers.RingChannel(RING))
-
-    # -- callbacks (zenoh threads): decode, validate, hand over ------------------------------
-    def _on_sensor(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
+    def _on_held(self, query: zenoh.Query) -> None:
+        """Which configuration versions this agent holds (fleet/<id>/config)."""
+        with self.host.lock:
+            held = {k: [m.version for m in ms] for k, ms in self.core.book.messages.items()}
+            self._held_seq += 1
+            msg = ConfigHeld(seq=self._held_seq, t=self.host.t, stamp=time.time_ns(),
+                             id=self.id, versions=held)
         try:
-            s = decode(sample.payload.to_bytes(), Sensor)
-        except DecodeError as exc:
-            return self.rejects.reject(key, str(exc))
-        if s.id != self.id:
-            return self.rejects.reject(key, f"sensor for id {s.id}")
-        with self.lock:
-            if s.seq <= self.last_sensor_seq:
-                return self.rejects.reject(key, f"seq {s.seq} after {self.last_sensor_seq}")
-            self.last_sensor_seq = s.seq
-        self.sensors.put(s)
+            query.reply(keys.config_held(self.id), encode(msg))
+        except zenoh.ZError:
+            pass  # the asker is gone
 
-    def _drain_states(self) -> None:
-        """Move what the neighbour channels hold into the tracker (caller holds the lock).
+    # -- neighbours ----------------------------------------------------------------------
+    def sync_subscriptions(self, t: float) -> None:
+        """Listen to j exactly when an edge j -> self (active or pending) exists: a hosted
+        j in-process, any other over zenoh (caller holds the host's lock)."""
+        key = (self.core.book.changes, self.core.book.active("topology", t))
+        if key == self._subs_key:
+            return  # recomputed only when the book changed or a pending topology applied
+        self._subs_key = key
+        wanted = self.core.book.wanted_neighbours(self.id, t)
+        hosted = self.host.nodes.keys()
+        now = time.monotonic()
+        for j in sorted(wanted - set(self.remote) - self.local):
+            if j in hosted:
+                self.local.add(j)
+            else:
+                self.remote[j] = self.host.session.declare_subscriber(
+                    keys.state(j), zenoh.handlers.RingChannel(RING))
+                self.neighbours.subscribed(j, now)
+            self.host.log.info("agent %d listening to agent %d%s", self.id, j,
+                               " (same host)" if j in hosted else "")
+        for j in sorted((set(self.remote) | self.local) - wanted):
+            if j in self.remote:
+                self.remote.pop(j).undeclare()
+            self.local.discard(j)
+            self.neighbours.unsubscribed(j)
+            self.host.log.info("agent %d stopped listening to agent %d", self.id, j)
+
+    def drain(self) -> None:
+        """Move what arrived since the last tick into the tracker (lock held): hosted
+        neighbours' states handed over, and what the remote neighbours' channels hold.
 
         Neighbour states wait in zenoh's ring channels, not Python callbacks: a callback costs
         a thread wake-up per message, and that, not the control law, bounds lockstep speed."""
-        faults = self.core.book.active("faults", self._t)
-        for j, sub in self.state_subs.items():
+        rejects = self.host.rejects
+        for st in self.handed:
+            if st.id in self.local:
+                why = self.neighbours.receive(st)
+                if why:
+                    rejects.reject(keys.state(st.id), why)
+        self.handed.clear()
+        for j, sub in self.remote.items():
             while (sample := sub.try_recv()) is not None:
                 key = str(sample.key_expr)
                 try:
                     st = decode(sample.payload.to_bytes(), State)
                 except DecodeError as exc:
-                    self.rejects.reject(key, str(exc))
+                    rejects.reject(key, str(exc))
                     continue
                 why = f"state of id {st.id} on {key}" if st.id != j else \
-                    self.neighbours.offer(st, faults)
+                    self.neighbours.receive(st)
                 if why:
-                    self.rejects.reject(key, why)
+                    rejects.reject(key, why)
 
-    def _on_config(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        kind = key.rsplit("/", 1)[-1]
-        try:
-            msg = decode_config(kind, sample.payload.to_bytes())
-        except (DecodeError, KeyError) as exc:
-            return self.rejects.reject(key, str(exc))
-        with self.lock:
-            why = self.core.book.add(msg)
-        if why:
-            self.rejects.reject(key, why)
-        else:
-            self.log.info("%s version %d received (applies at t=%.2f)", kind, msg.version,
-                          msg.t_apply)
+    def hand(self, st: State) -> None:
+        """A hosted in-neighbour's state, handed over in-process; it enters the link layer
+        at the next drain, as a remote one would (lock held)."""
+        if st.id in self.local:
+            self.handed.append(st)
 
-    def _on_alive(self, sample: zenoh.Sample) -> None:
-        key = str(sample.key_expr)
-        alive = sample.kind == zenoh.SampleKind.PUT
-        with self.lock:
-            if key == keys.SIMD_ALIVE:
-                if alive != self.simd_live:
-                    self.log.log(logging.INFO if alive else logging.WARNING,
-                                 "simd is %s", "up" if alive else
-                                 "gone: holding on, waiting for simd to come back")
-                self.simd_live = alive
-                if alive:
-                    self.last_sensor_seq = 0  # a restarted simd counts from 1 again
-                return
-            j = keys.id_of(key)
-            if j is None:
-                return
-            self.neighbours.alive(j, alive)
-            if not alive:
-                self.log.warning("agent %d is gone (liveliness)", j)
-            self.lock.notify_all()
-
-    # -- main loop -----------------------------------------------------------------------
-    def _sync_subscriptions(self, t: float) -> None:
-        """Listen to j exactly when an edge j -> self (active or pending) exists."""
-        with self.lock:
-            # recomputed only when the book changed or a pending topology became active
-            key = (self.core.book.changes, self.core.book.active("topology", t))
-            if key == self._subs_key:
-                return
-            self._subs_key = key
-            wanted = self.core.book.wanted_neighbours(self.id, t)
-        for j in wanted - set(self.state_subs):
-            self.state_subs[j] = self._subscribe_state(j)
-            with self.lock:
-                self.neighbours.subscribed(j, time.monotonic())
-            self.log.info("listening to agent %d", j)
-        for j in set(self.state_subs) - wanted:
-            self.state_subs.pop(j).undeclare()
-            with self.lock:
-                self.neighbours.unsubscribed(j)
-            self.log.info("stopped listening to agent %d", j)
-
-    def _neighbour_view(self, s: Sensor) -> dict[int, State]:
-        """The in-neighbour states usable at this tick. Lockstep first waits (bounded) for
-        every state a live neighbour published during the previous tick (simd says which)."""
-        with self.lock:
-            self._drain_states()
-            if s.lockstep:
-                deadline = time.monotonic() + LOCKSTEP_WAIT
-                while self.neighbours.missing(s.answered, time.monotonic()) and \
-                        time.monotonic() < deadline:
-                    self.lock.wait(0.0002)
-                    self._drain_states()
-            return dict(self.neighbours.view(s.t))
-
-    def run(self) -> int:
-        self._declare()
-        wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
-        self._late_join()
-        self._declare_token()
-        threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
-        self.log.info("agent %d up (meeting point %s)", self.id, self.cfg.meeting)
-        last_wait_log = 0.0
-        while not self.stopper.stopped:
-            try:
-                s = self.sensors.get(timeout=0.2)
-            except queue.Empty:
-                s = None
-            if s is None:
-                now = time.monotonic()
-                if now - last_wait_log > 5.0:
-                    last_wait_log = now
-                    self.log.info("waiting for %s", self._waiting_for())
-                self._sync_subscriptions(self._t)
-                continue
-            if not s.lockstep:
-                # realtime: act on the newest sensor only (older ones are late). Lockstep
-                # answers every sensor in order: simd may send two in one tick (a delayed one
-                # falling due) and waits for both.
-                while not self.sensors.empty():
-                    s = self.sensors.get_nowait()
-            self._tick(s)
-        return 0
-
-    def _loop_timing(self) -> tuple[float, float]:
+    # -- the step ------------------------------------------------------------------------
+    def loop_timing(self) -> tuple[float, float]:
         """EWMA of the loop period and its variance (wall clock), as (Hz, jitter ms)."""
         now = time.perf_counter()
         last, self._last_tick_wall = self._last_tick_wall, now
@@ -280,36 +209,235 @@ class Agent:
             d = dt - self._period
             self._period += 0.05 * d
             self._period_var = 0.95 * (self._period_var + 0.05 * d * d)
-        return 1.0 / max(self._period, 1e-6), self._period_var ** 0.5 * 1e3
+        return min(1.0 / max(self._period, 1e-6), 1e6), min(self._period_var ** 0.5 * 1e3, 1e6)
 
-    def _tick(self, s: Sensor) -> None:
-        """One control tick: choose neighbour data, step the core, publish cmd then state."""
-        loop_hz, jitter_ms = self._loop_timing()
-        self._t = s.t
-        self._sync_subscriptions(s.t)
-        view = self._neighbour_view(s)
-        with self.lock:
-            cmd, st = self.core.step(s, view, stamp=time.time_ns())
-        if self.rejects.counts:
-            st.rejected = self.rejects.as_dict()
+    def step(self, s: Sensor, stamp: int) -> tuple[Command, State]:
+        """Tick ``s.tick`` of this agent (lock held; neighbours already drained)."""
+        loop_hz, jitter_ms = self.loop_timing()
+        view = self.neighbours.view(s.t, self.core.book.active("faults", s.t))
+        cmd, st = self.core.step(s, view, stamp=stamp)
+        if self.host.rejects.counts:
+            st.rejected = self.host.rejects.as_dict()
         st.lost = self.neighbours.lost()
-        st.loop_hz, st.loop_jitter_ms = min(loop_hz, 1e6), min(jitter_ms, 1e6)
-        # command first: it closes the vehicle's loop; neighbours wait for the state if needed
-        self._pub_cmd.put(encode(cmd))
-        self._pub_state.put(encode(st))
-        if self.cfg.view_every and st.tick % self.cfg.view_every == 0:
+        st.loop_hz, st.loop_jitter_ms = loop_hz, jitter_ms
+        return cmd, st
+
+    def publish(self, st: State, view_every: int) -> None:
+        self.pub_state.put(encode(st))
+        if view_every and st.tick % view_every == 0:
             # by tick, not wall time, so lockstep recordings stay the same run after run
             self._view_seq += 1
-            self._pub_view.put(encode(msgspec.structs.replace(st, seq=self._view_seq)))
+            self.pub_view.put(encode(msgspec.structs.replace(st, seq=self._view_seq)))
+
+
+class Host:
+    """The process: one session, its agents, the sensor it receives and the commands it
+    sends. Every zenoh entity is declared in ``_declare``; ``run`` is its loop."""
+
+    def __init__(self, session: zenoh.Session, cfg: AgentSettings, stopper: Stopper) -> None:
+        self.cfg = cfg
+        self.session = session
+        self.stopper = stopper
+        self.ids = cfg.ids
+        self.single = len(cfg.ids) == 1
+        name = f"agentd[{keys.ids_spec(cfg.ids)}]"
+        self.log = setup_logging(name, cfg.log_level)
+        self.lock = threading.Condition()
+        self.rejects = Rejects(self.log)
+        self.nodes = {i: AgentNode(i, cfg, self) for i in cfg.ids}
+        self.simd_live = False
+        self.t = 0.0  # sim time of the last tick
+        self._cmd_seq = 0
+        self._last_batch_seq = 0
+
+    # -- zenoh entities ------------------------------------------------------------------
+    def _declare(self) -> None:
+        sess = self.session
+        sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
+        self.inbox = Inbox(sess, sensor_key, wake_every=0.1, size=1024)
+        self._subs = [
+            *[sess.declare_subscriber(k.key, self._on_config) for k in CONFIG_KINDS],
+            sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
+            sess.liveliness().declare_subscriber(keys.SIMD_ALIVE, self._on_alive, history=True),
+        ]
+        self._queryables = serve_configs(sess, self._known)
+        cmd_key = keys.cmd(self.ids[0]) if self.single else keys.host_cmd(self.ids)
+        self.pub_cmd = sess.declare_publisher(cmd_key, express=True,
+                                              priority=zenoh.Priority.REAL_TIME,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+        for node in self.nodes.values():
+            node.declare(sess)
+
+    def _declare_tokens(self) -> None:
+        if not self.single:
+            # before the agents' own tokens: simd then knows to batch their sensors
+            self.host_token = self.session.liveliness().declare_token(
+                keys.host_alive(self.ids))
+        for node in self.nodes.values():
+            node.declare_token(self.session)
+
+    # -- callbacks (zenoh threads): decode, validate, record -----------------------------
+    def _on_config(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        kind = key.rsplit("/", 1)[-1]
+        try:
+            msg = decode_config(kind, sample.payload.to_bytes())
+        except (DecodeError, KeyError) as exc:
+            return self.rejects.reject(key, str(exc))
+        if self._add_config(msg, key):
+            self.log.info("%s version %d received (applies at t=%.2f)", kind, msg.version,
+                          msg.t_apply)
+
+    def _add_config(self, msg: ConfigMessage, key: str | None = None) -> bool:
+        """Into every hosted agent's own book; True if one of them did not know it."""
+        with self.lock:
+            before = sum(n.core.book.changes for n in self.nodes.values())
+            whys = {n.core.book.add(msg) for n in self.nodes.values()} - {None}
+            new = sum(n.core.book.changes for n in self.nodes.values()) > before
+        for why in whys:
+            self.rejects.reject(key or "late join", why)
+        return new
+
+    def _on_alive(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        alive = sample.kind == zenoh.SampleKind.PUT
+        with self.lock:
+            if key == keys.SIMD_ALIVE:
+                if alive != self.simd_live:
+                    self.log.log(logging.INFO if alive else logging.WARNING,
+                                 "simd is %s", "up" if alive else
+                                 "gone: holding on, waiting for simd to come back")
+                self.simd_live = alive
+                if alive:  # a restarted simd counts from 1 again
+                    self._last_batch_seq = 0
+                    for n in self.nodes.values():
+                        n.last_sensor_seq = 0
+                return
+            j = keys.id_of(key)
+            if j is None:
+                return
+            for n in self.nodes.values():
+                n.neighbours.alive(j, alive)
+            if not alive and j not in self.nodes:
+                self.log.warning("agent %d is gone (liveliness)", j)
+
+    # -- receiving a tick ------------------------------------------------------------------
+    def _sensors(self, sample: zenoh.Sample) -> tuple[list[Sensor], dict[int, int], bool]:
+        """The sensors of this tick from one sample (a batch or a lone sensor), checked:
+        (sensors in id order, answered, lockstep)."""
+        key = str(sample.key_expr)
+        try:
+            if self.single:
+                s = decode(sample.payload.to_bytes(), Sensor)
+                batch = SensorBatch(seq=s.seq, t=s.t, stamp=s.stamp, tick=s.tick,
+                                    lockstep=s.lockstep, answered=s.answered, sensors=[s])
+            else:
+                batch = decode(sample.payload.to_bytes(), SensorBatch)
+        except DecodeError as exc:
+            self.rejects.reject(key, str(exc))
+            return [], {}, False
+        out = []
+        with self.lock:
+            if not self.single:
+                if batch.seq <= self._last_batch_seq:
+                    self.rejects.reject(key, f"seq {batch.seq} after {self._last_batch_seq}")
+                    return [], {}, False
+                self._last_batch_seq = batch.seq
+            for s in batch.sensors:
+                node = self.nodes.get(s.id)
+                if node is None:
+                    self.rejects.reject(key, f"sensor for id {s.id}")
+                elif s.seq <= node.last_sensor_seq:
+                    self.rejects.reject(key, f"seq {s.seq} after {node.last_sensor_seq}")
+                else:
+                    node.last_sensor_seq = s.seq
+                    out.append(s)
+        return sorted(out, key=lambda s: (s.id, s.tick)), batch.answered, batch.lockstep
+
+    def _wait_for_neighbours(self, nodes: list[AgentNode], answered: dict[int, int]) -> None:
+        """Lockstep: wait (bounded) until every live remote in-neighbour's state of the
+        previous tick is in (simd says which seq each answered with). Lock held."""
+        deadline = time.monotonic() + LOCKSTEP_WAIT
+        while True:
+            for n in nodes:
+                n.drain()
+            now = time.monotonic()
+            if now >= deadline or not any(n.neighbours.missing(answered, now) for n in nodes):
+                return
+            self.lock.wait(0.0002)
+
+    def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool) -> None:
+        """One tick of every agent that got a sensor: step each, publish the commands
+        (one message), then the states; hosted neighbours get them in-process."""
+        stamp = time.time_ns()
+        with self.lock:
+            self.t = max(s.t for s in sensors)
+            nodes = [self.nodes[s.id] for s in sensors]
+            for n in nodes:
+                n.sync_subscriptions(self.t)
+            if lockstep:
+                self._wait_for_neighbours(nodes, answered)
+            else:
+                for n in nodes:
+                    n.drain()
+            out = [n.step(s, stamp) for n, s in zip(nodes, sensors, strict=True)]
+        # commands first: they close the vehicles' loops; neighbours wait for states if needed
+        if self.single:
+            self.pub_cmd.put(encode(out[0][0]))
+        else:
+            self._cmd_seq += 1
+            self.pub_cmd.put(encode(CommandBatch(seq=self._cmd_seq, t=self.t, stamp=stamp,
+                                                 commands=[c for c, _ in out])))
+        for n, (_, st) in zip(nodes, out, strict=True):
+            n.publish(st, self.cfg.view_every)
+        if not self.single:
+            with self.lock:
+                for _, st in out:
+                    for other in self.nodes.values():
+                        other.hand(st)
+
+    def run(self) -> int:
+        self._declare()
+        wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
+        self._late_join()
+        self._declare_tokens()
+        threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
+        self.log.info("%s up (meeting point %s)", f"agent {self.ids[0]}" if self.single
+                      else f"{len(self.ids)} agents {keys.ids_spec(self.ids)}", self.cfg.meeting)
+        last_wait_log = time.monotonic()
+        try:
+            while not self.stopper.stopped:
+                sample = self.inbox.get()
+                if sample is None:  # a wake-up: periodic work, then wait again
+                    if time.monotonic() - last_wait_log > 5.0 and not self._flying():
+                        last_wait_log = time.monotonic()
+                        self.log.info("waiting for %s", self._waiting_for())
+                    with self.lock:
+                        for n in self.nodes.values():
+                            n.sync_subscriptions(self.t)
+                    continue
+                sensors, answered, lockstep = self._sensors(sample)
+                if not lockstep:
+                    # realtime: act on the newest sample only (older ones are late). Lockstep
+                    # answers every one in order: simd may send two in one tick (a delayed
+                    # sensor falling due) and waits for both.
+                    while sensors and (newer := self.inbox.try_get()) is not None:
+                        sensors, answered, lockstep = self._sensors(newer)
+                if sensors:
+                    self._tick(sensors, answered, lockstep)
+        finally:
+            self.inbox.close()
+        return 0
+
+    def _flying(self) -> bool:
+        return self.simd_live and all(n.last_sensor_seq for n in self.nodes.values())
 
     def _late_join(self) -> None:
         """Fetch the configuration the fleet already agreed on from its peers."""
         for kind, msgs in fetch_configs(self.session, timeout=0.5).items():
-            with self.lock:
-                before = self.core.book.changes
-                for m in msgs:
-                    self.core.book.add(m)
-                new = self.core.book.changes > before
+            new = False
+            for m in msgs:
+                new |= self._add_config(m)
             if new:
                 self.log.info("late join: got %s up to version %d", kind, msgs[-1].version)
 
@@ -318,43 +446,38 @@ class Agent:
         nobody running), ask again every second; off the control thread."""
         while not self.stopper.event.wait(1.0):
             with self.lock:
-                missing = self.core.book.active("topology", 1e9) is None or \
-                    self.core.book.active("formation", 1e9) is None
+                missing = any(n.core.book.active("topology", 1e9) is None or
+                              n.core.book.active("formation", 1e9) is None
+                              for n in self.nodes.values())
             if missing:
                 try:
                     self._late_join()
                 except zenoh.ZError:
                     return  # session closed
 
-    def _on_held(self, query: zenoh.Query) -> None:
-        """Which configuration versions this agent holds (fleet/<id>/config)."""
-        with self.lock:
-            held = {k: [m.version for m in ms] for k, ms in self.core.book.messages.items()}
-            self._held_seq += 1
-            msg = ConfigHeld(seq=self._held_seq, t=self._t, stamp=time.time_ns(), id=self.id,
-                             versions=held)
-        try:
-            query.reply(keys.config_held(self.id), encode(msg))
-        except zenoh.ZError:
-            pass  # the asker is gone
-
     def _known(self, kind: str) -> list:
+        """Every message of a kind any hosted agent holds (the fleet's agreed configuration,
+        served to late joiners)."""
         with self.lock:
-            return list(self.core.book.messages[kind])
+            out = {m.version: m for n in self.nodes.values() for m in n.core.book.messages[kind]}
+        return [out[v] for v in sorted(out)]
 
     def _waiting_for(self) -> str:
         what = []
+        sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
         if not self.simd_live:
-            what.append(f"simd (no sensor on {keys.sensor(self.id)}; is a fleet running at "
+            what.append(f"simd (no sensor on {sensor_key}; is a fleet running at "
                         f"{self.cfg.meeting}? start one with 'fleet up' or 'fleet router' + "
                         "'simd')")
         else:
-            what.append(f"sensor data on {keys.sensor(self.id)} (does simd have vehicle "
-                        f"{self.id}? see 'simd -n')")
+            what.append(f"sensor data on {sensor_key} (does simd have vehicle"
+                        f"{'' if self.single else 's'} {keys.ids_spec(self.ids)}? see "
+                        "'simd -n')")
         with self.lock:
-            if self.core.book.active("formation", 1e9) is None:
+            books = [n.core.book for n in self.nodes.values()]
+            if any(b.active("formation", 1e9) is None for b in books):
                 what.append("a formation on fleet/formation")
-            if self.core.book.active("topology", 1e9) is None:
+            if any(b.active("topology", 1e9) is None for b in books):
                 what.append("a topology on fleet/topology")
         return "; ".join(what)
 
@@ -362,11 +485,14 @@ class Agent:
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="agentd",
-        description="One fleetform agent: reads fleet/<id>/sensor, listens to its "
+        description="fleetform agents: each reads its vehicle's sensor, listens to its "
                     "in-neighbours' fleet/<j>/state (edges j -> id of fleet/topology), runs "
-                    "the backstepping consensus controller and publishes fleet/<id>/cmd and "
-                    "fleet/<id>/state (and every 10th state on fleet/<id>/view).")
-    p.add_argument("--id", type=int, required=True, help="this agent's id (0, 1, ...)")
+                    "the backstepping consensus controller and publishes its command and "
+                    "fleet/<id>/state (and every 10th state on fleet/<id>/view). One process "
+                    "hosts one agent (--id 2) or several (--id 0-9,20), each its own node on "
+                    "the bus.")
+    p.add_argument("--id", required=True, metavar="IDS",
+                   help="the agent id(s) this process runs: 2, or ranges and lists: 0-9,20")
     p.add_argument("--control-hz", type=float, default=100.0,
                    help="control rate used for the desired-angle rate (default 100)")
     p.add_argument("--gains", action="append", default=[], metavar="FILE.toml",
@@ -384,7 +510,7 @@ def build_parser() -> argparse.ArgumentParser:
 def run(cfg: AgentSettings) -> int:
     stopper = Stopper()
     with zenoh.open(cfg.zenoh) as session:
-        return Agent(session, cfg, stopper).run()
+        return Host(session, cfg, stopper).run()
 
 
 def main(argv: list[str] | None = None) -> int:

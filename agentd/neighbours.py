@@ -1,11 +1,16 @@
 """What one agent knows of its in-neighbours, without I/O: the protocol side of listening.
 
 ``NeighbourTracker`` takes the neighbour states a transport delivered (zenoh subscriptions,
-or the in-process fleet's hand-over), checks them (id, sequence, a neighbour known to be
-gone), passes them through the link-fault layer (bus/faults.py) and says which state of each
-neighbour the controller may use at a tick. It also keeps what a lockstep agent waits for:
-the state a live neighbour published during the previous tick. Times are passed in (sim time
-for data, a monotonic wall time for subscription age), so the tracker never reads a clock.
+or the in-process hand-over between agents of one host), checks them (sequence, a neighbour
+known to be gone), passes them through the link-fault layer (bus/faults.py) and says which
+state of each neighbour the controller may use at a tick. It also keeps what a lockstep
+agent waits for: the state a live neighbour published during the previous tick. Times are
+passed in (sim time for data, a monotonic wall time for subscription age), so the tracker
+never reads a clock.
+
+A state enters the link layer at the first tick after the one it was sent at (it could not
+be used earlier anyway), never at the moment it happened to arrive: so what the link layer
+counts (``lost``) is the same in every lockstep run, whatever the arrival order.
 """
 
 from __future__ import annotations
@@ -30,6 +35,7 @@ class NeighbourTracker:
         self.dt = 1.0 / control_hz
         self.links: dict[int, FaultyLink] = {}
         self.newest: dict[int, State] = {}
+        self.held: list[State] = []  # received, not yet offered to their link
         self.seq: dict[int, int] = {}  # last seq accepted per neighbour (before faults)
         self.heard: set[int] = set()  # neighbours heard since subscribed
         self.live: set[int] = set()  # neighbours whose liveliness token is up
@@ -37,7 +43,7 @@ class NeighbourTracker:
         self.since: dict[int, float] = {}  # when each neighbour was subscribed (wall time)
 
     # -- what the transport reports ----------------------------------------------------
-    def offer(self, st: State, faults: Faults | None) -> str | None:
+    def receive(self, st: State) -> str | None:
         """A state of neighbour ``st.id`` as delivered; None if taken (or quietly dropped),
         else the one-line reason it was rejected."""
         j = st.id
@@ -48,10 +54,7 @@ class NeighbourTracker:
             return f"seq {st.seq} after {last}"
         self.seq[j] = st.seq
         self.heard.add(j)
-        link = self.links.get(j)
-        if link is None:
-            link = self.links[j] = FaultyLink("state", j, self.id)
-        link.offer(st, st.seq, st.t, faults)
+        self.held.append(st)
         return None
 
     def alive(self, j: int, up: bool) -> None:
@@ -77,6 +80,7 @@ class NeighbourTracker:
         self.links.pop(j, None)
         self.newest.pop(j, None)
         self.heard.discard(j)
+        self.held = [st for st in self.held if st.id != j]
 
     # -- what the agent asks -----------------------------------------------------------
     def missing(self, answered: Mapping[int, int], now: float) -> set[int]:
@@ -94,8 +98,21 @@ class NeighbourTracker:
                 out.add(j)
         return out
 
-    def view(self, t: float) -> dict[int, State]:
-        """The newest state of each neighbour usable at tick time t (after the link layer)."""
+    def view(self, t: float, faults: Faults | None) -> dict[int, State]:
+        """The newest state of each neighbour usable at tick time t: what was sent before
+        this tick enters its link now, with the faults in force now; then what the links
+        deliver by one tick ago."""
+        if self.held:
+            keep = []
+            for st in self.held:
+                if st.t > t - self.dt + 1e-9:
+                    keep.append(st)  # sent at this tick or later: from the next tick on
+                    continue
+                link = self.links.get(st.id)
+                if link is None:
+                    link = self.links[st.id] = FaultyLink("state", st.id, self.id)
+                link.offer(st, st.seq, st.t, faults)
+            self.held = keep
         for j, link in self.links.items():
             for st in link.due(t - self.dt):
                 cur = self.newest.get(j)

@@ -12,7 +12,6 @@ from __future__ import annotations
 import heapq
 import random
 from collections.abc import Iterable
-from dataclasses import dataclass, field
 
 from fleetform.bus.messages import FaultRule, Faults
 
@@ -28,19 +27,12 @@ def matching_rule(rules: Iterable[FaultRule], kind: str, src: int | None, dst: i
     return found
 
 
-@dataclass(order=True)
-class _Pending:
-    due: float
-    order: int
-    item: object = field(compare=False)
-
-
 class FaultyLink:
     """One directed link: messages go in with their seq and send time, come out when due."""
 
     def __init__(self, kind: str, src: int | None, dst: int | None) -> None:
         self.kind, self.src, self.dst = kind, src, dst
-        self._queue: list[_Pending] = []
+        self._queue: list[tuple[float, int, object]] = []  # (due, order, item): a heap
         self._order = 0
         self._ge_seq = 0  # Gilbert-Elliott chain: evaluated up to this seq
         self._bad = False
@@ -63,7 +55,7 @@ class FaultyLink:
 
     def offer(self, item: object, seq: int, t_sent: float, faults: Faults | None) -> None:
         rule = matching_rule(faults.rules, self.kind, self.src, self.dst) if faults else None
-        if rule is None:
+        if rule is None:  # no fault on this link: due when sent, no draws
             self._push(t_sent, item)
             return
         seed = faults.seed
@@ -85,13 +77,16 @@ class FaultyLink:
 
     def _push(self, due: float, item: object) -> None:
         self._order += 1
-        heapq.heappush(self._queue, _Pending(due, self._order, item))
+        heapq.heappush(self._queue, (due, self._order, item))
 
     def due(self, t: float) -> list:
         """Messages usable at sim time t, in the order they became due."""
+        q = self._queue
+        if not q or q[0][0] > t + 1e-9:
+            return []
         out = []
-        while self._queue and self._queue[0].due <= t + 1e-9:
-            out.append(heapq.heappop(self._queue).item)
+        while q and q[0][0] <= t + 1e-9:
+            out.append(heapq.heappop(q)[2])
         return out
 
     def clear(self) -> None:

@@ -51,6 +51,61 @@ def config_held(agent_id: int) -> str:
 ALL_CONFIG_HELD = "fleet/*/config"
 
 
+def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
+    """The canonical name of a set of agent ids: ranges and single ids, ``0-9,20``."""
+    out: list[str] = []
+    run: list[int] = []
+    for i in sorted(set(ids)):
+        if run and i == run[-1] + 1:
+            run.append(i)
+            continue
+        if run:
+            out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+        run = [i]
+    if run:
+        out.append(f"{run[0]}-{run[-1]}" if len(run) > 1 else str(run[0]))
+    return ",".join(out)
+
+
+def parse_ids(spec: str, limit: int = 9999) -> list[int]:
+    """``0-9,20`` -> [0, ..., 9, 20]; ValueError with a one-line reason."""
+    ids: set[int] = set()
+    for part in str(spec).split(","):
+        a, sep, b = part.strip().partition("-")
+        if not a.isdigit() or (sep and not b.isdigit()):
+            raise ValueError(f"agent ids are ranges and ids like 0-9,20; bad part {part!r}")
+        lo, hi = int(a), int(b) if sep else int(a)
+        if hi < lo or hi > limit:
+            raise ValueError(f"bad id range {part!r} (ids 0..{limit}, low-high)")
+        ids.update(range(lo, hi + 1))
+    return sorted(ids)
+
+
+def is_ids_spec(part: str) -> bool:
+    try:
+        return bool(part) and ids_spec(parse_ids(part)) == part
+    except ValueError:
+        return False
+
+
+def host_sensor(ids: list[int] | tuple[int, ...]) -> str:
+    """Sensors of a host of several agents, one batch per tick (SensorBatch)."""
+    return f"fleet/{ids_spec(ids)}/sensor"
+
+
+def host_cmd(ids: list[int] | tuple[int, ...]) -> str:
+    """Commands of a host of several agents, one batch per tick (CommandBatch)."""
+    return f"fleet/{ids_spec(ids)}/cmd"
+
+
+def host_alive(ids: list[int] | tuple[int, ...]) -> str:
+    """Liveliness token of a host of several agents (before its agents' own tokens)."""
+    return f"fleet/alive/host/{ids_spec(ids)}"
+
+
+HOST_ALIVE = "fleet/alive/host/*"
+
+
 def agent_alive(agent_id: int) -> str:
     """Liveliness token an agentd holds while it runs."""
     return f"fleet/alive/agent/{agent_id}"

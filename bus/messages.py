@@ -60,6 +60,31 @@ class Command(Struct, kw_only=True):
     u: Vec4
 
 
+class SensorBatch(Struct, kw_only=True):
+    """``fleet/<ids>/sensor``: simd -> a host of several agents (``agentd --id 0-9``): the
+    sensors of its vehicles due at one tick, in one message (a lone agent gets its own
+    ``fleet/<id>/sensor``). ``answered`` is said once for the batch, not per sensor."""
+
+    seq: Seq
+    t: Finite
+    stamp: int
+    tick: Seq
+    lockstep: bool = False
+    answered: dict[Id, Seq] = {}
+    sensors: list[Sensor] = []
+
+
+class CommandBatch(Struct, kw_only=True):
+    """``fleet/<ids>/cmd``: a host of several agents -> simd: its agents' commands of one
+    tick, in one message (a lone agent sends its own ``fleet/<id>/cmd``). simd takes from it
+    only commands of the ids its key names."""
+
+    seq: Seq
+    t: Finite
+    stamp: int
+    commands: list[Command] = []
+
+
 # What an agent is doing, as its state says: no formation yet (on the ground) | on the
 # ground with altitude 0 | leaving the ground | flying its formation | holding its position
 # (hears nobody it may use and does not see the reference).
@@ -318,11 +343,17 @@ _PER_AGENT = {"sensor": Sensor, "cmd": Command, "state": State, "view": State,
               "config": ConfigHeld}
 
 
+_PER_HOST = {"sensor": SensorBatch, "cmd": CommandBatch}
+
+
 def message_type(key: str) -> type | None:
-    """The Struct a key carries (per-agent keys, configuration, status, liveliness)."""
+    """The Struct a key carries (per-agent and per-host keys, configuration, status,
+    liveliness)."""
     parts = str(key).split("/")
     if len(parts) == 3 and parts[0] == keys.PREFIX and parts[1].isdigit():
         return _PER_AGENT.get(parts[2])
+    if len(parts) == 3 and parts[0] == keys.PREFIX and keys.is_ids_spec(parts[1]):
+        return _PER_HOST.get(parts[2])
     if key == keys.SIM_STATUS:
         return SimStatus
     kind = _BY_KEY.get(key)

@@ -141,3 +141,54 @@ def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.Argument
         return 2
     except KeyboardInterrupt:
         return 130
+
+
+class Inbox:
+    """A FIFO subscription received on the calling thread: no hand-off from a callback
+    thread to the loop that acts (a thread wake-up costs more than the control step).
+
+    ``get()`` blocks until a sample arrives, or until a wake-up: a session-local empty put
+    on the same key every ``wake_every`` s (it never leaves this process), so the loop can
+    time out, do periodic work and see a stop request between samples."""
+
+    def __init__(self, session: zenoh.Session, key_expr: str, wake_key: str | None = None,
+                 wake_every: float = 0.05, size: int = 4096) -> None:
+        self.session = session
+        self.sub = session.declare_subscriber(key_expr, zenoh.handlers.FifoChannel(size))
+        self._wake_key = wake_key or key_expr
+        self._every = wake_every
+        self._stop = threading.Event()
+        self._ticker = threading.Thread(target=self._wake_loop, name=f"wake {key_expr}",
+                                        daemon=True)
+        self._ticker.start()
+
+    def _wake_loop(self) -> None:
+        while not self._stop.wait(self._every):
+            self.wake()
+
+    def wake(self) -> None:
+        """Make a blocked ``get`` return None now."""
+        try:
+            self.session.put(self._wake_key, b"", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        except zenoh.ZError:
+            pass  # session closing
+
+    def get(self) -> zenoh.Sample | None:
+        """The next sample, or None for a wake-up."""
+        sample = self.sub.recv()
+        if len(sample.payload) == 0:
+            return None  # a wake-up (or an empty payload: never a valid message)
+        return sample
+
+    def try_get(self) -> zenoh.Sample | None:
+        """The next sample already waiting, without blocking (None: none, or a wake-up)."""
+        while (sample := self.sub.try_recv()) is not None:
+            if len(sample.payload):
+                return sample
+        return None
+
+    def close(self) -> None:
+        """Stop the wake-ups and undeclare (from the thread that calls ``get``)."""
+        self._stop.set()
+        self._ticker.join(1.0)
+        self.sub.undeclare()

@@ -45,6 +45,8 @@ class ConfigBook:
         self.messages: dict[str, list[ConfigMessage]] = {k: [] for k in KIND_NAMES}
         self.graphs: dict[int, Graph] = {}
         self.changes = 0  # bumped on every accepted message
+        # per kind: (changes, lo, hi, message in force for lo <= t < hi), asked every tick
+        self._memo: dict[str, tuple[int, float, float, ConfigMessage | None]] = {}
 
     def add(self, msg: ConfigMessage) -> str | None:
         """Store ``msg``; None if accepted (or already known), else the one-line reason."""
@@ -72,7 +74,18 @@ class ConfigBook:
         return None
 
     def active(self, kind: str, t: float) -> ConfigMessage | None:
-        return active_at(self.messages[kind], t)
+        """``active_at`` of this kind's messages, remembered until the next t_apply."""
+        memo = self._memo.get(kind)
+        if memo is not None and memo[0] == self.changes and memo[1] <= t < memo[2]:
+            return memo[3]
+        msgs = self.messages[kind]
+        due = [m.t_apply for m in msgs if m.t_apply <= t + 1e-9]
+        later = [m.t_apply for m in msgs if m.t_apply > t + 1e-9]
+        lo = max(due) - 1e-9 if due else float("-inf")
+        hi = min(later) - 1e-9 if later else float("inf")
+        found = active_at(msgs, t)
+        self._memo[kind] = (self.changes, lo, hi, found)
+        return found
 
     def wanted_neighbours(self, agent_id: int, t: float) -> set[int]:
         """In-neighbours of the active topology and of every pending one (subscribe early,

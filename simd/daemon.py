@@ -10,7 +10,6 @@ only when the lockstep clock (simd/clock.py) says every live agent answered tick
 from __future__ import annotations
 
 import argparse
-import queue
 import threading
 import time
 from collections import deque
@@ -20,8 +19,19 @@ import numpy as np
 import zenoh
 
 from fleetform.bus import keys
-from fleetform.bus.messages import Command, DecodeError, Faults, SimStatus, decode, encode
+from fleetform.bus.messages import (
+    Command,
+    CommandBatch,
+    DecodeError,
+    Faults,
+    Sensor,
+    SensorBatch,
+    SimStatus,
+    decode,
+    encode,
+)
 from fleetform.bus.node import (
+    Inbox,
     Rejects,
     Stopper,
     cli_main,
@@ -99,15 +109,18 @@ class Sim:
         self.phys = Physics(spawn, control_hz=cfg.control_hz, physics_hz=cfg.physics_hz,
                             failsafe=LevelDescent(control_hz=cfg.control_hz))
         self.clock = LockstepClock(timeout=cfg.lockstep_timeout)
-        self.cmds: queue.SimpleQueue[Command] = queue.SimpleQueue()
+        self.lock = threading.Lock()  # clock, command links, hosts: callbacks and the loop
         self.last_cmd_seq = [0] * cfg.n
-        self.live_lock = threading.Lock()
         self.rejects = Rejects(self.log)
         self.book = ConfigBook()  # simd only uses the faults of it (command and sensor links)
-        self.book_lock = threading.Lock()
         self.cmd_links = CommandLinks(cfg.n, self.phys.control_hz)
         self.sensor_links = SensorLinks(cfg.n)
         self.answered_prev: dict[int, int] = {}  # told to agents: who answered, up to seq
+        self.hosts: dict[str, tuple[int, ...]] = {}  # live hosts of several agents, by name
+        self.host_of: dict[int, str] = {}  # vehicle -> its host's name
+        self.host_pubs: dict[str, zenoh.Publisher] = {}
+        self._host_seq: dict[str, int] = {}
+        self._cmd_ids: dict[str, frozenset[int]] = {}  # command key -> ids it may carry
         self._status_seq = 0
         self.sent = [(0, 0)] * cfg.n  # per vehicle: (seq, perf ns) of the last sensor sent
         self.latency_us: deque[float] = deque(maxlen=100_000)
@@ -116,101 +129,166 @@ class Sim:
     def _declare(self) -> None:
         sess = self.session
         self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
+        if self.cfg.lockstep:
+            # received on the loop's own thread: no hand-off on the lockstep's critical path
+            self.inbox: Inbox | None = Inbox(sess, keys.ALL_CMDS, wake_key="fleet/simd/cmd",
+                                             wake_every=0.05, size=1 << 14)
+            cmd_sub = []
+        else:
+            self.inbox = None
+            cmd_sub = [sess.declare_subscriber(keys.ALL_CMDS, self._receive)]
         self._subs = [
-            sess.declare_subscriber(keys.ALL_CMDS, self._on_cmd),
+            *cmd_sub,
             sess.declare_subscriber(keys.FAULTS, self._on_faults),
+            sess.liveliness().declare_subscriber(keys.HOST_ALIVE, self._on_host, history=True),
             sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
         ]
-        self.sensor_pubs = [sess.declare_publisher(
-            keys.sensor(v), express=True, priority=zenoh.Priority.REAL_TIME,
-            congestion_control=zenoh.CongestionControl.BLOCK) for v in range(self.phys.n)]
+        self.sensor_pubs = [self._sensor_publisher(keys.sensor(v)) for v in range(self.phys.n)]
         self.status_pub = sess.declare_publisher(keys.SIM_STATUS)
 
-    # -- callbacks (zenoh threads) -------------------------------------------------------
-    def _on_cmd(self, sample: zenoh.Sample) -> None:
+    def _sensor_publisher(self, key: str) -> zenoh.Publisher:
+        return self.session.declare_publisher(key, express=True,
+                                              priority=zenoh.Priority.REAL_TIME,
+                                              congestion_control=zenoh.CongestionControl.BLOCK)
+
+    # -- what arrives (zenoh callbacks, or the lockstep loop's inbox) -----------------------
+    def _receive(self, sample: zenoh.Sample) -> None:
+        """A command, or a host's batch of them: each checked, timed, counted by the clock
+        and put through its link."""
         key = str(sample.key_expr)
+        part = key.split("/")[1]
+        now = time.perf_counter_ns()
         try:
-            c = decode(sample.payload.to_bytes(), Command)
-        except DecodeError as exc:
+            if part.isdigit():
+                cmds = [decode(sample.payload.to_bytes(), Command)]
+                allowed = frozenset((int(part),))
+            else:
+                allowed = self._cmd_ids.get(key)
+                if allowed is None:
+                    allowed = self._cmd_ids[key] = frozenset(keys.parse_ids(part))
+                cmds = decode(sample.payload.to_bytes(), CommandBatch).commands
+        except (DecodeError, ValueError) as exc:
             return self.rejects.reject(key, str(exc))
-        if keys.id_of(key) != c.id or not 0 <= c.id < self.phys.n:
+        with self.lock:
+            faults = self.book.active("faults", self.phys.t)
+            for c in cmds:
+                self._command(c, key, allowed, faults, now)
+
+    def _command(self, c: Command, key: str, allowed: frozenset[int], faults: Faults | None,
+                 now_ns: int) -> None:
+        if c.id not in allowed or not 0 <= c.id < self.phys.n:
             return self.rejects.reject(key, f"command for vehicle {c.id}")
         if c.seq <= self.last_cmd_seq[c.id]:
             return self.rejects.reject(key, f"seq {c.seq} after {self.last_cmd_seq[c.id]}")
         self.last_cmd_seq[c.id] = c.seq
         seq, sent_ns = self.sent[c.id]
         if c.sensor_seq == seq:  # sensor-to-command latency, measured where both ends are
-            self.latency_us.append((time.perf_counter_ns() - sent_ns) / 1e3)
-        self.cmds.put(c)
+            self.latency_us.append((now_ns - sent_ns) / 1e3)
+        if self.clock.answer(c.id, c.seq, c.sensor_seq):
+            self.log.info("tick %d: agent %d answers again", self.phys.tick, c.id)
+        self.cmd_links.offer(c, faults)
 
     def _on_alive(self, sample: zenoh.Sample) -> None:
         j = keys.id_of(str(sample.key_expr))
         if j is None:
             return
         up = sample.kind == zenoh.SampleKind.PUT
-        with self.live_lock:
+        with self.lock:
             self.clock.alive(j, up)
             if up and 0 <= j < self.phys.n:
                 self.last_cmd_seq[j] = 0  # a restarted agent counts from 1 again
+
+    def _on_host(self, sample: zenoh.Sample) -> None:
+        """A host of several agents came or went: batch its sensors, or stop batching."""
+        name = str(sample.key_expr).rsplit("/", 1)[-1]
+        try:
+            ids = tuple(keys.parse_ids(name))
+        except ValueError:
+            return self.rejects.reject(str(sample.key_expr), "not a host of agent ids")
+        with self.lock:
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.hosts[name] = ids
+                for v in ids:
+                    if self.host_of.get(v, name) != name:
+                        self.log.warning("vehicle %d claimed by two hosts (%s, %s)", v,
+                                         self.host_of[v], name)
+                    self.host_of[v] = name
+            else:
+                self.hosts.pop(name, None)
+                for v in ids:
+                    if self.host_of.get(v) == name:
+                        del self.host_of[v]
 
     def _on_faults(self, sample: zenoh.Sample) -> None:
         try:
             msg = decode_config("faults", sample.payload.to_bytes())
         except DecodeError as exc:
             return self.rejects.reject(str(sample.key_expr), str(exc))
-        with self.book_lock:
+        with self.lock:
             self.book.add(msg)
 
     # -- the tick ------------------------------------------------------------------------
     def _live_agents(self) -> set[int]:
-        with self.live_lock:
+        with self.lock:
             return {j for j in self.clock.live if 0 <= j < self.phys.n}
 
-    def _faults(self) -> Faults | None:
-        with self.book_lock:
-            return self.book.active("faults", self.phys.t)
+    def _host_publisher(self, name: str) -> zenoh.Publisher:
+        pub = self.host_pubs.get(name)
+        if pub is None:
+            pub = self.host_pubs[name] = self._sensor_publisher(f"fleet/{name}/sensor")
+        return pub
 
     def _publish_sensors(self) -> None:
-        """This tick's sensors through their links, to the agents the clock feeds."""
+        """This tick's sensors through their links, to the agents the clock feeds: one
+        message per host of several agents, one per lone agent."""
         stamp = time.time_ns()
-        with self.live_lock:
-            fed = self.clock.start_tick(range(self.phys.n), time.monotonic())
+        p = self.phys
+        with self.lock:
+            fed = self.clock.start_tick(range(p.n), time.monotonic())
+            faults = self.book.active("faults", p.t)
+            host_of = dict(self.host_of)
         fresh = []
         for v in fed:
-            s = self.phys.sensor(v, stamp)
+            s = p.sensor(v, stamp)
             s.lockstep = self.cfg.lockstep
-            s.answered = self.answered_prev
             fresh.append(s)
-        for s in self.sensor_links.send(fresh, self._faults(), self.phys.t):
-            with self.live_lock:
+        batches: dict[str, list[Sensor]] = {}
+        due = self.sensor_links.send(fresh, faults, p.t)
+        with self.lock:
+            for s in due:
                 self.clock.sent(s.id, s.seq)
+        for s in due:
+            host = host_of.get(s.id)
+            if host is not None:
+                batches.setdefault(host, []).append(s)
+                continue
+            s.answered = self.answered_prev
             self.sent[s.id] = (s.seq, time.perf_counter_ns())
             self.sensor_pubs[s.id].put(encode(s))
+        for host, sensors in batches.items():
+            seq = self._host_seq[host] = self._host_seq.get(host, 0) + 1
+            batch = SensorBatch(seq=seq, t=p.t, stamp=stamp, tick=p.tick,
+                                lockstep=self.cfg.lockstep, answered=self.answered_prev,
+                                sensors=sensors)
+            sent_ns = time.perf_counter_ns()
+            for s in sensors:
+                self.sent[s.id] = (s.seq, sent_ns)
+            self._host_publisher(host).put(encode(batch))
 
-    def _take(self, c: Command) -> None:
-        """A command received: the clock counts it; through its link, then held from when
-        it is due."""
-        with self.live_lock:
-            if self.clock.answer(c.id, c.seq, c.sensor_seq):
-                self.log.info("tick %d: agent %d answers again", self.phys.tick, c.id)
-        self.cmd_links.offer(c, self._faults())
-
-    def _apply_queued(self) -> None:
-        """Take every waiting command, then hold those falling due now (delayed ones too)."""
-        while True:
-            try:
-                self._take(self.cmds.get_nowait())
-            except queue.Empty:
-                break
-        for due in self.cmd_links.due(self.phys.t):
-            self.phys.apply(due)
+    def _apply_due(self) -> None:
+        """Hold the commands falling due now (delayed ones too)."""
+        with self.lock:
+            for due in self.cmd_links.due(self.phys.t):
+                self.phys.apply(due)
 
     def _gather_lockstep(self) -> None:
         """Until the clock ends the tick: every live agent sent a sensor answered it, or a
-        silent one was dropped. Nobody answering pauses it."""
+        silent one was dropped. Nobody answering pauses it. Commands are received here, on
+        this thread."""
+        assert self.inbox is not None
         while not self.stopper.stopped:
-            self._apply_queued()
-            with self.live_lock:
+            self._apply_due()
+            with self.lock:
                 poll = self.clock.poll(time.monotonic())
             if poll.verdict is Verdict.ADVANCE:
                 break
@@ -223,12 +301,11 @@ class Sim:
             if poll.verdict is Verdict.PAUSE:
                 self.log.warning("tick %d: no agent answers (waiting for %s); the clock "
                                  "is paused", self.phys.tick, sorted(poll.waiting))
-            try:
-                c = self.cmds.get(timeout=min(max(poll.until - time.monotonic(), 0.0), 0.05))
-            except queue.Empty:
-                continue
-            self._take(c)
-        with self.live_lock:
+            sample = self.inbox.get()  # a command, or a wake-up within 50 ms
+            while sample is not None:
+                self._receive(sample)
+                sample = self.inbox.try_get()
+        with self.lock:
             self.answered_prev = self.clock.end_tick()
 
     def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
@@ -243,14 +320,16 @@ class Sim:
         self._status_seq += 1
         lat = self.latency_percentiles()
         p = self.phys
+        with self.lock:
+            failsafe = [int(v) for v in p.failsafe.nonzero()[0]]
+            landed = [int(v) for v in p.landed.nonzero()[0]]
         self.status_pub.put(encode(SimStatus(
             seq=self._status_seq, t=p.t, stamp=time.time_ns(),
             clock="lockstep" if self.cfg.lockstep else "realtime", tick=p.tick,
             physics_hz=p.physics_hz, control_hz=p.control_hz, rtf=rtf,
             vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
-            cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1],
-            failsafe=[int(v) for v in p.failsafe.nonzero()[0]],
-            landed=[int(v) for v in p.landed.nonzero()[0]], rejected=self.rejects.as_dict())))
+            cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1], failsafe=failsafe,
+            landed=landed, rejected=self.rejects.as_dict())))
 
     def _wait_ready(self) -> None:
         """Publish nothing before the fleet can hear it: linked to a peer; in lockstep, every
@@ -269,7 +348,7 @@ class Sim:
                                   sorted(set(range(p.n)) - self._live_agents()))
                 time.sleep(0.02)
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
-            with self.book_lock:
+            with self.lock:
                 self.book.add(m)
         if self.book.messages["faults"]:
             self.log.info("fault rules up to version %d held",
@@ -281,12 +360,23 @@ class Sim:
         deadline = time.monotonic() + READY_WAIT
         while not self.stopper.stopped and time.monotonic() < deadline:
             want = range(p.n) if recorder else sorted(self._live_agents())
-            if all(self.sensor_pubs[v].matching_status.matching for v in want):
+            with self.lock:
+                host_of = dict(self.host_of)
+            pubs = [self._host_publisher(host_of[v]) if v in host_of else self.sensor_pubs[v]
+                    for v in want]
+            if all(pub.matching_status.matching for pub in pubs):
                 break
             time.sleep(0.005)
 
     def run(self) -> int:
         self._declare()
+        try:
+            return self._run()
+        finally:
+            if self.inbox is not None:
+                self.inbox.close()
+
+    def _run(self) -> int:
         cfg, p = self.cfg, self.phys
         self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
                       p.n, "lockstep" if cfg.lockstep else "realtime", p.control_hz,
@@ -313,10 +403,11 @@ class Sim:
                     time.sleep(delay)
                 elif delay < -0.5:  # far behind (machine stalled): do not try to catch up
                     next_tick = time.monotonic()
-                self._apply_queued()
-                with self.live_lock:
+                self._apply_due()
+                with self.lock:
                     self.clock.end_tick()
-            p.advance()
+            with self.lock:
+                p.advance()
         wall = time.monotonic() - t_wall0
         self._publish_status(p.t / max(wall, 1e-9))
         p50, p99 = self.latency_percentiles(len(self.latency_us))

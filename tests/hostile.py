@@ -22,6 +22,8 @@ GOOD_STATE = {"seq": 1, "t": 0.0, "stamp": 1, "id": 0, "tick": 0, "pos": [0.0, 0
 
 
 def garbage(key: str, i: int, rng: random.Random) -> bytes:
+    if "-" in key.split("/")[1]:
+        return batch_garbage(key, i, rng)
     base = dict(GOOD_STATE, id=i)
     if key.endswith("/sensor"):
         base.update(rate=[0.0, 0.0, 0.0])
@@ -48,6 +50,26 @@ def garbage(key: str, i: int, rng: random.Random) -> bytes:
     return json.dumps(base).encode()  # seq 1 again: stale / duplicate
 
 
+def batch_garbage(key: str, n: int, rng: random.Random) -> bytes:
+    """For a host's batch keys (fleet/0-<n-1>/sensor, .../cmd): malformed batches, and
+    well-formed ones that carry ids the key does not name or replay an old seq."""
+    inner_key = "fleet/0/" + key.rsplit("/", 1)[-1]
+    inner = json.loads(garbage(inner_key, 0, random.Random(1)))  # a plausible member
+    field = "sensors" if key.endswith("/sensor") else "commands"
+    choice = rng.randrange(4)
+    if choice == 0:
+        return garbage(inner_key, 0, rng)  # a lone message where a batch belongs
+    if choice == 1:
+        return json.dumps({"seq": 1, "t": 0.0, "stamp": 1, "tick": 0,
+                           field: [garbage(inner_key, 0, rng).decode(errors="replace")]}
+                          ).encode()
+    if choice == 2:
+        return json.dumps({"seq": 10**9, "t": 0.0, "stamp": 1, "tick": 0,
+                           field: [dict(inner, id=n + 7, seq=10**9)]}).encode()  # not its id
+    return json.dumps({"seq": 1, "t": 0.0, "stamp": 1, "tick": 0,
+                       field: [inner]}).encode()  # stale seq
+
+
 CONFIG_GARBAGE = [
     b'{"seq":1,"t":0,"stamp":1,"version":1000000,"name":"x","n":3,"edges":[[0,0]]}',  # loop
     b'{"seq":1,"t":0,"stamp":1,"version":1000001,"name":"x","n":3,"edges":[[0,7]]}',  # id
@@ -67,6 +89,8 @@ def main() -> int:
         int(sys.argv[4])
     rng = random.Random(5)
     keys = [(f"fleet/{i}/{kind}", i) for i in range(n) for kind in ("sensor", "cmd", "state")]
+    # the batch keys of hosts 0-1, 0-2, ...: whichever a fleet of n runs
+    keys += [(f"fleet/0-{k}/{kind}", k + 1) for k in range(1, n) for kind in ("sensor", "cmd")]
     sent = 0
     with zenoh.open(make_config(connect=[endpoint])) as s:
         pubs = {k: s.declare_publisher(k) for k, _ in keys}

@@ -139,6 +139,15 @@ def fmt_value(v: float | None, unit: str = "", scale: float = 1.0, digits: int =
     return "-" if v is None else f"{v * scale:.{digits}f}{unit}"
 
 
+def fmt_cm(v: float | None) -> str:
+    """Metres as centimetres, three significant decimals where they mean something."""
+    if v is None:
+        return "-"
+    cm = v * 100
+    return f"{cm:.3f} cm" if abs(cm) < 10 else f"{cm:.2f} cm" if abs(cm) < 100 else \
+        f"{cm:.0f} cm"
+
+
 def phase_table(rows: list[dict], title: str):
     """The phase table as a rich Table, the same in ``fleet report`` and ``fleet up``."""
     from rich.table import Table
@@ -150,7 +159,7 @@ def phase_table(rows: list[dict], title: str):
     for r in rows:
         table.add_row(r["phase"], f"{r['start']:.1f} s", fmt_value(r["settle_5cm"], " s", digits=1),
                       fmt_value(r["settle_1cm"], " s", digits=1),
-                      *(fmt_value(r[k], " cm", 100, 3)
+                      *(fmt_cm(r[k])
                         for k in ("steady_rms", "steady_max", "end_error", "leader_rms")),
                       f"{r['max_tilt_deg']:.1f} deg")
     return table

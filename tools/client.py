@@ -65,10 +65,12 @@ class FleetClient:
 
 
 class StateLog:
-    """Collects every agent's published state (for end-of-run summaries).
+    """Collects every agent's view (every 10th state: ``fleet/<id>/view``) for the progress
+    line and the end-of-run summary.
 
-    The callback only keeps the raw bytes (decoding happens when asked), so watching a
-    fast lockstep run costs its processes as little CPU as possible."""
+    Views, not states: receiving costs zenoh-python about 70 us of CPU per message here, so
+    a hundred agents' 100 Hz states would take most of a core. Only the raw bytes are kept
+    (decoding happens when asked)."""
 
     def __init__(self, session: zenoh.Session, n: int) -> None:
         self.n = n
@@ -77,10 +79,13 @@ class StateLog:
         self.lock = threading.Lock()
         # A ring channel drained by ``poll`` (no Python callback per message); the caller
         # polls often enough (every 0.1 s is 30x margin at 3 agents x 1000 ticks/s).
-        self._sub = session.declare_subscriber(keys.ALL_STATES,
+        self._closed = False
+        self._sub = session.declare_subscriber(keys.ALL_VIEWS,
                                                zenoh.handlers.RingChannel(100_000))
 
     def poll(self) -> None:
+        if self._closed:
+            return
         with self.lock:
             while (sample := self._sub.try_recv()) is not None:
                 b = sample.payload.to_bytes()
@@ -98,6 +103,12 @@ class StateLog:
                 continue
             out[st.id] = st
         return out
+
+    def close(self) -> None:
+        """Take what is left, and stop listening (before the session closes)."""
+        self.poll()
+        self._closed = True
+        self._sub.undeclare()
 
     def run(self, configs: list[ConfigMessage]) -> Run:
         """What was heard, as a Run (the shape a recording is read into), with the

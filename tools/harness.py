@@ -196,3 +196,87 @@ def start_fleet(sup: Supervisor, endpoint: str, n: int, simd_args: Iterable[str]
     for i in range(n):
         sup.module(f"agent{i}", "agentd.daemon", "--id", str(i), *agent_args, "-e", endpoint)
     sup.module("simd", "simd.daemon", "-n", str(n), *simd_args, "-e", endpoint)
+
+
+class Fleet:
+    """A fleet brought up step by step on an open session, each step waiting for what
+    makes the next one safe (``fleet up`` and ``fleet bench`` fly through this):
+    ``router`` -> ``recorder`` (its token: its subscriptions are known) -> ``agents`` (their
+    tokens: linked and configured) -> ``confirm`` (every agent holds the configuration)
+    -> ``simd``. A vital child that dies, or ``should_stop()``, ends any wait."""
+
+    def __init__(self, sup: Supervisor, session: zenoh.Session, meeting: str,
+                 timeout: float = 30.0, should_stop: Callable[[], bool] | None = None) -> None:
+        from fleetform.bus import keys
+
+        self.sup = sup
+        self.session = session
+        self.meeting = meeting
+        self.timeout = timeout
+        self.should_stop = should_stop or (lambda: False)
+        self.vital: list[str] = []
+        self.hosts: list[str] = []
+        self.agents = Tokens(session, keys.AGENT_ALIVE)
+
+    def _wait(self, pred: Callable[[], bool], what: str) -> None:
+        if not wait_until(pred, self.timeout, what, check=lambda: self.sup.check(self.vital),
+                          should_stop=self.should_stop, every=0.05):
+            raise InterruptedError(what)
+
+    def router(self) -> None:
+        self.sup.module("router", "tools.cli", "router", "-l", self.meeting)
+        self.vital.append("router")
+
+    def recorder(self, path: str, *args: str) -> None:
+        """Start ``fleet record`` and wait for its token (declared after its
+        subscriptions, so once seen here they are known to the fleet too)."""
+        from fleetform.bus import keys
+
+        self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q", *args,
+                        "-e", self.meeting)
+        self.vital.append("recorder")
+        tokens = Tokens(self.session, keys.RECORDER_ALIVE)
+        try:
+            self._wait(lambda: keys.RECORDER_ALIVE in tokens, "the recorder to come up")
+        finally:
+            tokens.close()
+
+    def start_agents(self, groups: list[list[int]], *args: str) -> list[str]:
+        """One agentd per group of ids (a lone agent or a host of several): their names."""
+        from fleetform.bus import keys
+
+        names = []
+        for group in groups:
+            name = f"agent{group[0]}" if len(group) == 1 else f"agents{keys.ids_spec(group)}"
+            self.sup.module(name, "agentd.daemon", "--id", keys.ids_spec(group), *args,
+                            "-e", self.meeting)
+            names.append(name)
+        self.hosts += names
+        return names
+
+    def wait_agents(self, ids: Iterable[int]) -> None:
+        want = set(ids)
+        self._wait(lambda: self.agents.ids() >= want,
+                   f"agents {sorted(want - self.agents.ids())} to come up")
+
+    def confirm(self, publish: Callable[[], None], versions: set[int], ids: Iterable[int]
+                ) -> None:
+        """``publish()`` until every agent of ``ids`` holds every version."""
+        ids = sorted(ids)
+
+        def held() -> bool:
+            publish()
+            got = configs_held(self.session, timeout=0.5)
+            return all(versions <= got.get(i, set()) for i in ids)
+        self._wait(held, f"agents {ids} to confirm the configuration")
+
+    def simd(self, *args: str) -> None:
+        self.sup.module("simd", "simd.daemon", *args, "-e", self.meeting)
+
+    def stop(self) -> None:
+        """The fleet first, the recorder once it has drained what they sent, the router
+        last."""
+        self.sup.stop([k for k in self.sup.procs if k not in ("recorder", "router")])
+        self.sup.stop(["recorder"], timeout=30)
+        self.sup.stop(["router"])
+        self.agents.close()

@@ -11,6 +11,7 @@ Children run under the fleet harness (tools/harness.py): own process groups, sto
 from __future__ import annotations
 
 import argparse
+import os
 import socket
 import tempfile
 import time
@@ -21,7 +22,6 @@ import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from fleetform.bus import keys
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
 from fleetform.bus.session import MEETING_POINT, make_config
@@ -29,7 +29,8 @@ from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import nonneg, probability
 from fleetform.tools.client import FleetClient, StateLog
-from fleetform.tools.harness import ChildDiedError, Supervisor, Tokens, configs_held, wait_until
+from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor
+from fleetform.tools.mcapio import load_run
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -63,9 +64,38 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--jitter", type=nonneg, default=0.0, metavar="MS",
                    help="uniform +-jitter on that delay, ms")
     u.add_argument("--fault-seed", type=int, default=0, help="seed of the link faults")
+    u.add_argument("--agents-per-process", type=int, default=None, metavar="K",
+                   help="agents hosted by each agentd process (default: at most one process "
+                        f"per core, each hosting up to {AGENTS_PER_HOST} agents; 1 = one "
+                        "process per agent)")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     u.set_defaults(func=run_up)
+
+
+AGENTS_PER_HOST = 25  # agents one agentd process hosts comfortably at 100 Hz
+
+
+def host_groups(n: int, per_process: int | None = None, cores: int | None = None
+                ) -> list[list[int]]:
+    """How ``fleet up`` spreads n agents over agentd processes.
+
+    With ``per_process`` K: ceil(n / K) processes of K (the last may hold fewer). Without:
+    as few processes as hold at most AGENTS_PER_HOST agents each, but at least one per core
+    once there are enough agents to share (a process's agents run one after another, so
+    more processes than cores only add context switches and sessions), and the agents split
+    evenly: 3 -> one process of 3; 30 on 2 cores -> 15 + 15; 100 on 2 cores -> 50 + 50."""
+    if n < 1:
+        raise ValueError(f"a fleet needs at least one agent, got {n}")
+    if per_process is not None:
+        if per_process < 1:
+            raise ValueError(f"--agents-per-process must be >= 1, got {per_process}")
+        k = per_process
+    else:
+        cores = max(cores or os.cpu_count() or 1, 1)
+        procs = min(cores, -(-n // AGENTS_PER_HOST))
+        k = -(-n // procs)
+    return [list(range(i, min(i + k, n))) for i in range(0, n, k)]
 
 
 def endpoint_port(endpoint: str) -> tuple[str, int]:
@@ -97,6 +127,7 @@ class Plan:
     msgs: list[ConfigMessage]
     duration: float
     gain_args: list[str]
+    groups: list[list[int]]  # the agents of each agentd process
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Plan:
@@ -113,12 +144,15 @@ class Plan:
                                rules=[rule], seed=args.fault_seed, t_apply=0.0))
         gains = [f"--gain={k}={v!r}" if isinstance(v, str) else f"--gain={k}={v}"
                  for k, v in sc.gains.items()]
-        return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains)
+        groups = host_groups(n, args.agents_per_process)
+        return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains, groups)
 
 
 def run_up(args: argparse.Namespace) -> int:
     plan = Plan.from_args(args)
     console = Console(stderr=False)
+    if not console.is_terminal:
+        console.width = max(console.width, 110)  # the summary table's nine columns
     if args.dash and not console.is_terminal:
         raise ValueError("--dash needs a terminal (run without it, or use 'fleet dash --plain' "
                          "from another shell)")
@@ -127,99 +161,72 @@ def run_up(args: argparse.Namespace) -> int:
     log_dir = Path(args.log_dir) if args.log_dir else Path(
         tempfile.mkdtemp(prefix="fleetform-logs-"))
     if not args.quiet:
-        console.print(f"fleet: {plan.n} agents, scenario [bold]{plan.scenario.name}[/], "
-                      f"{args.clock} clock, meeting point {args.meeting}; process logs in "
-                      f"{log_dir}")
+        console.print(f"fleet: {plan.n} agents in {len(plan.groups)} process"
+                      f"{'es' if len(plan.groups) > 1 else ''}, scenario "
+                      f"[bold]{plan.scenario.name}[/], {args.clock} clock, meeting point "
+                      f"{args.meeting}; process logs in {log_dir}")
     try:
         with Supervisor(log_dir) as kids:
-            return _fly(plan, args, kids, console)
+            rc, views = _fly(plan, args, kids, console)
     except (ChildDiedError, TimeoutError) as exc:
         raise ValueError(str(exc)) from None
+    if rc == 0:
+        _summary(console, plan, args, views)
+    return rc
 
 
-def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Console) -> int:
+def _summary(console: Console, plan: Plan, args: argparse.Namespace, views: StateLog) -> None:
+    """The phase table of the flight: from the recording if there is one (every state, the
+    same numbers as ``fleet report``), else from the agents' 10 Hz views."""
+    if args.record:
+        run, what = load_run(args.record), "every state recorded"
+    else:
+        run, what = views.run(plan.msgs), "from the 10 Hz views"
+    rows = phase_rows(run, plan.scenario.phases or None)[3]
+    console.print(phase_table(rows, f"scenario {plan.scenario.name}: {plan.n} agents, "
+                                    f"{args.clock} clock - formation error (RMS about the "
+                                    f"centroid), {what}"))
+
+
+def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Console
+         ) -> tuple[int, StateLog | None]:
+    """Start everything, fly, and stop everything: (exit status, the views heard)."""
     log = setup_logging("fleet", "warning" if args.quiet else "info")
     stopper = Stopper()
-    meet = ["-e", args.meeting]
-    vital = ["router", "recorder"]
-    if not args.no_router:
-        kids.module("router", "tools.cli", "router", "-l", args.meeting)
-    try:
-        with zenoh.open(make_config(connect=[args.meeting])) as session:
+    with zenoh.open(make_config(connect=[args.meeting])) as session:
+        fleet = Fleet(kids, session, args.meeting, args.start_timeout, lambda: stopper.stopped)
+        try:
+            if not args.no_router:
+                fleet.router()
             if args.record:
-                _start_recorder(kids, session, args, plan, stopper)
-            agents = Tokens(session, keys.AGENT_ALIVE)
+                fleet.recorder(args.record, "--scenario", plan.scenario.name)
             # the launcher serves the timeline too: agents that start fetch it from here
             _queryables = serve_configs(session, lambda kind: [
                 m for m in plan.msgs if config_kind(m).name == kind])
-            for i in range(plan.n):
-                kids.module(f"agent{i}", "agentd.daemon", "--id", str(i), "--control-hz",
-                            str(plan.scenario.control_hz), *plan.gain_args, *meet)
-            if not _wait(lambda: agents.ids() >= set(range(plan.n)), args.start_timeout,
-                         f"agents {sorted(set(range(plan.n)) - agents.ids())} to come up",
-                         kids, vital + [f"agent{i}" for i in range(plan.n)], stopper):
-                return 130
+            fleet.start_agents(plan.groups, "--control-hz", str(plan.scenario.control_hz),
+                               *plan.gain_args)
+            fleet.wait_agents(range(plan.n))
             client = FleetClient(session)
-            _confirm_timeline(session, client, plan, args.start_timeout, kids, stopper)
+            fleet.confirm(lambda: client.publish(plan.msgs), {m.version for m in plan.msgs},
+                          range(plan.n))
             log.info("%d agents up, scenario %s confirmed", plan.n, plan.scenario.name)
+            # views, not the 100 Hz states: N agents' states cost a process ~70 us each
             states = StateLog(session, plan.n)
-            kids.module("simd", "simd.daemon", "-n", str(plan.n), "--scenario",
-                        plan.scenario_arg, "--clock", args.clock, "--duration",
-                        str(plan.duration), *meet)
+            fleet.simd("-n", str(plan.n), "--scenario", plan.scenario_arg, "--clock",
+                       args.clock, "--duration", str(plan.duration))
             if args.dash:
                 completed = _watch_dash(session, args.meeting, kids, stopper)
             else:
                 completed = _watch(console, kids, client, states, plan.duration, stopper,
                                    args.quiet)
+            states.close()
             if not completed:
-                return 130 if stopper.stopped else 1
-            rows = phase_rows(states.run(plan.msgs), plan.scenario.phases or None)[3]
-            console.print(phase_table(rows, f"scenario {plan.scenario.name}: {plan.n} agents, "
-                                            f"{args.clock} clock - formation error (RMS about "
-                                            "the centroid)"))
-            return 0
-    finally:
-        # the fleet first, the recorder once it has drained what they sent, the router last
-        kids.stop([k for k in kids.procs if k not in ("recorder", "router")])
-        kids.stop(["recorder"], timeout=30)
-        kids.stop(["router"])
-
-
-def _wait(pred, timeout: float, what: str, kids: Supervisor, vital: list[str],
-          stopper: Stopper) -> bool:
-    return wait_until(pred, timeout, what, check=lambda: kids.check(vital),
-                      should_stop=lambda: stopper.stopped, every=0.05)
-
-
-def _start_recorder(kids: Supervisor, session: zenoh.Session, args: argparse.Namespace,
-                    plan: Plan, stopper: Stopper) -> None:
-    """Start the recorder first and wait for its token: it declares its subscriptions
-    before its token, so once the token is seen here they are known to the fleet too."""
-    kids.module("recorder", "tools.cli", "record", "-o", args.record, "-q", "--scenario",
-                plan.scenario.name, "-e", args.meeting)
-    recorder = Tokens(session, keys.RECORDER_ALIVE)
-    try:
-        _wait(lambda: keys.RECORDER_ALIVE in recorder, args.start_timeout,
-              "the recorder to come up", kids, ["router", "recorder"], stopper)
-    finally:
-        recorder.close()
-
-
-def _confirm_timeline(session: zenoh.Session, client: FleetClient, plan: Plan,
-                      timeout: float, kids: Supervisor, stopper: Stopper) -> None:
-    """Publish the timeline until every agent says it holds all of it."""
-    want = {m.version for m in plan.msgs}
-    deadline = time.monotonic() + timeout
-    while not stopper.stopped:
-        client.publish(plan.msgs)
-        held = configs_held(session, timeout=0.5)
-        short = sorted(i for i in range(plan.n) if not want <= held.get(i, set()))
-        if not short:
-            return
-        kids.check(["router", "recorder"])
-        if time.monotonic() > deadline:
-            raise TimeoutError(f"agents {short} did not confirm the scenario within "
-                               f"{timeout:.0f} s")
+                return (130 if stopper.stopped else 1), None
+            return 0, states
+        except InterruptedError:
+            return 130, None
+        finally:
+            fleet.stop()
 
 
 def _watch(console: Console, kids: Supervisor, client: FleetClient, states: StateLog,

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import argparse
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -13,10 +13,14 @@ from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
 from fleetform.bus.messages import (
+    Command,
+    CommandBatch,
     DecodeError,
     Faults,
     Formation,
     Reference,
+    Sensor,
+    SensorBatch,
     SimStatus,
     State,
     Topology,
@@ -53,6 +57,25 @@ def records(path: str | Path) -> Iterator[Record]:
         except (McapError, ValueError, EOFError) as exc:
             raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try "
                                  "'fleet mcap recover'") from None
+
+
+def vehicle_messages(recs: Iterable[Record], what: str) -> Iterator[Sensor | Command]:
+    """Every sensor (``what="sensor"``) or command (``"cmd"``) recorded, one per vehicle
+    and tick, whether it crossed the wire alone (``fleet/<id>/...``) or in a host's batch
+    (``fleet/<ids>/...``); in recorded order. Undecodable payloads are skipped."""
+    lone, batch = (Sensor, SensorBatch) if what == "sensor" else (Command, CommandBatch)
+    for r in recs:
+        parts = r.topic.split("/")
+        if len(parts) != 3 or parts[0] != "fleet" or parts[2] != what:
+            continue
+        try:
+            if parts[1].isdigit():
+                yield decode(r.data, lone)
+            else:
+                b = decode(r.data, batch)
+                yield from (b.sensors if what == "sensor" else b.commands)
+        except DecodeError:
+            continue
 
 
 def metadata(path: str | Path) -> dict[str, dict[str, str]]:

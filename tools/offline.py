@@ -81,13 +81,12 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
             last_seq[s.id] = s.seq
             a, box = agents[s.id], trackers[s.id]
             # what agent i's subscriptions delivered since it last ran
-            faults = a.book.active("faults", s.t)
             wanted = a.book.wanted_neighbours(a.id, s.t)
             for st in pending[a.id]:
                 if st.id in wanted:
-                    box.offer(st, faults)
+                    box.receive(st)
             pending[a.id] = []
-            cmd, st = a.step(s, box.view(s.t))
+            cmd, st = a.step(s, box.view(s.t, a.book.active("faults", s.t)))
             st.lost = box.lost()
             clock.answer(cmd.id, cmd.seq, cmd.sensor_seq)
             cmd_links.offer(cmd, sim_faults)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
+from functools import cached_property
 from typing import TYPE_CHECKING
 
 if TYPE_CHECKING:
@@ -68,8 +69,16 @@ class Graph:
     def laplacian(self) -> np.ndarray:
         return self.degree() - self.adjacency()
 
+    @cached_property
+    def _in(self) -> dict[int, list[int]]:
+        out: dict[int, list[int]] = {}
+        for j, i in self.edges:
+            out.setdefault(i, []).append(j)
+        return out
+
     def in_neighbours(self, i: int) -> list[int]:
-        return [j for j, k in self.edges if k == i]
+        """Who agent i listens to (asked every control tick: looked up, not searched)."""
+        return self._in.get(i, [])
 
     def reachable_from(self, sources: Iterable[int]) -> set[int]:
         """Agents with a directed path from any of ``sources`` (information flows j -> i)."""

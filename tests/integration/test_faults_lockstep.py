@@ -9,7 +9,7 @@ import pytest
 
 from fleetform.bus.messages import FaultRule, Faults, Sensor, State, decode
 from fleetform.scenarios import scenario as scenarios
-from fleetform.tools.mcapio import records
+from fleetform.tools.mcapio import records, vehicle_messages
 from fleetform.tools.offline import fly
 from tests.conftest import FLEET, Procs, free_port
 
@@ -30,12 +30,15 @@ def fly_recorded(tmp_path, *args):
 
 
 def by_tick(path, suffix, kind):
-    """Recorded messages of ``kind`` on keys ending in ``suffix``, by tick and id."""
+    """Recorded messages of ``kind`` on keys ending in ``suffix``, by tick and id (sensors
+    and commands alone or in a host's batch)."""
     out = {}
-    for r in records(path):
-        if r.topic.endswith(suffix):
-            m = decode(r.data, kind)
-            out.setdefault(m.tick, {})[m.id] = m
+    if suffix in ("/sensor", "/cmd"):
+        msgs = vehicle_messages(records(path), suffix[1:])
+    else:
+        msgs = (decode(r.data, kind) for r in records(path) if r.topic.endswith(suffix))
+    for m in msgs:
+        out.setdefault(m.tick, {})[m.id] = m
     return out
 
 
@@ -44,13 +47,15 @@ FAULTS = ('faults = [{loss = 0.3, delay_ms = 50.0, jitter_ms = 10.0}, '
           '{link = "cmd", loss = 0.1, delay_ms = 20.0}]\nfault_seed = 4\n')
 
 
-def test_every_kind_of_link_fault_from_a_scenario_matches_in_process(tmp_path):
+@pytest.mark.parametrize("per_process", ["1", "3"], ids=["process per agent", "one host"])
+def test_every_kind_of_link_fault_from_a_scenario_matches_in_process(tmp_path, per_process):
     paper = (scenarios.HERE / "paper.toml").read_text()
     first = 'reference = { kind = "hold", x = 0.0, y = 0.0 }\n'
     sc_file = tmp_path / "faulty.toml"
     sc_file.write_text(paper.replace(first, first + FAULTS, 1).replace('name = "paper"',
                                                                       'name = "faulty"'))
-    out = fly_recorded(tmp_path, "--scenario", str(sc_file))
+    out = fly_recorded(tmp_path, "--scenario", str(sc_file), "--agents-per-process",
+                       per_process)
     sensors = by_tick(out, "/sensor", Sensor)
     ref = fly(scenarios.load(str(sc_file)), duration=20.0)
     # the physics saw exactly the same inputs: every vehicle state simd published matches
@@ -63,9 +68,12 @@ def test_every_kind_of_link_fault_from_a_scenario_matches_in_process(tmp_path):
     assert ref.formation_error[ref.at(14.99)] < 0.05  # and the line still forms (2.2 cm)
 
 
-def test_lockstep_with_loss_and_delay_matches_in_process(tmp_path):
+@pytest.mark.parametrize("per_process", ["1", "2"], ids=["process per agent", "hosts of 2"])
+def test_lockstep_with_loss_and_delay_matches_in_process(tmp_path, per_process):
+    """With hosts of 2 (agents 0 and 1 in one process, 2 in another) the faulty links run
+    between agents of the same host too: the link layer still draws every loss."""
     out = fly_recorded(tmp_path, "--loss", "0.3", "--delay", "50", "--jitter", "10",
-                       "--fault-seed", "4")
+                       "--fault-seed", "4", "--agents-per-process", per_process)
     states = by_tick(out, "/state", State)
     pos = np.array([[states[k][i].pos for i in range(3)] for k in sorted(states)])
     f = Faults(seq=0, t=0.0, stamp=0, version=9, t_apply=0.0, seed=4,

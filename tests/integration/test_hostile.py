@@ -1,6 +1,7 @@
 """A flight under a flood of malformed input on every key the fleet subscribes: it flies
 exactly as without it (bit for bit, in lockstep), every daemon stays up, and the rejections
-are counted in the daemons' status."""
+are counted in the daemons' status. The fleet runs a host of two agents (0, 1: batched
+sensors and commands) and a lone agent (2: its own keys), so every kind of key is hit."""
 
 
 import sys
@@ -24,7 +25,8 @@ def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
     w.wait_connected()
     rec = tmp_path / "hostile.mcap"
     fleet = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
-                        "--duration", "30", "--meeting", ep, "--record", str(rec))
+                        "--duration", "30", "--meeting", ep, "--record", str(rec),
+                         "--agents-per-process", "2")
     w.wait_for(lambda: w.status is not None and w.status.t > 0.5, 60, "the fleet flying")
     flood = procs.start("hostile", [sys.executable, "-m", "tests.hostile", ep, "60", "1500", "3"])
     assert fleet.wait(300) == 0, procs.log("fleet")

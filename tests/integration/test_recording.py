@@ -14,7 +14,7 @@ from mcap.reader import make_reader
 
 from fleetform.bus.messages import State, decode
 from fleetform.bus.session import make_config
-from fleetform.tools.mcapio import records, recover
+from fleetform.tools.mcapio import records, recover, vehicle_messages
 from fleetform.topology.formations import formation_error, formation_offsets
 from tests.conftest import FLEET, Procs, free_port
 
@@ -34,12 +34,24 @@ def assert_contiguous(by_key, pattern_keys):
         assert s == list(range(1, len(s) + 1)), f"{key}: seq not contiguous"
 
 
+def per_vehicle_seqs(path, what):
+    """Per vehicle, the seqs of its sensors (or commands), alone or in a host's batch."""
+    out = {}
+    for m in vehicle_messages(records(path), what):
+        out.setdefault(m.id, []).append(m.seq)
+    return out
+
+
 def test_lockstep_run_recorded_without_loss(lockstep_recording):
     by_key = seqs_by_key(lockstep_recording)
-    per_agent = [f"fleet/{i}/{k}" for i in range(3) for k in ("sensor", "cmd", "state")]
-    assert_contiguous(by_key, per_agent)
-    for key in per_agent:
-        assert len(by_key[key]) == 4500, key  # every tick of the 45 s scenario
+    assert_contiguous(by_key, [k for k in by_key if k.split("/")[-1] in ("sensor", "cmd",
+                                                                           "state")])
+    for i in range(3):
+        assert len(by_key[f"fleet/{i}/state"]) == 4500, i  # every tick of the 45 s scenario
+    for what in ("sensor", "cmd"):
+        seqs = per_vehicle_seqs(lockstep_recording, what)
+        assert sorted(seqs) == [0, 1, 2]
+        assert all(s == list(range(1, 4501)) for s in seqs.values()), what
     assert "sim/status" in by_key and "fleet/topology" in by_key
     assert any(k.startswith("fleet/alive/agent/") for k in by_key)  # liveliness changes
 
@@ -160,7 +172,7 @@ def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp
 
     by_key = seqs_by_key(full)
     keys = [f"fleet/{i}/{k}" for i in range(3) for k in ("sensor", "cmd", "state")]
-    assert_contiguous(by_key, keys)
+    assert_contiguous(by_key, keys)  # three agentd processes: each its own keys
     assert len(by_key["fleet/0/sensor"]) == 2000  # 20 s at 100 Hz, every one recorded
 
     fixed = tmp_path / "fixed.mcap"

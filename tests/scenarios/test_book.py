@@ -54,3 +54,18 @@ def test_wanted_neighbours_include_pending_switch():
     b.add(topo(2, t_apply=15.0, edges=[(2, 0), (0, 1), (1, 2)]))  # L2: 0 listens to 2
     assert b.wanted_neighbours(0, 10.0) == {1, 2}  # subscribed early to 2
     assert b.wanted_neighbours(0, 16.0) == {2}
+
+
+def test_active_is_remembered_but_never_stale():
+    """The book remembers what is in force until the next t_apply or the next message."""
+    b = ConfigBook()
+    b.add(topo(1))
+    b.add(topo(3, t_apply=15.0))
+    for t in (0.0, 5.0, 14.99, 14.999999):
+        assert b.active("topology", t).version == 1
+    assert b.active("topology", 15.0).version == 3
+    assert b.active("topology", 14.0).version == 1  # back in time too
+    b.add(topo(4, t_apply=10.0))  # a new message: the memo is not trusted any more
+    assert b.active("topology", 12.0).version == 4
+    assert b.active("topology", 16.0).version == 4
+    assert active_at(b.messages["topology"], 16.0).version == 4

@@ -17,7 +17,9 @@ def run(module, *args, timeout=30):
 
 
 @pytest.mark.parametrize("module,args,why", [
-    ("fleetform.agentd.daemon", ["--id", "-1"], "--id must be >= 0"),
+    ("fleetform.agentd.daemon", ["--id", "-1"], "agent ids are ranges and ids like 0-9,20"),
+    ("fleetform.agentd.daemon", ["--id", "5-2"], "bad id range '5-2'"),
+    ("fleetform.tools.cli", ["up", "--agents-per-process", "0"], "must be >= 1"),
     ("fleetform.agentd.daemon", ["--id", "1", "--gain", "att_a1=-3"], "att_a1 must be a positive"),
     ("fleetform.agentd.daemon", ["--id", "1", "--gain", "nonsense=3"], "unknown field"),
     ("fleetform.simd.daemon", ["-n", "0"], "-n must be >= 1"),
