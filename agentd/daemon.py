@@ -39,6 +39,7 @@ from fleetform.bus.messages import (
     Sensor,
     SensorBatch,
     State,
+    VehicleSnapshot,
     decode,
     encode,
 )
@@ -59,6 +60,7 @@ from fleetform.control.backstepping import Gains, gains_from
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
+CMD_CHUNK = 16  # a host sends its commands in messages of at most this many agents
 
 
 @dataclass
@@ -99,6 +101,8 @@ class AgentNode:
         self.handed: list[State] = []  # their states of the last tick, not yet taken
         self._subs_key: tuple | None = None
         self.last_sensor_seq = 0
+        self.last_sensor: Sensor | None = None  # for a restarted simd (fleet/<id>/vehicle)
+        self.last_u: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
         self._view_seq = 0
         self._held_seq = 0
         self._last_tick_wall: float | None = None
@@ -118,6 +122,7 @@ class AgentNode:
             keys.view(self.id), priority=zenoh.Priority.DATA_LOW,
             congestion_control=zenoh.CongestionControl.DROP)
         self.held = sess.declare_queryable(keys.config_held(self.id), self._on_held)
+        self.snapshot = sess.declare_queryable(keys.vehicle(self.id), self._on_vehicle)
 
     def declare_token(self, sess: zenoh.Session) -> None:
         # the token says "ready": a lockstep simd waits for every agent's token before tick
@@ -136,6 +141,23 @@ class AgentNode:
         except zenoh.ZError:
             pass  # the asker is gone
 
+    def _on_vehicle(self, query: zenoh.Query) -> None:
+        """Its vehicle as last sensed and the inputs it last sent (fleet/<id>/vehicle): what
+        a restarted simd continues from. Nothing before the first sensor."""
+        with self.host.lock:
+            s, u = self.last_sensor, self.last_u
+            self._held_seq += 1
+            seq = self._held_seq
+        if s is None:
+            return
+        snap = VehicleSnapshot(seq=seq, t=s.t, stamp=time.time_ns(), id=self.id, tick=s.tick,
+                               pos=s.pos, vel=s.vel, att=s.att, rate=s.rate, landed=s.landed,
+                               u=u)
+        try:
+            query.reply(keys.vehicle(self.id), encode(snap))
+        except zenoh.ZError:
+            pass
+
     # -- neighbours ----------------------------------------------------------------------
     def sync_subscriptions(self, t: float) -> None:
         """Listen to j exactly when an edge j -> self (active or pending) exists: a hosted
@@ -150,6 +172,7 @@ class AgentNode:
         for j in sorted(wanted - set(self.remote) - self.local):
             if j in hosted:
                 self.local.add(j)
+                self.host.listeners.setdefault(j, set()).add(self.id)
             else:
                 self.remote[j] = self.host.session.declare_subscriber(
                     keys.state(j), zenoh.handlers.RingChannel(RING))
@@ -160,6 +183,7 @@ class AgentNode:
             if j in self.remote:
                 self.remote.pop(j).undeclare()
             self.local.discard(j)
+            self.host.listeners.get(j, set()).discard(self.id)
             self.neighbours.unsubscribed(j)
             self.host.log.info("agent %d stopped listening to agent %d", self.id, j)
 
@@ -216,6 +240,7 @@ class AgentNode:
         loop_hz, jitter_ms = self.loop_timing()
         view = self.neighbours.view(s.t, self.core.book.active("faults", s.t))
         cmd, st = self.core.step(s, view, stamp=stamp)
+        self.last_sensor, self.last_u = s, cmd.u
         if self.host.rejects.counts:
             st.rejected = self.host.rejects.as_dict()
         st.lost = self.neighbours.lost()
@@ -245,6 +270,7 @@ class Host:
         self.lock = threading.Condition()
         self.rejects = Rejects(self.log)
         self.nodes = {i: AgentNode(i, cfg, self) for i in cfg.ids}
+        self.listeners: dict[int, set[int]] = {}  # hosted agent -> hosted agents hearing it
         self.simd_live = False
         self.t = 0.0  # sim time of the last tick
         self._cmd_seq = 0
@@ -367,12 +393,14 @@ class Host:
             self.lock.wait(0.0002)
 
     def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool) -> None:
-        """One tick of every agent that got a sensor: step each, publish the commands
-        (one message), then the states; hosted neighbours get them in-process."""
+        """One tick of every agent that got a sensor: step each, publish the commands (one
+        message per CMD_CHUNK agents, so the first vehicles need not wait for the last
+        agent's step), then the states; hosted neighbours get them in-process."""
         stamp = time.time_ns()
+        nodes = [self.nodes[s.id] for s in sensors]
+        out: list[tuple[Command, State]] = []
         with self.lock:
             self.t = max(s.t for s in sensors)
-            nodes = [self.nodes[s.id] for s in sensors]
             for n in nodes:
                 n.sync_subscriptions(self.t)
             if lockstep:
@@ -380,21 +408,25 @@ class Host:
             else:
                 for n in nodes:
                     n.drain()
-            out = [n.step(s, stamp) for n, s in zip(nodes, sensors, strict=True)]
-        # commands first: they close the vehicles' loops; neighbours wait for states if needed
-        if self.single:
-            self.pub_cmd.put(encode(out[0][0]))
-        else:
-            self._cmd_seq += 1
-            self.pub_cmd.put(encode(CommandBatch(seq=self._cmd_seq, t=self.t, stamp=stamp,
-                                                 commands=[c for c, _ in out])))
+        for k in range(0, len(nodes), CMD_CHUNK):
+            with self.lock:
+                chunk = [n.step(s, stamp) for n, s in zip(nodes[k:k + CMD_CHUNK],
+                                                          sensors[k:k + CMD_CHUNK], strict=True)]
+            # commands first: they close the vehicles' loops; neighbours wait for states
+            if self.single:
+                self.pub_cmd.put(encode(chunk[0][0]))
+            else:
+                self._cmd_seq += 1
+                self.pub_cmd.put(encode(CommandBatch(seq=self._cmd_seq, t=self.t, stamp=stamp,
+                                                     commands=[c for c, _ in chunk])))
+            out += chunk
         for n, (_, st) in zip(nodes, out, strict=True):
             n.publish(st, self.cfg.view_every)
         if not self.single:
             with self.lock:
                 for _, st in out:
-                    for other in self.nodes.values():
-                        other.hand(st)
+                    for i in self.listeners.get(st.id, ()):
+                        self.nodes[i].hand(st)
 
     def run(self) -> int:
         self._declare()

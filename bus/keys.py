@@ -51,6 +51,15 @@ def config_held(agent_id: int) -> str:
 ALL_CONFIG_HELD = "fleet/*/config"
 
 
+def vehicle(agent_id: int) -> str:
+    """Queryable of an agent's last view of its vehicle (VehicleSnapshot), for a restarted
+    simd."""
+    return f"fleet/{agent_id}/vehicle"
+
+
+ALL_VEHICLES = "fleet/*/vehicle"
+
+
 def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
     """The canonical name of a set of agent ids: ranges and single ids, ``0-9,20``."""
     out: list[str] = []

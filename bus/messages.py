@@ -219,6 +219,10 @@ class SimStatus(Struct, kw_only=True):
     failsafe: list[Id] = []
     landed: list[Id] = []
     rejected: dict[str, int] = {}  # malformed or out-of-order commands dropped, per key
+    # live agents (their token is up) that sent no command for 0.5 s of wall time while fed
+    # sensors: hung (SIGSTOP), overloaded or cut off, seen long before their token expires
+    silent: list[Id] = []
+    resumed: list[Id] = []  # vehicles this simd continued from their agents' snapshots
 
 
 class ConfigHeld(Struct, kw_only=True):
@@ -231,6 +235,24 @@ class ConfigHeld(Struct, kw_only=True):
     stamp: int
     id: Id
     versions: dict[str, list[Seq]] = {}
+
+
+class VehicleSnapshot(Struct, kw_only=True):
+    """``fleet/<id>/vehicle`` (a queryable of agent id): its vehicle as last sensed, and the
+    inputs it last sent. A restarted simd asks for these and continues every vehicle from
+    where it was, instead of from the ground."""
+
+    seq: Seq
+    t: Finite
+    stamp: int
+    id: Id
+    tick: Seq
+    pos: Vec3
+    vel: Vec3
+    att: Vec3
+    rate: Vec3
+    landed: bool = False
+    u: Vec4 = (0.0, 0.0, 0.0, 0.0)
 
 
 class Liveliness(Struct, kw_only=True):
@@ -340,7 +362,7 @@ def config_kind_of_key(key: str) -> ConfigKind | None:
 
 
 _PER_AGENT = {"sensor": Sensor, "cmd": Command, "state": State, "view": State,
-              "config": ConfigHeld}
+              "config": ConfigHeld, "vehicle": VehicleSnapshot}
 
 
 _PER_HOST = {"sensor": SensorBatch, "cmd": CommandBatch}

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import socket
 from collections.abc import Sequence
 
 import zenoh
@@ -59,6 +60,33 @@ def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | No
 
 def config_from_args(args: argparse.Namespace) -> zenoh.Config:
     return make_config(args.connect, args.listen, args.mode, args.cfg, args.zenoh_config)
+
+
+def endpoint_free(endpoint: str) -> bool:
+    """Whether a ``tcp/HOST:PORT`` endpoint could be listened on here (nobody holds it)."""
+    proto, _, rest = endpoint.partition("/")
+    host, _, port = rest.rpartition(":")
+    if proto != "tcp" or not port.isdigit():
+        return False
+    with socket.socket() as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host.strip("[]"), int(port)))
+        except OSError:
+            return False
+    return True
+
+
+def config_holding_meeting_point(args: argparse.Namespace) -> tuple[zenoh.Config, bool]:
+    """The config of a command that publishes to whoever is there (``fleet replay``): when
+    nobody holds the meeting point and the user chose no listeners, it listens there
+    itself, so a dashboard or a recorder started beside it meets it instead of waiting for
+    a router forever. (config, whether it holds the meeting point)."""
+    meet = meeting_point(args)
+    if args.listen is None and args.mode in (None, "peer") and endpoint_free(meet):
+        return make_config(args.connect, [meet, LOOPBACK_LISTEN], args.mode, args.cfg,
+                           args.zenoh_config), True
+    return config_from_args(args), False
 
 
 def meeting_point(args: argparse.Namespace) -> str:

@@ -27,6 +27,7 @@ from fleetform.bus.messages import (
     Sensor,
     SensorBatch,
     SimStatus,
+    VehicleSnapshot,
     decode,
     encode,
 )
@@ -48,6 +49,7 @@ from fleetform.simd.clock import LockstepClock, Verdict
 from fleetform.simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
 
 STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
+SILENT_AFTER = 0.5  # s of wall time without a command from a fed, live agent: "silent"
 READY_WAIT = 2.0  # s at most to wait for the fleet's subscriptions before tick 0
 
 
@@ -64,6 +66,7 @@ class SimSettings:
     lockstep: bool
     duration: float | None
     lockstep_timeout: float
+    fresh: bool
     log_level: str
     zenoh: zenoh.Config
     meeting: str
@@ -93,6 +96,7 @@ class SimSettings:
                    area=area, spawn=sc.spawn() if sc else None, control_hz=control_hz,
                    physics_hz=physics_hz, lockstep=args.clock == "lockstep",
                    duration=args.duration, lockstep_timeout=args.lockstep_timeout,
+                   fresh=args.fresh,
                    log_level=args.log_level, zenoh=config_from_args(args),
                    meeting=meeting_point(args))
 
@@ -122,6 +126,9 @@ class Sim:
         self._host_seq: dict[str, int] = {}
         self._cmd_ids: dict[str, frozenset[int]] = {}  # command key -> ids it may carry
         self._status_seq = 0
+        self.resumed: list[int] = []
+        self.last_heard = [0.0] * cfg.n  # wall time of each vehicle's last command
+        self.fed_since = [0.0] * cfg.n  # wall time simd started feeding it (0: not fed)
         self.sent = [(0, 0)] * cfg.n  # per vehicle: (seq, perf ns) of the last sensor sent
         self.latency_us: deque[float] = deque(maxlen=100_000)
 
@@ -181,6 +188,7 @@ class Sim:
         if c.seq <= self.last_cmd_seq[c.id]:
             return self.rejects.reject(key, f"seq {c.seq} after {self.last_cmd_seq[c.id]}")
         self.last_cmd_seq[c.id] = c.seq
+        self.last_heard[c.id] = time.monotonic()
         seq, sent_ns = self.sent[c.id]
         if c.sensor_seq == seq:  # sensor-to-command latency, measured where both ends are
             self.latency_us.append((now_ns - sent_ns) / 1e3)
@@ -197,6 +205,7 @@ class Sim:
             self.clock.alive(j, up)
             if up and 0 <= j < self.phys.n:
                 self.last_cmd_seq[j] = 0  # a restarted agent counts from 1 again
+                self.fed_since[j] = 0.0  # silent only once fed again and not answering
 
     def _on_host(self, sample: zenoh.Sample) -> None:
         """A host of several agents came or went: batch its sensors, or stop batching."""
@@ -257,7 +266,10 @@ class Sim:
         with self.lock:
             for s in due:
                 self.clock.sent(s.id, s.seq)
+        now = time.monotonic()
         for s in due:
+            if not self.fed_since[s.id]:
+                self.fed_since[s.id] = now
             host = host_of.get(s.id)
             if host is not None:
                 batches.setdefault(host, []).append(s)
@@ -316,20 +328,26 @@ class Sim:
         p50, p99 = np.percentile(recent, [50, 99]) / 1e3
         return float(p50), float(p99)
 
-    def _publish_status(self, rtf: float) -> None:
+    def _publish_status(self, rtf: float, latency_over: int = 1000) -> None:
+        """sim/status; latency percentiles over the last ``latency_over`` samples."""
         self._status_seq += 1
-        lat = self.latency_percentiles()
+        lat = self.latency_percentiles(latency_over)
         p = self.phys
         with self.lock:
             failsafe = [int(v) for v in p.failsafe.nonzero()[0]]
             landed = [int(v) for v in p.landed.nonzero()[0]]
+            live = {j for j in self.clock.live if 0 <= j < p.n}
+        now = time.monotonic()
+        silent = [v for v in sorted(live) if self.fed_since[v] and now - max(
+            self.last_heard[v], self.fed_since[v]) > SILENT_AFTER]
         self.status_pub.put(encode(SimStatus(
             seq=self._status_seq, t=p.t, stamp=time.time_ns(),
             clock="lockstep" if self.cfg.lockstep else "realtime", tick=p.tick,
             physics_hz=p.physics_hz, control_hz=p.control_hz, rtf=rtf,
             vehicles=list(range(p.n)), live_agents=sorted(self._live_agents()),
             cmd_latency_p50_ms=lat[0], cmd_latency_p99_ms=lat[1], failsafe=failsafe,
-            landed=landed, rejected=self.rejects.as_dict())))
+            landed=landed, rejected=self.rejects.as_dict(), silent=silent,
+            resumed=self.resumed)))
 
     def _wait_ready(self) -> None:
         """Publish nothing before the fleet can hear it: linked to a peer; in lockstep, every
@@ -350,6 +368,8 @@ class Sim:
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
                 self.book.add(m)
+        if not cfg.fresh:
+            self._resume()
         if self.book.messages["faults"]:
             self.log.info("fault rules up to version %d held",
                           self.book.messages["faults"][-1].version)
@@ -367,6 +387,32 @@ class Sim:
             if all(pub.matching_status.matching for pub in pubs):
                 break
             time.sleep(0.005)
+
+    def _resume(self) -> None:
+        """A restarted simd: continue every vehicle whose agent still knows it from where it
+        was (its agent's last sensor and command), the clock at their newest tick; the rest
+        start on the ground."""
+        snaps: dict[int, VehicleSnapshot] = {}
+        for reply in self.session.get(keys.ALL_VEHICLES, timeout=0.5,
+                                      consolidation=zenoh.ConsolidationMode.NONE,
+                                      target=zenoh.QueryTarget.ALL):
+            if reply.ok is None:
+                continue
+            try:
+                snap = decode(reply.ok.payload.to_bytes(), VehicleSnapshot)
+            except DecodeError as exc:
+                self.rejects.reject(str(reply.ok.key_expr), str(exc))
+                continue
+            if str(reply.ok.key_expr) == keys.vehicle(snap.id):
+                snaps[snap.id] = snap
+        if not snaps:
+            return
+        with self.lock:
+            self.resumed = self.phys.resume(snaps.values())
+        self.log.info("resumed vehicles %s from their agents at t=%.2f s (tick %d); %s",
+                      self.resumed, self.phys.t, self.phys.tick,
+                      f"vehicles {sorted(set(range(self.phys.n)) - set(self.resumed))} start "
+                      "on the ground" if len(self.resumed) < self.phys.n else "all of them")
 
     def run(self) -> int:
         self._declare()
@@ -409,7 +455,8 @@ class Sim:
             with self.lock:
                 p.advance()
         wall = time.monotonic() - t_wall0
-        self._publish_status(p.t / max(wall, 1e-9))
+        # the last status speaks for the whole run: its speed and every latency sample
+        self._publish_status(p.t / max(wall, 1e-9), latency_over=len(self.latency_us))
         p50, p99 = self.latency_percentiles(len(self.latency_us))
         self.log.info("stopped at t=%.2f s (tick %d) after %.2f s of wall time: %.1fx real "
                       "time; sensor-to-command latency p50 %.3f ms, p99 %.3f ms", p.t, p.tick,
@@ -440,6 +487,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--lockstep-timeout", type=float, default=3.0,
                    help="s of wall time to wait for a live but silent agent in lockstep; it "
                         "is not waited for again until it answers (default 3)")
+    p.add_argument("--fresh", action="store_true",
+                   help="start every vehicle on the ground at its spawn point, even if running "
+                        "agents remember where their vehicles were (by default a restarted simd "
+                        "continues each vehicle from its agent's last snapshot)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning"])
     add_zenoh_args(p)
     return p

@@ -11,7 +11,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from fleetform.bus.faults import FaultyLink
-from fleetform.bus.messages import Command, Faults, Sensor
+from fleetform.bus.messages import Command, Faults, Sensor, VehicleSnapshot
 from fleetform.control.vehicle import STATE_SIZE, VehicleParams, X, Z
 from fleetform.simd.model import accelerations, rk4_hold
 
@@ -64,6 +64,24 @@ class Physics:
         self.last_cmd_tick[cmd.id] = self.tick
         self.failsafe[cmd.id] = False
         return True
+
+    def resume(self, snaps: Iterable[VehicleSnapshot]) -> list[int]:
+        """Continue vehicles from their agents' snapshots (a restarted simd): each one's
+        state and held inputs as they were; the clock at the newest snapshot's tick. The
+        others stay where they are (on the ground at their spawn). The vehicles resumed."""
+        done = []
+        snaps = [s for s in snaps if 0 <= s.id < self.n]
+        for s in snaps:
+            self.states[s.id] = (*s.pos, *s.vel, *s.att, *s.rate)
+            self.inputs[s.id] = s.u
+            self.landed[s.id] = s.landed
+            done.append(s.id)
+        if snaps:
+            self.tick = max(s.tick for s in snaps)
+            for v in done:  # as if its last command had just been applied
+                self.last_cmd_tick[v] = self.tick
+            accelerations(self.states, self.inputs, self._prm, self.landed, self.acc)
+        return sorted(done)
 
     def _run_failsafe(self) -> None:
         silent = (self.tick - self.last_cmd_tick) > FAILSAFE_AFTER * self.control_hz

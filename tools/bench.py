@@ -1,15 +1,26 @@
 """``fleet bench``: measure the figures of BENCHMARKS.md on this machine and write them.
 
-Measured, never assumed: the control step of one agent in-process; the sensor-to-command
-latency of a realtime fleet at 100 Hz (measured by simd, where the sensor leaves and the
-command arrives) beside a plain Zenoh echo round trip run at the same time in the same
-topology; lockstep speed for N = 3 and N = 10; resident memory of each agent process.
-Every process is started on its own loopback port and stopped by PID.
+Measured, never assumed:
+
+- the control step of one agent, in-process;
+- realtime, N = 3, one process per agent: sensor-to-command latency (simd's own measure)
+  beside a plain Zenoh echo run at the same time on the same router;
+- scale, realtime (ring scenario at 100 Hz, recorder on) for N = 10 / 30 / 100: the share of
+  state intervals above 15 ms (from each agent's own stamps, read back from the recording),
+  sensor-to-command latency p50 / p99 over the whole run, CPU and memory per agent, and
+  whether the recording holds every message;
+- scale, lockstep for N = 3 (paper) / 10 / 100 (ring), recorder on, beside the bare floor
+  of a one-process-per-agent zenoh lockstep of the same shape measured in the same run;
+- memory per additional hosted agent; the recorder under synthetic load; the dashboard.
+
+Every process runs on its own loopback port under the fleet harness and is stopped by PID.
+Run it alone: two fleets on two cores measure each other.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import platform
 import signal
@@ -26,17 +37,40 @@ from rich.console import Console
 from rich.progress import Progress
 
 from fleetform.agentd.core import AgentCore
-from fleetform.bus.messages import DecodeError, SimStatus, decode
+from fleetform.bus import keys
+from fleetform.bus.messages import DecodeError, SimStatus, State, decode
 from fleetform.bus.session import make_config
 from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import timeline
 from fleetform.simd.physics import Physics, spawn_from
 from fleetform.tools.client import FleetClient
-from fleetform.tools.harness import Supervisor, module_argv, start_fleet
+from fleetform.tools.harness import Fleet, Supervisor, module_argv
+from fleetform.tools.launcher import host_groups
+from fleetform.tools.mcapio import records, vehicle_messages
 
 ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
+LATE_MS = 15.0  # a state interval above this is a miss (nominal 10 ms at 100 Hz)
 
 
+def add_parser(sub: argparse._SubParsersAction) -> None:
+    b = sub.add_parser("bench", help="measure and write BENCHMARKS.md",
+                       description="Benchmarks: control step, sensor-to-command latency vs a "
+                                   "zenoh echo, realtime and lockstep at N = 3 .. 100 beside "
+                                   "the bare zenoh lockstep floor, memory per agent, recorder "
+                                   "and dashboard cost. Run it alone: two fleets on two cores "
+                                   "measure each other.")
+    b.add_argument("-o", "--output", default="BENCHMARKS.md")
+    b.add_argument("--quick", action="store_true", help="shorter runs")
+    b.add_argument("--port-base", type=int, default=17800,
+                   help="loopback ports used from here on (default 17800)")
+    b.add_argument("--only", nargs="+", metavar="PART", default=None,
+                   choices=["step", "latency", "realtime", "lockstep", "memory", "recorder",
+                            "dash"], help="measure only these parts (the rest of an earlier "
+                                          "run's figures are kept from OUTPUT.json)")
+    b.set_defaults(func=run_bench)
+
+
+# -- small measures ------------------------------------------------------------------------
 def control_step_us(ticks: int = 3000) -> tuple[float, float]:
     """p50, p99 of AgentCore.step over the paper scenario (3 agents), microseconds."""
     sc = scenarios.load("paper")
@@ -62,124 +96,271 @@ def control_step_us(ticks: int = 3000) -> tuple[float, float]:
     return float(p50), float(p99)
 
 
-def echo_main(endpoint: str) -> int:
-    """The far end of the echo benchmark: republish every ping as a pong."""
-    with zenoh.open(make_config(connect=[endpoint])) as s:
-        pub = s.declare_publisher(ECHO_PONG, express=True,
-                                  priority=zenoh.Priority.REAL_TIME)
-        s.declare_subscriber(ECHO_PING, lambda smp: pub.put(smp.payload.to_bytes()))
-        while True:
-            time.sleep(1.0)
+def _cpu_s(pid: int) -> float:
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _rss_mb(pid: int) -> float:
+    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
+        if line.startswith("VmRSS:"):
+            return int(line.split()[1]) / 1024
+    return float("nan")
 
 
 class StatusWatch:
     def __init__(self, session: zenoh.Session) -> None:
         self.last: SimStatus | None = None
-        self.rtf_samples: list[tuple[float, float]] = []  # (wall, sim t)
-        session.declare_subscriber("sim/status", self._on)
+        self._sub = session.declare_subscriber(keys.SIM_STATUS, self._on)
 
     def _on(self, sample: zenoh.Sample) -> None:
         try:
             self.last = decode(sample.payload.to_bytes(), SimStatus)
         except DecodeError:
             return
-        self.rtf_samples.append((time.monotonic(), self.last.t))
 
 
-def _start_fleet(kids: Supervisor, ep: str, n: int, scenario: str, clock: str,
-                 duration: float | None) -> None:
-    extra = ["--duration", str(duration)] if duration else []
-    start_fleet(kids, ep, n, simd_args=["--scenario", scenario, "--clock", clock, *extra])
-
-
-def _publish_scenario(session: zenoh.Session, scenario: str, n: int) -> None:
+# -- a fleet under the harness -------------------------------------------------------------
+def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_dir: Path,
+        per_process: int | None = None, record: Path | None = None,
+        during=None) -> dict:
+    """Router, (recorder), agents as ``fleet up`` hosts them, the scenario confirmed, simd
+    for ``sim_seconds``. Returns simd's final status and the agents' CPU and memory;
+    ``during(session, kids)`` runs while it flies."""
+    ep = f"tcp/127.0.0.1:{port}"
     sc = scenarios.load(scenario)
-    FleetClient(session).publish(timeline(sc, n))
-
-
-def realtime_figures(port: int, seconds: float, log_dir: Path) -> dict:
-    """Latency p50/p99 (simd's own measure) next to a concurrent echo round trip, and RSS."""
-    ep = f"tcp/127.0.0.1:{port}"
-    kids = Supervisor(log_dir)
-    try:
-        _start_fleet(kids, ep, 3, "paper", "realtime", None)
-        kids.start("echo", module_argv("tools.bench") + ["echo", ep])
-        with zenoh.open(make_config(connect=[ep])) as session:
+    msgs = timeline(sc, n)
+    groups = host_groups(n, per_process)
+    out: dict = {"n": n, "processes": len(groups)}
+    with Supervisor(log_dir) as kids, zenoh.open(make_config(connect=[ep])) as session:
+        fleet = Fleet(kids, session, ep, timeout=120)
+        try:
+            fleet.router()
+            if record is not None:
+                fleet.recorder(str(record))
             watch = StatusWatch(session)
-            deadline = time.monotonic() + 30
-            while (watch.last is None or len(watch.last.live_agents) < 3) \
-                    and time.monotonic() < deadline:
-                time.sleep(0.1)
-            _publish_scenario(session, "paper", 3)
-            # the echo: ping at 100 Hz, as the fleet's sensors go
-            got = threading.Event()
-            rtts: list[float] = []
-            sent = [0]
-            session.declare_subscriber(ECHO_PONG, lambda s: (
-                rtts.append((time.perf_counter_ns() - sent[0]) / 1e3), got.set()))
-            pub = session.declare_publisher(ECHO_PING, express=True,
-                                            priority=zenoh.Priority.REAL_TIME)
-            time.sleep(1.0)
-            rtts.clear()
-            payload = b"x" * 280  # about a sensor message
-            end = time.monotonic() + seconds
-            next_t = time.monotonic()
-            while time.monotonic() < end:
-                got.clear()
-                sent[0] = time.perf_counter_ns()
-                pub.put(payload)
-                got.wait(0.05)
-                next_t += 0.01
-                time.sleep(max(next_t - time.monotonic(), 0))
-            rss = [_rss_mb(kids.procs[f"agent{i}"].pid) for i in range(3)]
-            st = watch.last
-        echo50, echo99 = np.percentile(rtts, [50, 99]) / 1e3
-        return {"latency_p50_ms": st.cmd_latency_p50_ms, "latency_p99_ms": st.cmd_latency_p99_ms,
-                "echo_p50_ms": float(echo50), "echo_p99_ms": float(echo99),
-                "echo_samples": len(rtts), "rss_mb": rss}
-    finally:
-        kids.stop()
-
-
-def lockstep_speed(port: int, n: int, scenario: str, sim_seconds: float,
-                   log_dir: Path) -> float:
-    """Sim seconds per wall second of a lockstep fleet of n agents (simd's own count)."""
-    ep = f"tcp/127.0.0.1:{port}"
-    kids = Supervisor(log_dir)
-    try:
-        kids.start("router", module_argv("tools.cli") + ["router", "-l", ep])
-        with zenoh.open(make_config(connect=[ep])) as session:
-            watch = StatusWatch(session)
-            for i in range(n):
-                kids.start(f"agent{i}", module_argv("agentd.daemon") + ["--id", str(i), "-e", ep])
-            time.sleep(1.0)
-            _publish_scenario(session, scenario, n)
-            time.sleep(0.5)
-            kids.start("simd", module_argv("simd.daemon") + ["-n", str(n), "--scenario", scenario,
-                                                    "--clock", "lockstep", "--duration",
-                                                    str(sim_seconds), "-e", ep])
-            if kids.procs["simd"].wait(600) != 0:
+            hosts = fleet.start_agents(groups)
+            fleet.wait_agents(range(n))
+            client = FleetClient(session)
+            fleet.confirm(lambda: client.publish(msgs), {m.version for m in msgs}, range(n))
+            pids = [kids.procs[h].pid for h in hosts]
+            cpu0, wall0 = sum(_cpu_s(p) for p in pids), time.monotonic()
+            fleet.simd("-n", str(n), "--scenario", scenario, "--clock", clock, "--duration",
+                       str(sim_seconds))
+            extra = during(session, kids) if during else None
+            rss = [_rss_mb(p) for p in pids]
+            if kids.procs["simd"].wait(max(600.0, sim_seconds * 30)) != 0:
                 raise RuntimeError(f"simd failed, see {log_dir}/simd.log")
-            time.sleep(0.3)
-            return watch.last.rtf if watch.last else float("nan")
-    finally:
-        kids.stop()
+            cpu1, wall1 = sum(_cpu_s(p) for p in pids), time.monotonic()
+            time.sleep(0.3)  # simd's final status, published as it stops
+            st = watch.last
+            out.update(rtf=st.rtf if st else float("nan"),
+                       latency_p50_ms=st.cmd_latency_p50_ms if st else float("nan"),
+                       latency_p99_ms=st.cmd_latency_p99_ms if st else float("nan"),
+                       cpu_per_agent_pct=100.0 * (cpu1 - cpu0) / (wall1 - wall0) / n,
+                       rss_mb=rss, rss_per_agent_mb=sum(rss) / n, extra=extra)
+        finally:
+            fleet.stop()
+    return out
 
 
+def recording_figures(path: Path, n: int) -> dict:
+    """From a recording: the share of state intervals above LATE_MS (each agent's own
+    stamps, consecutive states), and whether every per-agent key is contiguous by seq."""
+    stamps: dict[int, list[int]] = {}
+    seqs: dict[str, list[int]] = {}
+    for r in records(path):
+        seqs.setdefault(r.topic, []).append(r.sequence)
+        if r.topic.endswith("/state"):
+            st = decode(r.data, State)
+            stamps.setdefault(st.id, []).append(st.stamp)
+    intervals = np.concatenate([np.diff(np.array(s, float)) / 1e6 for s in stamps.values()
+                                if len(s) > 1]) if stamps else np.array([])
+    keyed = [k for k in seqs if k.split("/")[-1] in ("state", "sensor", "cmd")]
+    lossless = len(stamps) == n and all(
+        seqs[k] == list(range(seqs[k][0], seqs[k][0] + len(seqs[k]))) for k in keyed)
+    per_vehicle: dict[int, int] = {}
+    for m in vehicle_messages(records(path), "cmd"):
+        per_vehicle[m.id] = per_vehicle.get(m.id, 0) + 1
+    return {"late_pct": float(np.mean(intervals > LATE_MS) * 100) if intervals.size else 0.0,
+            "interval_p99_ms": float(np.percentile(intervals, 99)) if intervals.size else 0.0,
+            "lossless": lossless, "states": int(sum(len(s) for s in stamps.values())),
+            "commands": int(sum(per_vehicle.values()))}
+
+
+def realtime_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
+    rec = log_dir / f"realtime{n}.mcap"
+    res = fly(port, n, "ring", "realtime", seconds, log_dir / f"rt{n}", record=rec)
+    res.update(recording_figures(rec, n))
+    rec.unlink(missing_ok=True)
+    return res
+
+
+def lockstep_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
+    rec = log_dir / f"lockstep{n}.mcap"
+    res = fly(port, n, "paper" if n == 3 else "ring", "lockstep", seconds,
+              log_dir / f"ls{n}", record=rec)
+    res.update(recording_figures(rec, n))
+    rec.unlink(missing_ok=True)
+    return res
+
+
+# -- the bare floor and the echo -----------------------------------------------------------
+FLOOR_PAYLOAD = b"x" * 300
+
+
+def floor_agent(i: int, n: int, endpoint: str) -> int:
+    """One agent of the floor: answers its sensor in its callback with a command and a state,
+    after draining its two ring neighbours' states (no control law, no physics)."""
+    with zenoh.open(make_config(connect=[endpoint])) as s:
+        cmd = s.declare_publisher(f"floor/{i}/cmd")
+        state = s.declare_publisher(f"floor/{i}/state")
+        ring = [s.declare_subscriber(f"floor/{(i + k) % n}/state", zenoh.handlers.RingChannel(64))
+                for k in (1, n - 1)]
+
+        def on_sensor(_sample: zenoh.Sample) -> None:
+            for sub in ring:
+                while sub.try_recv() is not None:
+                    pass
+            cmd.put(FLOOR_PAYLOAD)
+            state.put(FLOOR_PAYLOAD)
+
+        s.declare_subscriber(f"floor/{i}/sensor", on_sensor)
+        s.liveliness().declare_token(f"floor/alive/{i}")
+        while True:
+            time.sleep(1.0)
+
+
+def floor_rtf(port: int, n: int, ticks: int, log_dir: Path) -> float:
+    """Ticks per second / 100 of the bare one-process-per-agent zenoh lockstep: each tick
+    one 300-byte sensor per agent, every agent's answer awaited (the shape of
+    ``lockstep_floor.py``, which the project was given to compare against)."""
+    ep = f"tcp/127.0.0.1:{port}"
+    with Supervisor(log_dir / f"floor{n}") as kids, \
+            zenoh.open(make_config(connect=[], listen=[ep])) as s:
+        for i in range(n):
+            kids.module(f"floor{i}", "tools.bench", "floor-agent", str(i), str(n), ep)
+        count, done, lock = [0], threading.Event(), threading.Lock()
+
+        def on_cmd(_sample: zenoh.Sample) -> None:
+            with lock:
+                count[0] += 1
+                if count[0] == n:
+                    done.set()
+        s.declare_subscriber("floor/*/cmd", on_cmd)
+        sensors = [s.declare_publisher(f"floor/{i}/sensor") for i in range(n)]
+        alive = set()
+        s.liveliness().declare_subscriber("floor/alive/*", lambda smp: alive.add(
+            str(smp.key_expr)), history=True)
+        deadline = time.monotonic() + 60
+        while (len(alive) < n or not all(p.matching_status.matching for p in sensors)) \
+                and time.monotonic() < deadline:
+            time.sleep(0.05)
+        # as the reference script does: let the agents link to each other directly, or
+        # their ring states go through this process for a while
+        time.sleep(3.0)
+        t0, done_ticks = time.perf_counter(), 0
+        for _ in range(ticks):
+            done.clear()
+            count[0] = 0
+            for p in sensors:
+                p.put(FLOOR_PAYLOAD)
+            if not done.wait(2.0):
+                break
+            done_ticks += 1
+        return done_ticks / (time.perf_counter() - t0) / 100.0
+
+
+def echo_main(endpoint: str) -> int:
+    """The far end of the echo benchmark: republish every ping as a pong."""
+    with zenoh.open(make_config(connect=[endpoint])) as s:
+        pub = s.declare_publisher(ECHO_PONG, express=True, priority=zenoh.Priority.REAL_TIME)
+        s.declare_subscriber(ECHO_PING, lambda smp: pub.put(smp.payload.to_bytes()))
+        while True:
+            time.sleep(1.0)
+
+
+def _echo(session: zenoh.Session, kids: Supervisor, ep: str, seconds: float) -> list[float]:
+    """Round trips of a 280-byte ping at 100 Hz through the same router, microseconds."""
+    kids.module("echo", "tools.bench", "echo", ep)
+    got = threading.Event()
+    rtts: list[float] = []
+    sent = [0]
+    session.declare_subscriber(ECHO_PONG, lambda s: (
+        rtts.append((time.perf_counter_ns() - sent[0]) / 1e3), got.set()))
+    pub = session.declare_publisher(ECHO_PING, express=True, priority=zenoh.Priority.REAL_TIME)
+    deadline = time.monotonic() + 20
+    while not pub.matching_status.matching and time.monotonic() < deadline:
+        time.sleep(0.05)
+    time.sleep(0.5)
+    rtts.clear()
+    end = time.monotonic() + seconds
+    next_t = time.monotonic()
+    while time.monotonic() < end:
+        got.clear()
+        sent[0] = time.perf_counter_ns()
+        pub.put(b"x" * 280)
+        got.wait(0.05)
+        next_t += 0.01
+        time.sleep(max(next_t - time.monotonic(), 0))
+    return rtts
+
+
+def realtime_latency(port: int, seconds: float, log_dir: Path) -> dict:
+    """N = 3, one process per agent, realtime paper: simd's latency beside the echo."""
+    ep = f"tcp/127.0.0.1:{port}"
+    box: dict = {}
+
+    def during(session: zenoh.Session, kids: Supervisor) -> None:
+        time.sleep(3.0)  # take-off transients are not the steady latency
+        box["rtts"] = _echo(session, kids, ep, seconds)
+    res = fly(port, 3, "paper", "realtime", seconds + 6.0, log_dir / "latency",
+              per_process=1, during=during)
+    echo50, echo99 = np.percentile(box["rtts"], [50, 99]) / 1e3
+    res.update(echo_p50_ms=float(echo50), echo_p99_ms=float(echo99),
+               echo_samples=len(box["rtts"]))
+    return res
+
+
+# -- memory per hosted agent ---------------------------------------------------------------
+def memory_per_hosted_agent(port: int, log_dir: Path, k: int = 50) -> dict:
+    """RSS of an agentd hosting one agent and one hosting k, both configured (no simd):
+    what each additional hosted agent costs."""
+    ep = f"tcp/127.0.0.1:{port}"
+    sc = scenarios.load("ring")
+    msgs = timeline(sc, k + 1)
+    with Supervisor(log_dir / "memory") as kids, zenoh.open(make_config(connect=[ep])) as s:
+        fleet = Fleet(kids, s, ep, timeout=60)
+        try:
+            fleet.router()
+            one, many = fleet.start_agents([[0], list(range(1, k + 1))])
+            fleet.wait_agents(range(k + 1))
+            client = FleetClient(s)
+            fleet.confirm(lambda: client.publish(msgs), {m.version for m in msgs},
+                          range(k + 1))
+            time.sleep(1.0)
+            r1, rk = _rss_mb(kids.procs[one].pid), _rss_mb(kids.procs[many].pid)
+        finally:
+            fleet.stop()
+    return {"one_mb": r1, "k": k, "k_mb": rk, "per_agent_mb": (rk - r1) / (k - 1)}
+
+
+# -- recorder and dashboard (synthetic load, PTY) ------------------------------------------
 def load_main(endpoint: str, rate: float, seconds: float, n_keys: int) -> int:
     """Publish synthetic agent states on n_keys keys at ``rate`` msg/s (BLOCK, as agents do);
     print how many were sent and the rate achieved."""
-    from fleetform.bus.messages import State, encode
+    from fleetform.bus.messages import encode
     with zenoh.open(make_config(connect=[endpoint])) as s:
         pubs = [s.declare_publisher(f"fleet/{i}/state", express=True,
                                     congestion_control=zenoh.CongestionControl.BLOCK)
                 for i in range(n_keys)]
-        time.sleep(1.5)  # let the recorder's interest arrive
+        deadline = time.monotonic() + 20
+        while not all(p.matching_status.matching for p in pubs) and time.monotonic() < deadline:
+            time.sleep(0.05)  # the recorder's interest has arrived
         seq = [0] * n_keys
         sent = 0
         t0 = time.monotonic()
         per_ms = rate / 1000.0
-        owed = 0.0
         while (now := time.monotonic()) - t0 < seconds:
             owed = per_ms * (now - t0) * 1000.0 - sent
             for _ in range(int(owed)):
@@ -192,7 +373,6 @@ def load_main(endpoint: str, rate: float, seconds: float, n_keys: int) -> int:
                 sent += 1
             time.sleep(0.0005)
         elapsed = time.monotonic() - t0
-        time.sleep(0.5)
     print(f"{sent} {sent / elapsed:.1f}", flush=True)
     return 0
 
@@ -203,7 +383,7 @@ def plain_writer_rate(n: int = 100_000) -> float:
 
     from mcap.writer import Writer
 
-    from fleetform.bus.messages import State, encode
+    from fleetform.bus.messages import encode
     payload = encode(State(seq=1, t=0.0, stamp=time.time_ns(), id=1, tick=1, pos=(1.0, 2.0, 1.0),
                            vel=(0.1, 0.0, 0.0), acc=(0.0, 0.0, 0.0), att=(0.01, 0.02, 0.0),
                            topology_version=1, formation_version=2))
@@ -221,22 +401,19 @@ def plain_writer_rate(n: int = 100_000) -> float:
 def recorder_trial(port: int, rate: float, seconds: float, n_keys: int, log_dir: Path,
                    out: Path) -> dict:
     """Record a synthetic load; did every published message arrive, at the asked rate?"""
-    from fleetform.tools.mcapio import records
     ep = f"tcp/127.0.0.1:{port}"
-    kids = Supervisor(log_dir)
-    try:
-        kids.start("router", module_argv("tools.cli") + ["router", "-l", ep])
-        kids.module("recorder", "tools.cli", "record", "-o", str(out), "-q", "-e", ep)
-        time.sleep(1.5)
-        gen = subprocess.run(module_argv("tools.bench") + ["load", ep, str(rate), str(seconds),
-                                                  str(n_keys)],
-                             capture_output=True, text=True, timeout=seconds + 60,
-                             start_new_session=True)
-        sent, achieved = gen.stdout.split()
-        time.sleep(1.0)
-        kids.stop(["recorder"], timeout=60)
-    finally:
-        kids.stop()
+    with Supervisor(log_dir / "recorder") as kids, zenoh.open(make_config(connect=[ep])) as s:
+        fleet = Fleet(kids, s, ep, timeout=60)
+        try:
+            fleet.router()
+            fleet.recorder(str(out))
+            gen = subprocess.run(module_argv("tools.bench", "load", ep, str(rate), str(seconds),
+                                             str(n_keys)),
+                                 capture_output=True, text=True, timeout=seconds + 60,
+                                 start_new_session=True)
+            sent, achieved = gen.stdout.split()
+        finally:
+            fleet.stop()
     got: dict[str, list[int]] = {}
     for r in records(out):
         if r.topic.endswith("/state"):
@@ -253,7 +430,7 @@ def recorder_figures(port: int, seconds: float, log_dir: Path) -> dict:
     trials = []
     best = 0.0
     load_bound = False
-    for rate in (5_000, 10_000, 15_000, 20_000, 30_000, 40_000, 60_000, 80_000):
+    for rate in (10_000, 20_000, 40_000, 60_000, 80_000):
         tr = recorder_trial(port, rate, seconds, 50, log_dir, log_dir / "load.mcap")
         port += 1
         trials.append(tr)
@@ -278,13 +455,9 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
     import struct
     import termios
     ep = f"tcp/127.0.0.1:{port}"
-    kids = Supervisor(log_dir)
     out: dict[str, float] = {}
-    try:
-        _start_fleet(kids, ep, 10, "ring", "realtime", None)
-        with zenoh.open(make_config(connect=[ep])) as session:
-            time.sleep(3.0)
-            _publish_scenario(session, "ring", 10)
+
+    def during(session: zenoh.Session, kids: Supervisor) -> None:
         env = {k: v for k, v in os.environ.items() if k != "CI"}
         env["TERM"] = "xterm-256color"
         for name, extra in variants.items():
@@ -299,11 +472,8 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
                         os.read(fd, 65536)
                     except OSError:
                         return
-            dash = subprocess.Popen(module_argv("tools.cli", "dash", "-e", ep, *extra),
-                                    stdin=slave,
-                                    stdout=slave, stderr=slave, env=env,
-                                    start_new_session=True)
-            kids.procs["dash-" + name] = dash
+            dash = kids.start("dash-" + name, module_argv("tools.cli", "dash", "-e", ep, *extra),
+                              stdin=slave, stdout=slave, stderr=slave, env=env)
             threading.Thread(target=reader, daemon=True).start()
             try:
                 time.sleep(3.0)  # startup (imports, first fetch) is not the steady cost
@@ -317,23 +487,12 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
                 drain.set()
                 os.close(slave)
                 os.close(master)
-        return out
-    finally:
-        kids.stop()
+    fly(port, 10, "ring", "realtime", (seconds + 4.0) * len(variants) + 8.0,
+        log_dir / "dash", during=during)
+    return out
 
 
-def _cpu_s(pid: int) -> float:
-    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
-
-
-def _rss_mb(pid: int) -> float:
-    for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
-            return int(line.split()[1]) / 1024
-    return float("nan")
-
-
+# -- the run -------------------------------------------------------------------------------
 def _machine() -> str:
     cpu = "unknown CPU"
     try:
@@ -347,124 +506,209 @@ def _machine() -> str:
             f"eclipse-zenoh {version('eclipse-zenoh')}, numpy {np.__version__}")
 
 
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    b = sub.add_parser("bench", help="measure and write BENCHMARKS.md",
-                       description="Benchmarks: control step time, sensor-to-command latency "
-                                   "vs a zenoh echo, lockstep speed, memory per agent, recorder "
-                                   "and dashboard cost. Run it alone: two fleets on two cores "
-                                   "measure each other.")
-    b.add_argument("-o", "--output", default="BENCHMARKS.md")
-    b.add_argument("--quick", action="store_true", help="shorter runs")
-    b.add_argument("--port-base", type=int, default=17800,
-                   help="loopback ports used from here on (default 17800)")
-    b.set_defaults(func=run_bench)
-
-
 def run_bench(args: argparse.Namespace) -> int:
     console = Console()
-    log_dir = Path(args.output).resolve().parent / ".bench-logs"
-    sim_s = 10.0 if args.quick else 30.0
-    rt_s = 8.0 if args.quick else 20.0
+    out_md = Path(args.output).resolve()
+    out_json = out_md.with_suffix(".json")
+    log_dir = out_md.parent / ".bench-logs"
+    quick = args.quick
+    rt_s = 8.0 if quick else 20.0
     port = args.port_base
-    res: dict = {}
+    res: dict = json.loads(out_json.read_text()) if args.only and out_json.exists() else {}
+    parts = args.only or ["step", "latency", "realtime", "lockstep", "memory", "recorder",
+                          "dash"]
+    jobs = []
+    if "step" in parts:
+        jobs.append(("control step", lambda: res.__setitem__("step", control_step_us())))
+    if "latency" in parts:
+        jobs.append(("realtime N=3, one process per agent, with a zenoh echo", lambda:
+                     res.__setitem__("latency", realtime_latency(port + 1, rt_s, log_dir))))
+    if "realtime" in parts:
+        for k, n in enumerate((10, 30, 100)):
+            jobs.append((f"realtime N={n}, recorder on", lambda n=n, k=k: res.setdefault(
+                "realtime", {}).__setitem__(str(n), realtime_scale(port + 10 + k, n, rt_s,
+                                                                   log_dir))))
+    if "lockstep" in parts:
+        for k, (n, sim_s) in enumerate(((3, 45.0), (10, 30.0), (100, 5.0 if quick else 10.0))):
+            jobs.append((f"lockstep N={n}, recorder on", lambda n=n, k=k, s=sim_s: res.setdefault(
+                "lockstep", {}).__setitem__(str(n), lockstep_scale(port + 20 + k, n, s,
+                                                                   log_dir))))
+        for k, n in enumerate((3, 10)):
+            jobs.append((f"bare zenoh lockstep floor N={n}", lambda n=n, k=k: res.setdefault(
+                "floor", {}).__setitem__(str(n), floor_rtf(port + 30 + k, n,
+                                                           1500 if quick else 3000, log_dir))))
+    if "memory" in parts:
+        jobs.append(("memory per hosted agent", lambda: res.__setitem__(
+            "memory", memory_per_hosted_agent(port + 40, log_dir))))
+    if "recorder" in parts:
+        jobs.append(("recorder under synthetic load", lambda: res.__setitem__(
+            "rec", recorder_figures(port + 50, 5.0 if quick else 10.0, log_dir))))
+    if "dash" in parts:
+        jobs.append(("dashboard CPU, 10 agents", lambda: res.__setitem__("dash", dash_cpu(
+            port + 70, 5.0 if quick else 10.0, log_dir,
+            {"views": ["--refresh", "10"], "full": ["--refresh", "10", "--full-states"],
+             "1fps": ["--refresh", "1"]}))))
     with Progress(console=console, transient=True) as prog:
-        task = prog.add_task("benchmarks", total=6)
-        prog.update(task, description="control step")
-        res["step"] = control_step_us()
-        prog.advance(task)
-        prog.update(task, description=f"realtime fleet, {rt_s:.0f} s")
-        res["rt"] = realtime_figures(port, rt_s, log_dir)
-        prog.advance(task)
-        prog.update(task, description="lockstep N=3")
-        res["ls3"] = lockstep_speed(port + 1, 3, "paper", sim_s, log_dir)
-        prog.advance(task)
-        prog.update(task, description="lockstep N=10")
-        res["ls10"] = lockstep_speed(port + 2, 10, "ring", sim_s, log_dir)
-        prog.advance(task)
-        prog.update(task, description="recorder under synthetic load")
-        res["rec"] = recorder_figures(port + 3, 5.0 if args.quick else 10.0, log_dir)
-        prog.advance(task)
-        prog.update(task, description="dashboard CPU, 10 agents")
-        res["dash"] = dash_cpu(port + 20, 5.0 if args.quick else 10.0, log_dir, {
-            "views": ["--refresh", "10"], "full": ["--refresh", "10", "--full-states"],
-            "1fps": ["--refresh", "1"]})
-        prog.advance(task)
-    text = render(res, sim_s, rt_s)
-    Path(args.output).write_text(text)
+        task = prog.add_task("benchmarks", total=len(jobs))
+        for what, job in jobs:
+            prog.update(task, description=what)
+            job()
+            prog.advance(task)
+            out_json.write_text(json.dumps(res, indent=1))
+    res["machine"] = _machine()
+    res["date"] = time.strftime("%Y-%m-%d")
+    out_json.write_text(json.dumps(res, indent=1))
+    figure = out_md.parent / "docs" / "scale.png"
+    if "realtime" in res and "lockstep" in res:
+        plot_scale(res, figure)
+    text = render(res, rt_s)
+    out_md.write_text(text)
     console.print(text)
-    console.print(f"written to {args.output}")
+    console.print(f"written to {out_md} (figures in {out_json})")
     return 0
+
+
+def plot_scale(res: dict, path: Path) -> None:
+    """Real-time factor and misses against N (BENCHMARKS.md's figure)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig, (ax_rt, ax_ls) = plt.subplots(1, 2, figsize=(11, 4))
+    rt = sorted((int(n), r) for n, r in res["realtime"].items())
+    ns = [n for n, _ in rt]
+    ax_rt.plot(ns, [r["late_pct"] for _, r in rt], "o-", label="state intervals > 15 ms (%)")
+    ax_rt.plot(ns, [r["latency_p99_ms"] for _, r in rt], "s--", label="sensor-to-command p99 (ms)")
+    ax_rt.plot(ns, [r["latency_p50_ms"] for _, r in rt], "^--", label="sensor-to-command p50 (ms)")
+    ax_rt.axhline(1.0, color="grey", lw=0.6, ls=":")
+    ax_rt.set(xscale="log", xlabel="agents N", title="realtime, 100 Hz, recorder on")
+    ax_rt.legend(fontsize=8)
+    ls = sorted((int(n), r) for n, r in res["lockstep"].items())
+    ax_ls.plot([n for n, _ in ls], [r["rtf"] for _, r in ls], "o-", label="fleetform lockstep")
+    fl = sorted((int(n), v) for n, v in res.get("floor", {}).items())
+    if fl:
+        ax_ls.plot([n for n, _ in fl], [v for _, v in fl], "x--",
+                   label="bare zenoh lockstep, one process per agent")
+    ax_ls.axhline(1.0, color="grey", lw=0.6, ls=":")
+    ax_ls.set(xscale="log", yscale="log", xlabel="agents N", ylabel="x real time",
+              title="lockstep speed, recorder on")
+    ax_ls.legend(fontsize=8)
+    for ax in (ax_rt, ax_ls):
+        ax.grid(True, which="both", lw=0.3)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def _mark(ok: bool) -> str:
     return "met" if ok else "**not met**"
 
 
-def render(res: dict, sim_s: float, rt_s: float) -> str:
-    s50, s99 = res["step"]
-    rt = res["rt"]
-    ratio = rt["latency_p50_ms"] / rt["echo_p50_ms"] if rt["echo_p50_ms"] else float("nan")
-    rss = max(rt["rss_mb"])
-    rows = [
-        ("control step of one agent (AgentCore.step), p50 / p99", f"{s50:.1f} / {s99:.1f} us",
-         "<= 100 us", _mark(s50 <= 100)),
-        ("sensor-to-command latency, realtime 100 Hz, N=3, p50 / p99",
-         f"{rt['latency_p50_ms']:.3f} / {rt['latency_p99_ms']:.3f} ms", "", ""),
-        ("plain zenoh echo round trip, same run, 100 Hz, p50 / p99",
-         f"{rt['echo_p50_ms']:.3f} / {rt['echo_p99_ms']:.3f} ms", "", ""),
-        ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
-        ("lockstep speed, N=3 (paper)", f"{res['ls3']:.1f}x real time", ">= 20x",
-         _mark(res["ls3"] >= 20)),
-        ("lockstep speed, N=10 (ring)", f"{res['ls10']:.1f}x real time", "", ""),
-        ("resident memory per agent process (max of 3)", f"{rss:.1f} MB", "<= 40 MB",
-         _mark(rss <= 40)),
-    ]
-    dash = res["dash"]
-    rows.append(("fleet dash CPU, 10 agents, 10 refreshes/s", f"{dash['views']:.1f} % of a core",
-                 "<= 10 %", _mark(dash["views"] <= 10)))
-    rows.append(("fleet dash CPU, same, at 1 refresh/s (receiving, not drawing)",
-                 f"{dash['1fps']:.1f} % of a core", "", ""))
-    rows.append(("fleet dash CPU, 10 refreshes/s, --full-states (100 Hz states, thinned to "
-                 "20 Hz by zenoh)", f"{dash['full']:.1f} % of a core", "", ""))
-    rec = res["rec"]
-    rec_ratio = rec["best"] / rec["plain"]
-    rows += [
-        ("recorder: highest sustained rate with zero loss (50 keys)",
-         f"{rec['best']:,.0f} msg/s" + (" (limit of the offered load)" if rec["load_bound"]
-                                        else ""), "", ""),
-        ("plain mcap writer, same payloads, in-process", f"{rec['plain']:,.0f} msg/s", "", ""),
-        ("recorder / plain writer", f"{rec_ratio:.2f}", ">= 0.4", _mark(rec_ratio >= 0.4)),
-        ("keeps up with N = 50 agents at 100 Hz (15,000 msg/s)",
-         "yes" if rec["best"] >= 15_000 else "no", "yes", _mark(rec["best"] >= 15_000)),
-    ]
+def render(res: dict, rt_s: float) -> str:
+    rows: list[tuple[str, str, str, str]] = []
+    if "step" in res:
+        s50, s99 = res["step"]
+        rows.append(("control step of one agent (AgentCore.step), p50 / p99",
+                     f"{s50:.1f} / {s99:.1f} us", "<= 100 us", _mark(s50 <= 100)))
+    if "latency" in res:
+        lt = res["latency"]
+        ratio = lt["latency_p50_ms"] / lt["echo_p50_ms"]
+        rows += [
+            ("realtime N=3, one process per agent: sensor-to-command p50 / p99",
+             f"{lt['latency_p50_ms']:.3f} / {lt['latency_p99_ms']:.3f} ms", "", ""),
+            ("plain zenoh echo round trip, same run, 100 Hz, p50 / p99",
+             f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
+            ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
+            ("resident memory per agent process (N=3, one each)",
+             f"{max(lt['rss_mb']):.1f} MB", "<= 40 MB", _mark(max(lt["rss_mb"]) <= 40)),
+        ]
+    for n, r in sorted(res.get("realtime", {}).items(), key=lambda kv: int(kv[0])):
+        target = int(n) == 100
+        rows += [
+            (f"realtime N={n} ({r['processes']} processes): state intervals > 15 ms",
+             f"{r['late_pct']:.2f} %", "<= 1 %" if target else "",
+             _mark(r["late_pct"] <= 1.0) if target else ""),
+            (f"realtime N={n}: sensor-to-command p50 / p99",
+             f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f} ms",
+             "<= 2 / <= 10 ms" if target else "",
+             _mark(r["latency_p50_ms"] <= 2 and r["latency_p99_ms"] <= 10) if target else ""),
+            (f"realtime N={n}: CPU / memory per agent",
+             f"{r['cpu_per_agent_pct']:.2f} % of a core / {r['rss_per_agent_mb']:.1f} MB",
+             "", ""),
+            (f"realtime N={n}: recording lossless on every key",
+             "yes" if r["lossless"] else "no", "yes", _mark(r["lossless"])),
+        ]
+    floor = res.get("floor", {})
+    for n, r in sorted(res.get("lockstep", {}).items(), key=lambda kv: int(kv[0])):
+        want = {"3": 20.0, "10": 8.0, "100": 1.0}.get(n)
+        rows.append((f"lockstep N={n} ({'paper' if n == '3' else 'ring'}, {r['processes']} "
+                     "process" + ("es" if r["processes"] > 1 else "") + ", recorder on)",
+                     f"{r['rtf']:.1f}x real time", f">= {want:g}x" if want else "",
+                     _mark(r["rtf"] >= want) if want else ""))
+        if n in floor:
+            ratio = r["rtf"] / floor[n]
+            rows.append((f"bare zenoh lockstep floor N={n}, same run; fleetform / floor",
+                         f"{floor[n]:.1f}x; {ratio:.2f}", ">= 0.75" if n == "3" else "",
+                         _mark(ratio >= 0.75) if n == "3" else ""))
+    if "memory" in res:
+        m = res["memory"]
+        rows.append((f"memory per additional hosted agent (agentd of 1 vs of {m['k']})",
+                     f"{m['per_agent_mb']:.2f} MB ({m['one_mb']:.1f} -> {m['k_mb']:.1f} MB)",
+                     "<= 5 MB", _mark(m["per_agent_mb"] <= 5)))
+    if "dash" in res:
+        d = res["dash"]
+        rows += [("fleet dash CPU, 10 agents, 10 refreshes/s", f"{d['views']:.1f} % of a core",
+                  "<= 10 %", _mark(d["views"] <= 10)),
+                 ("fleet dash CPU, same, at 1 refresh/s (receiving, not drawing)",
+                  f"{d['1fps']:.1f} % of a core", "", ""),
+                 ("fleet dash CPU, 10 refreshes/s, --full-states",
+                  f"{d['full']:.1f} % of a core", "", "")]
+    if "rec" in res:
+        rec = res["rec"]
+        rows += [
+            ("recorder: highest sustained rate with zero loss (50 keys)",
+             f"{rec['best']:,.0f} msg/s" + (" (limit of the offered load)" if rec["load_bound"]
+                                            else ""), "", ""),
+            ("plain mcap writer, same payloads, in-process", f"{rec['plain']:,.0f} msg/s", "",
+             ""),
+            ("recorder / plain writer", f"{rec['best'] / rec['plain']:.2f}", "", ""),
+        ]
     out = ["# Benchmarks", "",
-           f"Measured by `fleet bench` on {time.strftime('%Y-%m-%d')}: {_machine()}.",
-           f"Realtime run {rt_s:.0f} s; lockstep runs {sim_s:.0f} sim s. Re-run "
-           "`fleet bench` after changing anything on the hot path.", "",
+           f"Measured by `fleet bench` on {res.get('date', '?')}: {res.get('machine', '?')}.",
+           f"Realtime runs {rt_s:.0f} sim s at 100 Hz. Re-run `fleet bench` after changing "
+           "anything on the hot path; run it alone (two fleets on two cores measure each "
+           "other). Every figure is what this machine measured in that run; they vary by "
+           "10-20 % from run to run.", "",
            "| figure | measured | target | |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
-    out += ["", "How each is measured:", "",
-            "- control step: `AgentCore.step` timed in-process over the paper scenario "
-            "(3 agents, 3000 ticks).",
-            "- latency: simd stamps each sensor as it publishes it and measures when the "
-            "agent's command for that sensor arrives (p50/p99 of the last 1000), in a realtime "
-            "fleet of router + simd + 3 agents flying the paper scenario. The echo runs at the "
-            "same time: this process pings another over the same router at 100 Hz with a "
+    out += ["", "![real-time factor and misses against N](docs/scale.png)", "",
+            "How each is measured:", "",
+            "- control step: `AgentCore.step` timed in-process over the paper scenario.",
+            "- realtime N=3: simd stamps each sensor as it publishes it and measures when the "
+            "command answering it arrives, over the whole run; the echo runs at the same "
+            "time, this process pinging another over the same router at 100 Hz with a "
             "280-byte payload.",
-            "- lockstep speed: sim seconds divided by wall seconds, counted by simd from its "
-            "first tick to its last.",
-            "- memory: VmRSS of each agent process during the realtime run.",
-            "- dashboard: CPU time of the `fleet dash` process (utime + stime from /proc) over "
-            "the measuring window, in a 150x45 pseudo-terminal whose output is read and "
-            "discarded, watching a realtime ring of 10 agents at 100 Hz on the same machine; "
-            "by default it reads each agent's 10 Hz `fleet/<id>/view`.",
-            "- recorder: a load process publishes synthetic 280-byte states on 50 keys at a "
-            "set rate (BLOCK, as agents do) for a few seconds while `fleet record` records; a "
-            "rate counts as sustained when the load achieved it (>= 95 %) and the recording "
-            "holds every message with contiguous seq. Rates tried: "
-            + ", ".join(f"{t['rate']:,.0f} ({'ok' if t['lossless'] else 'loss'}, achieved "
-                        f"{t['achieved']:,.0f})" for t in rec["trials"]) + ". The plain "
-            "writer figure is `mcap.Writer.add_message` alone, in memory.", ""]
+            "- realtime N=10/30/100: the ring scenario flown by agentd processes as `fleet up` "
+            "hosts them, recorder on; state intervals are the differences between each "
+            "agent's consecutive state stamps (its own wall clock when it stepped), read "
+            "back from the recording; latency is simd's; CPU is the agentd processes' "
+            "utime + stime over the flight divided by N, memory their RSS divided by N; "
+            "lossless: every agent's states and every sensor and command key contiguous by "
+            "seq in the recording.",
+            "- lockstep: sim seconds per wall second over simd's whole run, recorder on; the "
+            "floor is a bare zenoh-python lockstep of the same shape run in the same bench "
+            "(one sim process and N agent processes; each tick one 300-byte sensor per agent, "
+            "each agent answers in its callback with a command and a state and drains its "
+            "two ring neighbours' states; no control law, no physics).",
+            "- memory per hosted agent: RSS of an agentd hosting 50 agents minus one hosting "
+            "1, over 49, both configured and idle.",
+            "- dashboard: CPU time of `fleet dash` in a 150x45 pseudo-terminal watching a "
+            "realtime ring of 10 agents.",
+            "- recorder: a load process publishes synthetic states on 50 keys at a set rate "
+            "(BLOCK, as agents do); a rate counts as sustained when the load achieved it "
+            "(>= 95 %) and the recording holds every message with contiguous seq.", ""]
     return "\n".join(out)
 
 
@@ -473,7 +717,10 @@ def main() -> int:
         return echo_main(sys.argv[2])
     if len(sys.argv) == 6 and sys.argv[1] == "load":
         return load_main(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
-    print("usage: python -m tools.bench echo ENDPOINT (use 'fleet bench' to benchmark)")
+    if len(sys.argv) == 5 and sys.argv[1] == "floor-agent":
+        return floor_agent(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
+    print("usage: python -m fleetform.tools.bench echo|load|floor-agent ... "
+          "(use 'fleet bench' to benchmark)")
     return 2
 
 

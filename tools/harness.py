@@ -1,10 +1,13 @@
 """The one fleet harness: start fleetform processes, know when they are ready, stop them.
 
-``Supervisor`` starts each child in its own session (process group, so a terminal's Ctrl-C
-reaches only the parent), logs each to a file, and stops them by PID (SIGTERM, then
-SIGKILL of the group). Readiness is observed, never slept for: ``wait_tokens`` waits for
-liveliness tokens (an agent's token means "linked and configured"), ``wait_until`` for any
-condition, each with a timeout and a check that nothing the caller depends on has died.
+``Supervisor`` starts each child in its own process group (so a terminal's Ctrl-C reaches
+only the parent), logs each to a file, and stops them by PID (SIGTERM, then SIGKILL of the
+group). Its own group, not its own session: the kernel schedules each session as a group of
+its own (autogroup), and a bare zenoh lockstep whose every process is a session of its own
+ran a quarter slower on this machine (measured). Readiness is observed, never slept for:
+``Tokens`` follows liveliness tokens (an agent's token means "linked and configured"),
+``wait_until`` any condition, each with a timeout and a check that nothing the caller
+depends on has died; ``Fleet`` brings a whole fleet up in order.
 Used by ``fleet up``, ``fleet bench`` and the tests.
 """
 
@@ -33,7 +36,7 @@ class ChildDiedError(RuntimeError):
 
 
 class Supervisor:
-    """Child processes, each in its own session, stopped by PID."""
+    """Child processes, each in its own process group, stopped by PID."""
 
     def __init__(self, log_dir: Path | None = None) -> None:
         self.procs: dict[str, subprocess.Popen] = {}
@@ -55,7 +58,7 @@ class Supervisor:
             self._logs[name] = out
         p = subprocess.Popen(argv, stdin=popen.pop("stdin", subprocess.DEVNULL), stdout=out,
                              stderr=popen.pop("stderr", subprocess.STDOUT if out else None),
-                             start_new_session=True, **popen)
+                             process_group=0, **popen)
         self.procs[name] = p
         return p
 

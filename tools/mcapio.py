@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import io
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
 from fleetform.bus.messages import (
@@ -42,8 +43,80 @@ class Record:
     data: bytes
 
 
-def records(path: str | Path) -> Iterator[Record]:
-    """Every message of an indexed recording, in log-time order."""
+@dataclass
+class Damage:
+    """A chunk of a recording that cannot be read as written: its CRC does not match, or
+    it does not decompress. Times are the chunk's message log times, ns."""
+
+    index: int  # the chunk's place in the file, from 1
+    start: int
+    end: int
+    reason: str
+    messages: int = 0  # messages it held (from its message indexes), when known
+
+    def describe(self, t0: int) -> str:
+        return (f"chunk {self.index} (messages logged {(self.start - t0) / 1e9:.1f}-"
+                f"{(self.end - t0) / 1e9:.1f} s into the recording) is damaged: {self.reason}")
+
+
+def _chunk_damage(chunk, index: int) -> Damage | None:
+    """None if the chunk decompresses and matches its CRC."""
+    try:
+        breakup_chunk(chunk, validate_crc=True)
+    except CRCValidationError:
+        return Damage(index, chunk.message_start_time, chunk.message_end_time,
+                      "its CRC does not match its content")
+    except Exception as exc:  # noqa: BLE001 - zstd/lz4 raise their own types
+        return Damage(index, chunk.message_start_time, chunk.message_end_time,
+                      f"it does not decompress ({str(exc).splitlines()[0][:60]})")
+    return None
+
+
+def check(path: str | Path) -> list[Damage]:
+    """Every damaged chunk of an indexed recording (each chunk read and CRC-checked once).
+    RecordingError if the file cannot be opened or is not a complete MCAP file."""
+    try:
+        f = open(path, "rb")  # noqa: SIM115 - closed below
+    except OSError as exc:
+        raise RecordingError(f"cannot open {path}: {exc.strerror}") from None
+    out: list[Damage] = []
+    with f:
+        try:
+            summary = make_reader(f).get_summary()
+        except (McapError, ValueError, EOFError) as exc:
+            raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try 'fleet "
+                                 "mcap recover'") from None
+        if summary is None:
+            raise RecordingError(f"{path} has no summary (cut by a crash?); try 'fleet mcap "
+                                 "recover'")
+        for k, ci in enumerate(sorted(summary.chunk_indexes, key=lambda c: c.chunk_start_offset),
+                               start=1):
+            f.seek(ci.chunk_start_offset)
+            raw = f.read(ci.chunk_length)
+            try:
+                chunk = next(iter(StreamReader(io.BytesIO(raw), skip_magic=True,
+                                               emit_chunks=True).records))
+            except Exception as exc:  # noqa: BLE001 - a damaged record header
+                out.append(Damage(k, ci.message_start_time, ci.message_end_time,
+                                  f"its record is unreadable ({exc})"))
+                continue
+            dmg = _chunk_damage(chunk, k)
+            if dmg is not None:
+                out.append(dmg)
+        return out
+
+
+def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
+    """Every message of an indexed recording, in log-time order. Every chunk is CRC-checked
+    first: a damaged file is refused in one line naming its first bad chunk, not read as if
+    nothing happened (``checked=False`` skips the check, for a file just checked)."""
+    if checked:
+        damage = check(path)
+        if damage:
+            t0 = _first_log_time(path)
+            more = f" (and {len(damage) - 1} more)" if len(damage) > 1 else ""
+            raise RecordingError(f"{path}: {damage[0].describe(t0)}{more}; 'fleet mcap "
+                                 f"recover {path} -o FIXED.mcap' keeps every intact chunk")
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
@@ -57,6 +130,12 @@ def records(path: str | Path) -> Iterator[Record]:
         except (McapError, ValueError, EOFError) as exc:
             raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try "
                                  "'fleet mcap recover'") from None
+
+
+def _first_log_time(path: str | Path) -> int:
+    with open(path, "rb") as f:
+        stats = make_reader(f).get_summary().statistics
+        return stats.message_start_time if stats else 0
 
 
 def vehicle_messages(recs: Iterable[Record], what: str) -> Iterator[Sensor | Command]:
@@ -135,45 +214,88 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_recover(args: argparse.Namespace) -> int:
-    n = recover(args.file, args.output)
-    print(f"recovered {n} messages from {args.file} into {args.output}")
+    r = recover(args.file, args.output)
+    print(f"recovered {r.saved} messages from {args.file} into {args.output}")
+    if r.damaged:
+        t0 = min(d.start for d in r.damaged)
+        print(f"skipped {len(r.damaged)} damaged chunk(s) holding {r.lost} messages: "
+              + "; ".join(f"chunk {d.index}, log times {(d.start - t0) / 1e9:+.1f} to "
+                          f"{(d.end - t0) / 1e9:+.1f} s from the first damaged one"
+                          for d in r.damaged))
+    if r.torn:
+        print("the file ended in a cut record (written by a process that was killed)")
     return 0
 
 
-def recover(src: str | Path, dst: str | Path) -> int:
-    """Rewrite a recording cut by a crash into a valid indexed file; messages saved."""
-    saved = 0
+@dataclass
+class Recovered:
+    saved: int = 0
+    damaged: list[Damage] = field(default_factory=list)
+    torn: bool = False  # the file ended in a cut record (kill -9)
+
+    @property
+    def lost(self) -> int:
+        return sum(d.messages for d in self.damaged)
+
+
+def recover(src: str | Path, dst: str | Path) -> Recovered:
+    """Rewrite a recording cut by a crash, or with damaged chunks, into a valid indexed
+    file: every intact chunk kept, every damaged one skipped (and counted)."""
+    out = Recovered()
     with open(src, "rb") as fin, open(dst, "wb") as fout:
         w = Writer(fout, compression=CompressionType.ZSTD)
         started = False
         schema_map: dict[int, int] = {}
         channel_map: dict[int, int] = {}
+        chunks = 0
+        last_bad: Damage | None = None
+
+        def take(rec) -> None:
+            nonlocal started
+            kind = type(rec).__name__
+            if kind == "Header":
+                w.start(profile=rec.profile, library=rec.library)
+                started = True
+            elif not started:
+                return
+            elif kind == "Schema":
+                if rec.id not in schema_map:
+                    schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
+            elif kind == "Channel":
+                if rec.id not in channel_map:
+                    channel_map[rec.id] = w.register_channel(
+                        rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0),
+                        dict(rec.metadata))
+            elif kind == "Message":
+                if rec.channel_id in channel_map:
+                    w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data,
+                                  rec.publish_time, rec.sequence)
+                    out.saved += 1
+            elif kind == "Metadata":
+                w.add_metadata(rec.name, dict(rec.metadata))
+
         try:
-            for rec in StreamReader(fin, skip_magic=False).records:
+            for rec in StreamReader(fin, skip_magic=False, emit_chunks=True).records:
                 kind = type(rec).__name__
-                if kind == "Header":
-                    w.start(profile=rec.profile, library=rec.library)
-                    started = True
-                elif not started:
-                    continue
-                elif kind == "Schema":
-                    if rec.id not in schema_map:
-                        schema_map[rec.id] = w.register_schema(rec.name, rec.encoding, rec.data)
-                elif kind == "Channel":
-                    if rec.id not in channel_map:
-                        channel_map[rec.id] = w.register_channel(
-                            rec.topic, rec.message_encoding, schema_map.get(rec.schema_id, 0),
-                            dict(rec.metadata))
-                elif kind == "Message":
-                    if rec.channel_id in channel_map:
-                        w.add_message(channel_map[rec.channel_id], rec.log_time, rec.data,
-                                      rec.publish_time, rec.sequence)
-                        saved += 1
-                elif kind == "Metadata":
-                    w.add_metadata(rec.name, dict(rec.metadata))
+                if kind == "Chunk":
+                    chunks += 1
+                    last_bad = _chunk_damage(rec, chunks)
+                    if last_bad is not None:
+                        out.damaged.append(last_bad)
+                        continue
+                    for inner in breakup_chunk(rec, validate_crc=True):
+                        take(inner)
+                elif kind == "MessageIndex":
+                    if last_bad is not None:  # the damaged chunk's index: what it held
+                        last_bad.messages += len(rec.records)
+                else:
+                    last_bad = None
+                    take(rec)
         except Exception:  # noqa: BLE001 - a cut file ends in a torn record, whatever kind
-            pass
+            out.torn = True
         if not started:
             raise RecordingError(f"{src} has no MCAP header: nothing to recover")
         w.finish()
-    return saved
+    return out
+
+

@@ -34,6 +34,7 @@ class Trace:
     formation_error: np.ndarray  # (T,) RMS about the centroid, m
     leader_error: np.ndarray  # (T,) |p_0 - (r + delta_0)|, m
     modes: list[list[str]]
+    lost: list[dict[int, dict[int, int]]]  # per tick: agent -> its State.lost
 
     def at(self, t: float) -> int:
         return int(np.searchsorted(self.t, t - 1e-9))
@@ -67,7 +68,7 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
     ticks = round((duration if duration is not None else sc.duration) * sc.control_hz)
     T = ticks
     ts, pos, att, us = np.zeros(T), np.zeros((T, n, 3)), np.zeros((T, n, 3)), np.zeros((T, n, 4))
-    ferr, lerr, modes = np.zeros(T), np.zeros(T), []
+    ferr, lerr, modes, lost = np.zeros(T), np.zeros(T), [], []
     pending: list[list[State]] = [[] for _ in range(n)]  # published, not yet drained
     last_seq = [0] * n
     for k in range(ticks):
@@ -111,5 +112,6 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
                 if 0 in states:
                     lerr[k] = float(np.linalg.norm(np.array(states[0].target) - pos[k, 0, :2]))
         modes.append([states[i].mode if i in states else "no sensor" for i in range(n)])
+        lost.append({i: dict(st.lost) for i, st in states.items()})
         phys.advance()
-    return Trace(ts, pos, att, us, ferr, lerr, modes)
+    return Trace(ts, pos, att, us, ferr, lerr, modes, lost)

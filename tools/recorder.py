@@ -45,6 +45,7 @@ from fleetform.bus.node import Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 
 FIFO = 1 << 16  # samples buffered per subscription before zenoh pushes back
+IDLE = 0.005  # s the loop sleeps when nothing was waiting
 QUIET = 0.2  # s without a sample after a stop request: what was in flight has arrived
 DRAIN_MAX = 1.0  # s at most of draining after a stop request (a flood never goes quiet)
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
@@ -167,10 +168,15 @@ def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
            | None = None, flush_period: float = 1.0, duration: float | None = None,
            chunk_size: int = 1 << 20) -> RecorderStats:
-    """Record until ``should_stop()`` (or ``duration`` s); returns the counts."""
+    """Record until ``should_stop()`` (or ``duration`` s); returns the counts.
+
+    The loop takes everything waiting, then sleeps IDLE s when there was nothing: waking
+    for each message (blocking on the channel) or every half millisecond cost a third more
+    CPU here, and the recorder shares two cores with the fleet it records. log_time is when
+    the loop took the message, so within about IDLE of its arrival."""
     sink = McapSink(stream, metadata, chunk_size)
-    subs = [session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(FIFO)),
-            session.declare_subscriber("sim/**", zenoh.handlers.FifoChannel(FIFO))]
+    fleet = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(FIFO))
+    sim = session.declare_subscriber("sim/**", zenoh.handlers.FifoChannel(FIFO))
     alive_q: queue.SimpleQueue[tuple[str, bool, int]] = queue.SimpleQueue()
     alive_sub = session.liveliness().declare_subscriber(
         "fleet/alive/**", lambda s: alive_q.put(
@@ -180,13 +186,24 @@ def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
     start = time.monotonic()
     last_flush = last_status = start
     last_count = 0
+
+    def take(sample: zenoh.Sample) -> None:
+        sink.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+
+    def drain_all(limit: int) -> int:
+        n = 0
+        while n < limit and (sample := fleet.try_recv()) is not None:
+            take(sample)
+            n += 1
+        while (sample := sim.try_recv()) is not None:
+            take(sample)
+            n += 1
+        return n
+
     try:
         while not should_stop() and (duration is None or time.monotonic() - start < duration):
-            n = 0
-            for sub in subs:
-                while n < 20_000 and (sample := sub.try_recv()) is not None:
-                    sink.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
-                    n += 1
+            if not drain_all(20_000):
+                time.sleep(IDLE)
             while not alive_q.empty():
                 key, alive, t_ns = alive_q.get_nowait()
                 alive_seq += 1
@@ -199,22 +216,17 @@ def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
             if on_status and now - last_status >= 0.5:
                 on_status(sink.stats, (sink.stats.messages - last_count) / (now - last_status))
                 last_count, last_status = sink.stats.messages, now
-            if n == 0:
-                time.sleep(0.0005)
         # what is queued or still in flight belongs to the recording: drain until quiet
         quiet_since = stop_at = time.monotonic()
         while time.monotonic() - quiet_since < QUIET and time.monotonic() - stop_at < DRAIN_MAX:
-            for sub in subs:
-                while (sample := sub.try_recv()) is not None:
-                    sink.write(str(sample.key_expr), sample.payload.to_bytes(),
-                               time.time_ns())
-                    quiet_since = time.monotonic()
+            if drain_all(1 << 30):
+                quiet_since = time.monotonic()
             time.sleep(0.005)
     finally:
         token.undeclare()
         alive_sub.undeclare()
-        for sub in subs:
-            sub.undeclare()
+        fleet.undeclare()
+        sim.undeclare()
         sink.finish()
     return sink.stats
 

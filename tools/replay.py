@@ -26,7 +26,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from fleetform.bus import keys
 from fleetform.bus.messages import Liveliness
 from fleetform.bus.node import Stopper
-from fleetform.bus.session import add_zenoh_args, config_from_args
+from fleetform.bus.session import add_zenoh_args, config_holding_meeting_point, meeting_point
 from fleetform.tools.mcapio import Record, records
 
 
@@ -59,10 +59,37 @@ def keypress():
         termios.tcsetattr(fd, termios.TCSADRAIN, old)
 
 
+def publishers(session: zenoh.Session, recs: list[Record], prefix: str
+               ) -> dict[str, zenoh.Publisher]:
+    """One publisher per replayed key (liveliness keys are replayed as tokens)."""
+    names = sorted({prefix + r.topic for r in recs
+                    if not r.topic.startswith(keys.ALIVE_PREFIX + "/")})
+    return {n: session.declare_publisher(n, congestion_control=zenoh.CongestionControl.BLOCK)
+            for n in names}
+
+
+def wait_for_listener(pubs: dict[str, zenoh.Publisher], stopper: Stopper, say,
+                      timeout: float | None = None) -> bool:
+    """Until someone subscribes to any replayed key (True), a stop, or ``timeout``; says
+    every 5 s what it waits for. Nothing is published to nobody."""
+    start = time.monotonic()
+    said: float | None = None
+    while not any(p.matching_status.matching for p in pubs.values()):
+        now = time.monotonic()
+        if stopper.stopped or (timeout is not None and now - start >= timeout):
+            return False
+        if (said is None and now - start >= 0.5) or (said is not None and now - said >= 5.0):
+            said = now
+            say()
+        time.sleep(0.05)
+    return True
+
+
 def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
-           stopper: Stopper, on_progress=None, poll_key=lambda: None) -> int:
+           stopper: Stopper, on_progress=None, poll_key=lambda: None,
+           pubs: dict[str, zenoh.Publisher] | None = None) -> int:
     """Publish ``recs`` once with their timing; returns how many were published."""
-    pubs: dict[str, zenoh.Publisher] = {}
+    pubs = {} if pubs is None else pubs
     tokens: dict[str, zenoh.LivelinessToken] = {}
     live_dec = msgspec.json.Decoder(Liveliness)
     if not recs:
@@ -129,6 +156,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     help="only keys matching these shell patterns, e.g. 'fleet/*/state'")
     rp.add_argument("--prefix", default="", metavar="P",
                     help="publish under P + key, e.g. 'replay/' (default: the recorded keys)")
+    rp.add_argument("--wait-listener", type=float, default=3600.0, metavar="S",
+                    help="wait up to S s for a subscriber before replaying (default an hour; "
+                         "0 = replay at once, even to nobody)")
     rp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     add_zenoh_args(rp)
     rp.set_defaults(func=run_replay)
@@ -144,8 +174,21 @@ def run_replay(args: argparse.Namespace) -> int:
     stopper = Stopper()
     span = (recs[-1].log_time - recs[0].log_time) / 1e9
     total = 0
-    with zenoh.open(config_from_args(args)) as session, keypress() as poll:
-        time.sleep(0.5)  # let subscribers' interest arrive before the first message
+    conf, holds = config_holding_meeting_point(args)
+    with zenoh.open(conf) as session, keypress() as poll:
+        meet = meeting_point(args)
+        pubs = publishers(session, recs, args.prefix)
+        if args.wait_listener > 0 and not wait_for_listener(
+                pubs, stopper, lambda: console.print(
+                    f"replay: waiting for a subscriber to {args.prefix or ''}fleet/... "
+                    f"({'holding the meeting point ' if holds else 'at '}{meet}: start "
+                    f"'fleet dash{' --prefix ' + args.prefix if args.prefix else ''}' or "
+                    "'fleet record' there)"), timeout=args.wait_listener):
+            if stopper.stopped:
+                return 130
+            raise ValueError(f"nobody subscribed to the replayed keys within "
+                             f"{args.wait_listener:g} s at {meet}: nothing replayed")
+        console.print(f"replay: {len(recs)} messages, {span:.1f} s recorded, at x{args.rate:g}")
         show = console.is_terminal and not args.quiet
         while True:
             with Progress(TextColumn("[bold]replay"), BarColumn(),
@@ -158,7 +201,7 @@ def run_replay(args: argparse.Namespace) -> int:
                     prog.update(task, completed=t, state="paused (space)" if paused else
                                 f"x{args.rate:g}")
                 total += replay(session, recs, args.rate, args.prefix, stopper, progress,
-                                poll)
+                                poll, pubs)
             if not args.loop or stopper.stopped:
                 break
     print(f"replayed {total} messages from {args.file}", file=sys.stderr)

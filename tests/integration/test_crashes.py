@@ -1,6 +1,7 @@
 """Processes killed in flight (realtime, real processes): what the fleet does, read from
 its own messages. Bounds are generous: the machine may be loaded."""
 
+import signal
 import time
 
 import numpy as np
@@ -98,8 +99,19 @@ def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
     assert "late join: got topology" in procs.log("agent2b")
 
 
-def test_simd_killed_and_restarted(procs, watcher_factory, tmp_path):
-    ep, sc, w = flying_line(procs, watcher_factory, tmp_path)
+@pytest.mark.parametrize("clock", ["realtime", "lockstep"])
+def test_simd_killed_and_restarted_resumes_every_vehicle(procs, watcher_factory, tmp_path,
+                                                         clock):
+    """SIGKILL of simd with the line held at 1 m, restarted a second later: it continues
+    every vehicle from its agent's snapshot (none goes back to the ground) and the
+    formation is below 1 cm again within 3 s."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep, "--clock", clock)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 60, "the line formed")
+    t_before = w.status.t
     procs.kill("simd")
     time.sleep(1.0)
     for i in range(3):
@@ -107,10 +119,52 @@ def test_simd_killed_and_restarted(procs, watcher_factory, tmp_path):
     w.wait_for(lambda: all("simd is gone" in procs.log(f"agent{i}") for i in range(3)), 10,
                "agents saying simd is gone")  # ...and say what they wait for
     with w.lock:
+        w.states.clear()
         w.latest.clear()
-    procs.module("simd2", "simd.daemon", "--scenario", str(sc), "-e", ep)
+    procs.module("simd2", "simd.daemon", "--scenario", str(sc), "--clock", clock, "-e", ep)
     w.wait_for(lambda: len(w.latest) == 3, 20, "states flowing again")
-    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the fleet flying its formation again")
+    flowing = time.monotonic()  # simd is up again (its start-up is not counted)
+    w.wait_for(lambda: w.status is not None and w.status.resumed == [0, 1, 2], 10,
+               "simd saying it resumed every vehicle")
+    assert w.status.t >= t_before  # the clock went on, not back to 0
+    w.wait_for(lambda: hline_error(w) < 0.01, 30, "the line again")
+    back = time.monotonic() - flowing
+    with w.lock:
+        lowest = min(s.pos[2] for row in w.states.values() for s in row.values())
+    assert lowest > 0.8, lowest  # nobody went back to the ground (they hold 1 m)
+    assert back < 3.0, back
+    assert "resumed vehicles [0, 1, 2]" in procs.log("simd2")
+
+
+def test_hung_agent_is_reported_dropped_and_rejoins(procs, watcher_factory, tmp_path):
+    """Realtime, SIGSTOP of an agent (its liveliness token stays for 10 s): simd reports it
+    silent within 1 s, its neighbours leave its data out after 0.5 s; SIGCONT: it answers
+    again, is used again and the line re-forms."""
+    ep, sc, w = flying_line(procs, watcher_factory, tmp_path)
+    try:
+        procs.kill("agent1", signal.SIGSTOP)
+        stopped = time.monotonic()
+        w.wait_for(lambda: w.status is not None and 1 in w.status.silent, 5,
+                   "simd reporting agent 1 silent")
+        reported = time.monotonic() - stopped
+        dropped_at = time.time_ns() + 600_000_000
+
+        def dropped():
+            with w.lock:
+                return all(s.stamp > dropped_at and 1 not in s.neighbours
+                           for s in (w.latest[0], w.latest[2]))
+        w.wait_for(dropped, 5, "agents 0 and 2 leaving agent 1 out")
+        assert reported < 1.0 + 0.2, reported  # status every 0.1 s; 0.5 s silence
+    finally:
+        procs.kill("agent1", signal.SIGCONT)
+    w.wait_for(lambda: 1 not in w.status.silent, 10, "agent 1 answering again")
+    cont = time.time_ns()
+
+    def used_again():
+        with w.lock:
+            return all(s.stamp > cont and 1 in s.neighbours for s in (w.latest[0], w.latest[2]))
+    w.wait_for(used_again, 10, "agent 1 used again by its neighbours")
+    w.wait_for(lambda: hline_error(w) < 0.01, 40, "the line formed again")
 
 
 def test_meeting_point_holder_killed(procs, watcher_factory, tmp_path):

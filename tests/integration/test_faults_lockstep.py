@@ -80,6 +80,9 @@ def test_lockstep_with_loss_and_delay_matches_in_process(tmp_path, per_process):
                rules=[FaultRule(loss=0.3, delay_ms=50.0, jitter_ms=10.0)])
     ref = fly(scenarios.load("paper"), duration=20.0, extra=[f])
     assert pos.shape == ref.pos.shape and np.array_equal(pos, ref.pos)
+    # what each agent says it lost is the same too, tick by tick (not arrival-dependent)
+    for k in sorted(states):
+        assert {i: dict(st.lost) for i, st in states[k].items()} == ref.lost[k], k
     lost = states[max(states)][0].lost
     assert 0 < lost[1] < 2000 * 0.4  # ~30 % of agent 1's states to agent 0 were lost
 

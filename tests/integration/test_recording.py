@@ -176,7 +176,7 @@ def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp
     assert len(by_key["fleet/0/sensor"]) == 2000  # 20 s at 100 Hz, every one recorded
 
     fixed = tmp_path / "fixed.mcap"
-    n = recover(cut, fixed)
+    n = recover(cut, fixed).saved
     assert n > 0
     kept = [r for r in records(fixed)]
     full_before = [r for r in records(full) if r.log_time < kill_wall - 1_500_000_000]

@@ -70,7 +70,7 @@ def test_recover_keeps_every_flushed_message(tmp_path):
     cut = tmp_path / "killed.mcap"
     cut.write_bytes(data[:flushed + 100])  # a torn record after the last flush
     fixed = tmp_path / "fixed.mcap"
-    n = recover(cut, fixed)
+    n = recover(cut, fixed).saved
     with open(fixed, "rb") as f:
         seqs = [m.sequence for _, c, m in make_reader(f).iter_messages()
                 if c.topic == "fleet/0/state"]

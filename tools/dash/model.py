@@ -38,9 +38,13 @@ class AgentView:
     used: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (expected, used) sets
     losses: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (tick, lost counts)
 
+    silent: bool = False  # simd says: fed sensors, no command for 0.5 s (hung, cut off)
+
     def mode(self, now: float) -> str:
         if self.alive is False or self.state is None or now - self.seen > LOST_AFTER:
             return "lost"
+        if self.silent:
+            return "silent"
         if self.state.mode in ("waiting", "landed"):
             return "landed"
         if self.state.mode == "holding":
@@ -150,6 +154,14 @@ class FleetModel:
         if self.status is None:
             self.events.append(Event(now, f"simd: {len(st.vehicles)} vehicles, {st.clock} clock"))
         self.status, self.status_seen = st, now
+        silent = set(st.silent)
+        for i in silent | {i for i, a in self.agents.items() if a.silent}:
+            a = self.agent(i)
+            if (i in silent) != a.silent:
+                a.silent = i in silent
+                what = "not answering" if a.silent else "answers again"
+                self.events.append(Event(now, f"agent {i} {what}",
+                                         "warn" if a.silent else "info"))
         self._note_switches(now)
 
     def _note_switches(self, now: float) -> None:

@@ -11,7 +11,8 @@ from rich.text import Text
 from fleetform.tools.dash.frame import Frame, Line, beside, box
 from fleetform.tools.dash.model import STALE_AGE, FleetModel
 
-MODE_STYLE = {"flying": "green", "holding": "yellow", "lost": "bold red", "landed": "blue"}
+MODE_STYLE = {"flying": "green", "holding": "yellow", "lost": "bold red", "landed": "blue",
+              "silent": "bold magenta"}
 
 
 def _f(v: float, fmt: str = "{:.2f}", none: str = "-") -> str:

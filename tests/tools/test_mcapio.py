@@ -1,0 +1,108 @@
+"""Damaged recordings: every reader checks chunk CRCs and refuses a damaged file in one line
+naming the chunk; recover skips the damaged chunks and keeps every intact one."""
+
+import subprocess
+
+import pytest
+from mcap.reader import make_reader
+
+from fleetform.bus.messages import State, encode
+from fleetform.tools.harness import module_argv
+from fleetform.tools.mcapio import RecordingError, check, records, recover
+from fleetform.tools.recorder import McapSink
+
+
+def state(i, seq, tick):
+    return State(seq=seq, t=tick / 100, stamp=10**18 + tick * 10**7, id=i, tick=tick,
+                 pos=(float(tick), 0.0, 1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                 att=(0.0, 0.0, 0.0), topology_version=1, formation_version=2)
+
+
+@pytest.fixture
+def recording(tmp_path):
+    """3000 states of 3 agents in small chunks (about 30)."""
+    path = tmp_path / "run.mcap"
+    with open(path, "wb") as f:
+        sink = McapSink(f, {"scenario": "test"}, chunk_size=8 << 10)
+        for tick in range(1000):
+            for i in range(3):
+                sink.write(f"fleet/{i}/state", encode(state(i, tick + 1, tick)),
+                           10**18 + tick * 10**7)
+        sink.finish()
+    return path
+
+
+def chunk_offsets(path):
+    with open(path, "rb") as f:
+        s = make_reader(f).get_summary()
+    return sorted((c.chunk_start_offset, c.chunk_length) for c in s.chunk_indexes)
+
+
+def damage(path, which, nbytes=10, flip=False):
+    """Change bytes inside the compressed payload of chunk ``which`` (0-based)."""
+    offset, length = chunk_offsets(path)[which]
+    data = bytearray(path.read_bytes())
+    at = offset + length // 2
+    for k in range(nbytes):
+        data[at + k] = (data[at + k] ^ 0x01) if flip else 0x55
+    path.write_bytes(bytes(data))
+
+
+def test_an_intact_recording_checks_clean(recording):
+    assert check(recording) == []
+    assert len(list(records(recording))) == 3000 + 999  # states + Foxglove poses
+
+
+@pytest.mark.parametrize("flip", [False, True], ids=["bytes overwritten", "one bit each"])
+def test_a_damaged_chunk_is_named_and_refused(recording, flip):
+    n_chunks = len(chunk_offsets(recording))
+    bad = n_chunks * 2 // 5  # 40 % into the file
+    damage(recording, bad, nbytes=10 if not flip else 1, flip=flip)
+    found = check(recording)
+    assert [d.index for d in found] == [bad + 1]
+    with pytest.raises(RecordingError) as exc:
+        list(records(recording))
+    msg = str(exc.value)
+    assert f"chunk {bad + 1}" in msg and "damaged" in msg and "fleet mcap recover" in msg
+    assert "\n" not in msg
+
+
+def test_recover_keeps_every_intact_chunk(recording, tmp_path):
+    offsets = chunk_offsets(recording)
+    bad = len(offsets) * 2 // 5
+    with open(recording, "rb") as f:
+        want = [(c.topic, m.sequence) for _, c, m in make_reader(f).iter_messages()]
+    damage(recording, bad)
+    fixed = tmp_path / "fixed.mcap"
+    r = recover(recording, fixed)
+    assert len(r.damaged) == 1 and r.damaged[0].index == bad + 1 and not r.torn
+    got = [(rec.topic, rec.sequence) for rec in records(fixed)]
+    assert check(fixed) == []
+    assert r.saved == len(got) and r.lost == len(want) - len(got) > 0
+    # everything before and after the bad chunk is there, in order
+    missing = [x for x in want if x not in set(got)]
+    assert len(missing) == r.lost
+    states_got = {(t, s) for t, s in got if t.endswith("/state")}
+    assert min(s for t, s in missing if t.endswith("/state")) > 1
+    assert max(s for _, s in states_got) == 1000  # the tail survived
+
+
+@pytest.mark.parametrize("command", [["report", "{f}"], ["plot", "{f}", "-o", "{out}"],
+                                     ["replay", "{f}", "-q", "-e", "tcp/127.0.0.1:1"]])
+def test_every_reader_refuses_a_damaged_file_in_one_line(recording, tmp_path, command):
+    damage(recording, len(chunk_offsets(recording)) // 2)
+    argv = [a.format(f=recording, out=tmp_path / "fig.png") for a in command]
+    r = subprocess.run(module_argv("tools.cli", *argv), capture_output=True, text=True,
+                       timeout=60)
+    assert r.returncode == 2, r.stderr
+    assert "damaged" in r.stderr and "fleet mcap recover" in r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+def test_fleet_mcap_recover_says_what_was_lost(recording, tmp_path):
+    damage(recording, 3)
+    fixed = tmp_path / "fixed.mcap"
+    r = subprocess.run(module_argv("tools.cli", "mcap", "recover", str(recording), "-o",
+                                   str(fixed)), capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    assert "skipped 1 damaged chunk(s) holding" in r.stdout and "chunk 4" in r.stdout
