@@ -22,7 +22,7 @@ import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
-from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, config_kind
+from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
 from fleetform.bus.session import MEETING_POINT, make_config
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
@@ -258,7 +258,7 @@ def _watch(console: Console, kids: Supervisor, client: FleetClient, states: Stat
             states.poll()
             st = client.status
             t = st.t if st else 0.0
-            info = _live_info(states)
+            info = _live_info(states, st)
             if progress is not None:
                 progress.update(task, completed=min(t, duration), info=info)
             elif not quiet and time.monotonic() - last_print > 5.0:
@@ -290,10 +290,12 @@ def _watch_dash(session: zenoh.Session, meet: str, kids: Supervisor, stopper: St
     return simd.poll() == 0
 
 
-def _live_info(states: StateLog) -> str:
+def _live_info(states: StateLog, status: SimStatus | None) -> str:
     latest = states.latest
     if not latest:
         return "waiting for agents' state"
     modes = sorted({s.mode for s in latest.values()})
-    return f"{len(latest)} agents {'/'.join(modes)}"
+    silent = f", {len(status.silent)} not answering {status.silent}" \
+        if status is not None and status.silent else ""
+    return f"{len(latest)} agents {'/'.join(modes)}{silent}"
 

@@ -143,3 +143,28 @@ def test_every_frame_fills_the_terminal_exactly():
             text = "".join(s for s, _ in line)
             assert cell_len(text) == width, (width, height, text)
             assert text[0] in "╭│╰" and text[-1] in "╮│╯", (width, height, text)
+
+
+def test_an_agent_simd_reports_silent_is_shown_not_answering_then_back():
+    m = FleetModel("tcp/127.0.0.1:7447")
+    m.on_config(L1, NOW)
+    m.on_config(HLINE, NOW)
+    feed(m)
+    status = SimStatus(seq=1, t=5.3, stamp=0, clock="realtime", tick=530, physics_hz=1000.0,
+                       control_hz=100.0, rtf=1.0, vehicles=[0, 1, 2], live_agents=[0, 1, 2])
+    m.on_status(status, NOW)
+    assert m.agents[1].mode(NOW) == "flying"
+    m.on_status(msgspec.structs.replace(status, seq=2, silent=[1]), NOW + 0.1)
+    assert m.agents[1].mode(NOW + 0.1) == "silent"  # its token is still up: not "lost"
+    assert any("agent 1 not answering" in e.text for e in m.events)
+    text = render_text(m, NOW + 0.1)
+    assert "silent" in text
+    m.on_status(msgspec.structs.replace(status, seq=3, silent=[]), NOW + 0.2)
+    assert m.agents[1].mode(NOW + 0.2) == "flying"
+    assert any("agent 1 answers again" in e.text for e in m.events)
+
+
+def render_text(m, now):
+    con = Console(width=140, height=40, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    con.print(render(m, now))
+    return con.export_text()

@@ -1,0 +1,81 @@
+"""Commands an operator can trust: each one exits 0 only when every live agent holds it, two
+operators at once never pick the same version, and at the end every agent flies the last
+configuration. Under load: a busy loop takes one core for the whole test."""
+
+import subprocess
+import sys
+import threading
+
+import pytest
+import zenoh
+
+from fleetform.bus.node import fetch_configs
+from fleetform.bus.session import make_config
+from fleetform.tools.harness import module_argv
+from tests.conftest import free_port
+from tests.integration.test_crashes import publish_scenario, start_fleet
+
+pytestmark = [pytest.mark.integration, pytest.mark.realtime]
+
+BUSY = "import time\nt = time.time()\nwhile time.time() - t < 240:\n    pass\n"
+
+
+def operator(ep, commands, results):
+    for argv in commands:
+        r = subprocess.run(module_argv("tools.cli", *argv, "-e", ep, "--timeout", "20"),
+                           capture_output=True, text=True, timeout=90)
+        results.append((argv, r.returncode, r.stdout + r.stderr))
+
+
+def test_twenty_commands_from_two_operators_under_load(procs, watcher_factory, tmp_path):
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep)
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: len(w.latest) == 3 and all(s.formation_version for s in
+                                                  w.latest.values()), 30, "a configured fleet")
+    procs.start("busy", [sys.executable, "-c", BUSY])
+    forms, topos = ["vline", "hline", "line"], ["L2", "L1", "biring"]
+    a = [["formation", forms[k % 3]] if k % 2 == 0 else ["topology", topos[k % 3]]
+         for k in range(10)]
+    b = [["topology", topos[k % 3]] if k % 2 == 0 else ["formation", forms[(k + 1) % 3]]
+         for k in range(10)]
+    results_a, results_b = [], []
+    # each operator issues ten back to back, both at once
+    ta = threading.Thread(target=operator, args=(ep, a, results_a))
+    tb = threading.Thread(target=operator, args=(ep, b, results_b))
+    ta.start()
+    tb.start()
+    ta.join(600)
+    tb.join(600)
+    results = results_a + results_b
+    assert len(results) == 20
+    for argv, rc, out in results:
+        assert rc == 0 and "applied by 3/3 agents" in out, (argv, out)
+    # versions never collided: every published version is distinct and held by all
+    with zenoh.open(make_config(connect=[ep])) as s:
+        known = fetch_configs(s)
+    versions = [m.version for ms in known.values() for m in ms]
+    assert len(versions) == len(set(versions))
+    last_topo = max(m.version for m in known["topology"])
+    last_form = max(m.version for m in known["formation"])
+    t_last = max(m.t_apply for ms in known.values() for m in ms)
+    w.wait_for(lambda: all(s.t > t_last + 0.1 for s in w.latest.values()), 30,
+               "the last change in force")
+    with w.lock:
+        latest = dict(w.latest)
+    for i, st in latest.items():
+        assert (st.topology_version, st.formation_version) == (last_topo, last_form), i
+
+
+def test_a_command_to_a_fleet_with_nobody_listening_fails_in_one_line():
+    """No agent running: nothing confirms, so the command says so and exits 1 (it does not
+    print success for a change nobody holds)."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep], mode="router")):
+        r = subprocess.run(module_argv("tools.cli", "formation", "vline", "--at", "1", "-e", ep,
+                                       "--timeout", "2"),
+                           capture_output=True, text=True, timeout=60)
+    assert r.returncode != 0
+    assert "no fleet answers" in r.stderr or "not confirmed" in r.stdout, r.stdout + r.stderr
