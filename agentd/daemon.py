@@ -63,6 +63,12 @@ RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 CMD_CHUNK = 16  # a host sends its commands in messages of at most this many agents
 
 
+def identity(ids: tuple[int, ...]) -> str:
+    """The role of an agentd under ``--secure``: agent-3, or agents-0-49 for a host (whose
+    rules name exactly its agents' keys)."""
+    return f"agent-{ids[0]}" if len(ids) == 1 else f"agents-{keys.ids_spec(ids)}"
+
+
 @dataclass
 class AgentSettings:
     """What ``agentd`` runs with, from its command line."""
@@ -84,7 +90,7 @@ class AgentSettings:
             raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
         return cls(ids=ids, control_hz=args.control_hz,
                    gains=gains_from(args.gains, args.gain), view_every=args.view_every,
-                   log_level=args.log_level, zenoh=config_from_args(args),
+                   log_level=args.log_level, zenoh=config_from_args(args, identity(ids)),
                    meeting=meeting_point(args))
 
 

@@ -3,7 +3,10 @@
 Defaults obey the loopback rule: multicast scouting off, a listener on 127.0.0.1 with an
 ephemeral port (so peers gossip loopback locators and link directly), and a connection to
 the fleet's meeting point ``tcp/127.0.0.1:7447``, held by ``fleet router``
-(docs/architecture.md). The usual Zenoh flags (``-e -l -m --cfg -c``) override them.
+(docs/architecture.md). The usual Zenoh flags (``-e -l -m --cfg -c``) override them; a
+config file (``-c FILE``, or ``--secure DIR``, which picks the process's role file
+``DIR/<role>.json5`` written by ``fleet secure init``) keeps its own endpoints and mode
+unless a flag overrides them. Multicast scouting is always off.
 """
 
 from __future__ import annotations
@@ -12,6 +15,7 @@ import argparse
 import json
 import socket
 from collections.abc import Sequence
+from pathlib import Path
 
 import zenoh
 
@@ -32,19 +36,39 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                    help="set a zenoh config path to a JSON5 value, e.g. "
                         "'transport/link/tx/lease:2000' (repeatable)")
     g.add_argument("-c", "--zenoh-config", metavar="FILE", help="zenoh JSON5 config file")
+    g.add_argument("--secure", metavar="DIR",
+                   help="run with the security profile in DIR ('fleet secure init'): this "
+                        "process's own identity and config (DIR/<role>.json5): TLS links with "
+                        "mutual authentication, access control by role; tcp/ endpoints given "
+                        "with -e/-l become tls/")
 
 
 def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,
                 mode: str | None = None, cfg: Sequence[str] = (),
-                config_file: str | None = None) -> zenoh.Config:
-    """A Zenoh config with loopback-only defaults, then the caller's overrides applied."""
-    conf = zenoh.Config.from_file(config_file) if config_file else zenoh.Config()
+                config_file: str | None = None, tls: bool = False) -> zenoh.Config:
+    """A Zenoh config with loopback-only defaults (or a file's own settings), then the
+    caller's overrides applied; ``tls``: every tcp/ endpoint given becomes tls/."""
+    if config_file:
+        try:
+            conf = zenoh.Config.from_file(config_file)
+        except zenoh.ZError as exc:
+            raise ValueError(f"zenoh config {config_file}: {str(exc).splitlines()[0]}") from None
+    else:
+        conf = zenoh.Config()
     conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("mode", json.dumps(mode or "peer"))
-    connect = list(connect) if connect is not None else [MEETING_POINT]
-    listen = list(listen) if listen is not None else [LOOPBACK_LISTEN]
-    conf.insert_json5("connect/endpoints", json.dumps(connect))
-    conf.insert_json5("listen/endpoints", json.dumps(listen))
+    if tls:
+        connect = None if connect is None else [_as_tls(e) for e in connect]
+        listen = None if listen is None else [_as_tls(e) for e in listen]
+    if mode is not None or not config_file:
+        conf.insert_json5("mode", json.dumps(mode or "peer"))
+    if connect is not None or not config_file:
+        connect = list(connect) if connect is not None else [MEETING_POINT]
+        conf.insert_json5("connect/endpoints", json.dumps(connect))
+    if listen is None and mode == "client":
+        listen = []  # a client listens on nothing: it reaches the fleet through its router
+    if listen is not None or not config_file:
+        listen = list(listen) if listen is not None else [LOOPBACK_LISTEN]
+        conf.insert_json5("listen/endpoints", json.dumps(listen))
     # A peer must keep retrying its meeting point, so daemons start in any order.
     conf.insert_json5("connect/timeout_ms", "-1")
     conf.insert_json5("connect/exit_on_failure", "false")
@@ -58,15 +82,36 @@ def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | No
     return conf
 
 
-def config_from_args(args: argparse.Namespace) -> zenoh.Config:
-    return make_config(args.connect, args.listen, args.mode, args.cfg, args.zenoh_config)
+def _as_tls(endpoint: str) -> str:
+    return "tls/" + endpoint[4:] if endpoint.startswith("tcp/") else endpoint
+
+
+def role_file(args: argparse.Namespace, role: str) -> str | None:
+    """The config file of this process: ``--secure DIR`` picks ``DIR/<role>.json5``."""
+    secure = getattr(args, "secure", None)
+    own = getattr(args, "zenoh_config", None)
+    if not secure:
+        return own
+    if own:
+        raise ValueError("give --secure DIR or -c FILE, not both")
+    path = Path(secure) / f"{role}.json5"
+    if not path.is_file():
+        raise ValueError(f"no identity for {role!r} in {secure} (create the profile with "
+                         f"'fleet secure init {secure} -n N')")
+    return str(path)
+
+
+def config_from_args(args: argparse.Namespace, role: str = "viewer") -> zenoh.Config:
+    """This process's session config; ``role`` names its identity under ``--secure``."""
+    return make_config(args.connect, args.listen, args.mode, args.cfg, role_file(args, role),
+                       tls=bool(getattr(args, "secure", None)))
 
 
 def endpoint_free(endpoint: str) -> bool:
     """Whether a ``tcp/HOST:PORT`` endpoint could be listened on here (nobody holds it)."""
     proto, _, rest = endpoint.partition("/")
     host, _, port = rest.rpartition(":")
-    if proto != "tcp" or not port.isdigit():
+    if proto not in ("tcp", "tls") or not port.isdigit():
         return False
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
@@ -83,11 +128,14 @@ def config_holding_meeting_point(args: argparse.Namespace) -> tuple[zenoh.Config
     itself, so a dashboard or a recorder started beside it meets it instead of waiting for
     a router forever. (config, whether it holds the meeting point)."""
     meet = meeting_point(args)
+    role = "operator"
     if args.listen is None and args.mode in (None, "peer") and endpoint_free(meet):
         return make_config(args.connect, [meet, LOOPBACK_LISTEN], args.mode, args.cfg,
-                           args.zenoh_config), True
-    return config_from_args(args), False
+                           role_file(args, role), tls=bool(args.secure)), True
+    return config_from_args(args, role), False
 
 
 def meeting_point(args: argparse.Namespace) -> str:
-    return (args.connect or [MEETING_POINT])[0]
+    if args.connect:
+        return _as_tls(args.connect[0]) if getattr(args, "secure", None) else args.connect[0]
+    return _as_tls(MEETING_POINT) if getattr(args, "secure", None) else MEETING_POINT

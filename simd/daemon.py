@@ -97,7 +97,7 @@ class SimSettings:
                    physics_hz=physics_hz, lockstep=args.clock == "lockstep",
                    duration=args.duration, lockstep_timeout=args.lockstep_timeout,
                    fresh=args.fresh,
-                   log_level=args.log_level, zenoh=config_from_args(args),
+                   log_level=args.log_level, zenoh=config_from_args(args, "simd"),
                    meeting=meeting_point(args))
 
 

@@ -66,8 +66,11 @@ def procs(tmp_path):
 class Watcher:
     """A peer session on a fleet's meeting point that keeps every state and status."""
 
-    def __init__(self, endpoint: str) -> None:
-        self.session = zenoh.open(make_config(connect=[endpoint]))
+    def __init__(self, endpoint: str, secure: str | None = None) -> None:
+        """``secure``: a profile directory; the watcher then holds its viewer identity."""
+        conf = make_config(connect=[endpoint], tls=bool(secure),
+                           config_file=f"{secure}/viewer.json5" if secure else None)
+        self.session = zenoh.open(conf)
         self.lock = threading.Lock()
         self.states: dict[int, dict[int, State]] = {}  # tick -> id -> state
         self.latest: dict[int, State] = {}
@@ -110,8 +113,8 @@ class Watcher:
 def watcher_factory():
     made = []
 
-    def make(endpoint: str) -> Watcher:
-        w = Watcher(endpoint)
+    def make(endpoint: str, secure: str | None = None) -> Watcher:
+        w = Watcher(endpoint, secure)
         made.append(w)
         return w
 

@@ -64,9 +64,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--port-base", type=int, default=17800,
                    help="loopback ports used from here on (default 17800)")
     b.add_argument("--only", nargs="+", metavar="PART", default=None,
-                   choices=["step", "latency", "realtime", "lockstep", "memory", "recorder",
-                            "dash"], help="measure only these parts (the rest of an earlier "
-                                          "run's figures are kept from OUTPUT.json)")
+                   choices=["step", "latency", "realtime", "lockstep", "memory", "secure",
+                            "recorder", "dash"],
+                   help="measure only these parts (the rest of an earlier run's figures are "
+                        "kept from OUTPUT.json)")
     b.set_defaults(func=run_bench)
 
 
@@ -123,17 +124,19 @@ class StatusWatch:
 # -- a fleet under the harness -------------------------------------------------------------
 def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_dir: Path,
         per_process: int | None = None, record: Path | None = None,
-        during=None) -> dict:
+        during=None, secure: Path | None = None) -> dict:
     """Router, (recorder), agents as ``fleet up`` hosts them, the scenario confirmed, simd
     for ``sim_seconds``. Returns simd's final status and the agents' CPU and memory;
-    ``during(session, kids)`` runs while it flies."""
-    ep = f"tcp/127.0.0.1:{port}"
+    ``during(session, kids)`` runs while it flies; ``secure``: with that profile."""
+    ep = f"{'tls' if secure else 'tcp'}/127.0.0.1:{port}"
     sc = scenarios.load(scenario)
     msgs = timeline(sc, n)
     groups = host_groups(n, per_process)
     out: dict = {"n": n, "processes": len(groups)}
-    with Supervisor(log_dir) as kids, zenoh.open(make_config(connect=[ep])) as session:
-        fleet = Fleet(kids, session, ep, timeout=120)
+    conf = make_config(connect=[ep], tls=bool(secure),
+                       config_file=str(secure / "operator.json5") if secure else None)
+    with Supervisor(log_dir) as kids, zenoh.open(conf) as session:
+        fleet = Fleet(kids, session, ep, timeout=120, secure=str(secure) if secure else None)
         try:
             fleet.router()
             if record is not None:
@@ -320,6 +323,25 @@ def realtime_latency(port: int, seconds: float, log_dir: Path) -> dict:
     res.update(echo_p50_ms=float(echo50), echo_p99_ms=float(echo99),
                echo_samples=len(box["rtts"]))
     return res
+
+
+def security_cost(port: int, seconds: float, log_dir: Path) -> dict:
+    """The paper, N = 3, plain and with the security profile, one after the other in this
+    run: lockstep speed and realtime sensor-to-command latency (no recorder)."""
+    from fleetform.tools.launcher import host_groups as groups
+    from fleetform.tools.secure import DEFAULT_ADDRESSES, init
+
+    prof = log_dir / "profile"
+    init(prof, 3, groups(3), DEFAULT_ADDRESSES, f"tls/127.0.0.1:{port}")
+    out = {}
+    for k, (name, sec) in enumerate((("plain", None), ("secure", prof))):
+        ls = fly(port + 2 * k, 3, "paper", "lockstep", 45.0, log_dir / f"sec-ls-{name}",
+                 secure=sec)
+        rt = fly(port + 2 * k + 1, 3, "paper", "realtime", seconds, log_dir / f"sec-rt-{name}",
+                 secure=sec)
+        out[name] = {"lockstep_rtf": ls["rtf"], "latency_p50_ms": rt["latency_p50_ms"],
+                     "latency_p99_ms": rt["latency_p99_ms"]}
+    return out
 
 
 # -- memory per hosted agent ---------------------------------------------------------------
@@ -515,8 +537,8 @@ def run_bench(args: argparse.Namespace) -> int:
     rt_s = 8.0 if quick else 20.0
     port = args.port_base
     res: dict = json.loads(out_json.read_text()) if args.only and out_json.exists() else {}
-    parts = args.only or ["step", "latency", "realtime", "lockstep", "memory", "recorder",
-                          "dash"]
+    parts = args.only or ["step", "latency", "realtime", "lockstep", "memory", "secure",
+                          "recorder", "dash"]
     jobs = []
     if "step" in parts:
         jobs.append(("control step", lambda: res.__setitem__("step", control_step_us())))
@@ -540,6 +562,9 @@ def run_bench(args: argparse.Namespace) -> int:
     if "memory" in parts:
         jobs.append(("memory per hosted agent", lambda: res.__setitem__(
             "memory", memory_per_hosted_agent(port + 40, log_dir))))
+    if "secure" in parts:
+        jobs.append(("the paper, plain and secured", lambda: res.__setitem__(
+            "secure", security_cost(port + 60, rt_s, log_dir))))
     if "recorder" in parts:
         jobs.append(("recorder under synthetic load", lambda: res.__setitem__(
             "rec", recorder_figures(port + 50, 5.0 if quick else 10.0, log_dir))))
@@ -657,6 +682,18 @@ def render(res: dict, rt_s: float) -> str:
         rows.append((f"memory per additional hosted agent (agentd of 1 vs of {m['k']})",
                      f"{m['per_agent_mb']:.2f} MB ({m['one_mb']:.1f} -> {m['k_mb']:.1f} MB)",
                      "<= 5 MB", _mark(m["per_agent_mb"] <= 5)))
+    if "secure" in res:
+        pl, se = res["secure"]["plain"], res["secure"]["secure"]
+        slow = pl["lockstep_rtf"] / se["lockstep_rtf"]
+        lat = se["latency_p50_ms"] / pl["latency_p50_ms"]
+        rows += [
+            ("security profile: lockstep N=3 plain / secured (no recorder)",
+             f"{pl['lockstep_rtf']:.1f}x / {se['lockstep_rtf']:.1f}x real time: {slow:.2f} "
+             "slower", "<= 1.3", _mark(slow <= 1.3)),
+            ("security profile: realtime N=3 sensor-to-command p50, plain / secured",
+             f"{pl['latency_p50_ms']:.3f} / {se['latency_p50_ms']:.3f} ms: {lat:.2f}",
+             "<= 1.3", _mark(lat <= 1.3)),
+        ]
     if "dash" in res:
         d = res["dash"]
         rows += [("fleet dash CPU, 10 agents, 10 refreshes/s", f"{d['views']:.1f} % of a core",

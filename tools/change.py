@@ -120,7 +120,7 @@ def _change(args: argparse.Namespace,
     """Open a session, build the messages for the fleet's size, publish them confirmed."""
     if args.timeout <= 0:
         raise ValueError("--timeout must be > 0")
-    with zenoh.open(config_from_args(args)) as session:
+    with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
         msgs = build(ch, ch.fleet_size(), ch.t_apply())
         return _report(msgs, *ch.publish_confirmed(msgs))
@@ -209,7 +209,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 
     if args.timeout <= 0:
         raise ValueError("--timeout must be > 0")
-    with zenoh.open(config_from_args(args)) as session:
+    with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
         msgs = build(ch, ch.fleet_size(), ch.t_apply())
         t0 = min(m.t_apply for m in msgs)

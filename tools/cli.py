@@ -12,7 +12,18 @@ import sys
 from fleetform.bus.node import cli_main
 from fleetform.control.reference import ReferenceError
 from fleetform.scenarios.scenario import ScenarioError, builtin_names
-from fleetform.tools import bench, change, launcher, mcapio, plot, recorder, replay, report, router
+from fleetform.tools import (
+    bench,
+    change,
+    launcher,
+    mcapio,
+    plot,
+    recorder,
+    replay,
+    report,
+    router,
+    secure,
+)
 from fleetform.tools.dash import app as dash
 from fleetform.tools.mcapio import RecordingError
 from fleetform.topology.graph import TopologyError
@@ -35,6 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     report.add_parser(sub)
     dash.add_parser(sub)
     mcapio.add_parser(sub)
+    secure.add_parser(sub)
     bench.add_parser(sub)
     return p
 

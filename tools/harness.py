@@ -209,10 +209,13 @@ class Fleet:
     -> ``simd``. A vital child that dies, or ``should_stop()``, ends any wait."""
 
     def __init__(self, sup: Supervisor, session: zenoh.Session, meeting: str,
-                 timeout: float = 30.0, should_stop: Callable[[], bool] | None = None) -> None:
+                 timeout: float = 30.0, should_stop: Callable[[], bool] | None = None,
+                 secure: str | None = None) -> None:
         from fleetform.bus import keys
 
         self.sup = sup
+        # every child runs with its own identity of the profile, or none
+        self.profile = ["--secure", secure] if secure else []
         self.session = session
         self.meeting = meeting
         self.timeout = timeout
@@ -226,17 +229,21 @@ class Fleet:
                           should_stop=self.should_stop, every=0.05):
             raise InterruptedError(what)
 
-    def router(self) -> None:
-        self.sup.module("router", "tools.cli", "router", "-l", self.meeting)
-        self.vital.append("router")
+    def router(self, name: str = "router", listen: str | None = None,
+               connect: Iterable[str] = ()) -> None:
+        """A router on ``listen`` (default the meeting point), linked to ``connect``."""
+        links = [a for e in connect for a in ("-e", e)]
+        self.sup.module(name, "tools.cli", "router", "-l", listen or self.meeting, *links,
+                        *self.profile)
+        self.vital.append(name)
 
-    def recorder(self, path: str, *args: str) -> None:
+    def recorder(self, path: str, *args: str, via: list[str] | None = None) -> None:
         """Start ``fleet record`` and wait for its token (declared after its
         subscriptions, so once seen here they are known to the fleet too)."""
         from fleetform.bus import keys
 
         self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q", *args,
-                        "-e", self.meeting)
+                        *(via or ["-e", self.meeting]), *self.profile)
         self.vital.append("recorder")
         tokens = Tokens(self.session, keys.RECORDER_ALIVE)
         try:
@@ -244,15 +251,17 @@ class Fleet:
         finally:
             tokens.close()
 
-    def start_agents(self, groups: list[list[int]], *args: str) -> list[str]:
-        """One agentd per group of ids (a lone agent or a host of several): their names."""
+    def start_agents(self, groups: list[list[int]], *args: str,
+                     via: list[str] | None = None) -> list[str]:
+        """One agentd per group of ids (a lone agent or a host of several): their names.
+        ``via``: session flags instead of ``-e MEETING`` (a simulated host's router)."""
         from fleetform.bus import keys
 
         names = []
         for group in groups:
             name = f"agent{group[0]}" if len(group) == 1 else f"agents{keys.ids_spec(group)}"
             self.sup.module(name, "agentd.daemon", "--id", keys.ids_spec(group), *args,
-                            "-e", self.meeting)
+                            *(via or ["-e", self.meeting]), *self.profile)
             names.append(name)
         self.hosts += names
         return names
@@ -273,13 +282,15 @@ class Fleet:
             return all(versions <= got.get(i, set()) for i in ids)
         self._wait(held, f"agents {ids} to confirm the configuration")
 
-    def simd(self, *args: str) -> None:
-        self.sup.module("simd", "simd.daemon", *args, "-e", self.meeting)
+    def simd(self, *args: str, via: list[str] | None = None) -> None:
+        self.sup.module("simd", "simd.daemon", *args, *(via or ["-e", self.meeting]),
+                        *self.profile)
 
     def stop(self) -> None:
         """The fleet first, the recorder once it has drained what they sent, the router
         last."""
-        self.sup.stop([k for k in self.sup.procs if k not in ("recorder", "router")])
+        routers = [k for k in self.sup.procs if k.startswith("router")]
+        self.sup.stop([k for k in self.sup.procs if k != "recorder" and k not in routers])
         self.sup.stop(["recorder"], timeout=30)
-        self.sup.stop(["router"])
+        self.sup.stop(routers)
         self.agents.close()

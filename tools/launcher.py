@@ -15,7 +15,7 @@ import os
 import socket
 import tempfile
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import zenoh
@@ -24,7 +24,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
-from fleetform.bus.session import MEETING_POINT, make_config
+from fleetform.bus.session import MEETING_POINT, make_config, role_file
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import nonneg, probability
@@ -69,6 +69,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"per core, each hosting up to {AGENTS_PER_HOST} agents; 1 = one "
                         "process per agent)")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
+    u.add_argument("--hosts", type=int, default=None, metavar="K",
+                   help="simulate K hosts on this machine: host k's router listens on "
+                        "127.0.0.(k+2) (the --meeting port), the routers are linked to the "
+                        "first, each host's daemons are clients of its own router, the agents "
+                        "spread over the hosts and simd on the first (docs/deploy.md)")
+    u.add_argument("--secure", metavar="DIR", default=None,
+                   help="run the whole fleet with the security profile in DIR ('fleet secure "
+                        "init DIR -n N'): every process its own identity, TLS with mutual "
+                        "authentication, access control by role; the meeting point in tls/")
     u.add_argument("-q", "--quiet", action="store_true", help="no progress output")
     u.set_defaults(func=run_up)
 
@@ -128,6 +137,7 @@ class Plan:
     duration: float
     gain_args: list[str]
     groups: list[list[int]]  # the agents of each agentd process
+    hosts: list[SimHost] = field(default_factory=list)  # fleet up --hosts: simulated hosts
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> Plan:
@@ -148,6 +158,34 @@ class Plan:
         return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains, groups)
 
 
+@dataclass
+class SimHost:
+    """One simulated host of ``fleet up --hosts``: its router's endpoint and its agentds."""
+
+    index: int
+    endpoint: str
+    groups: list[list[int]]
+
+    @property
+    def via(self) -> list[str]:
+        """Session flags of a daemon of this host: a client of its router."""
+        return ["-m", "client", "-e", self.endpoint]
+
+
+def simulated_hosts(n: int, hosts: int, port: int, per_process: int | None, proto: str
+                    ) -> list[SimHost]:
+    """Agents in contiguous blocks over ``hosts`` hosts on 127.0.0.2, 127.0.0.3, ..."""
+    if not 1 <= hosts <= 15:
+        raise ValueError(f"--hosts must be between 1 and 15, got {hosts}")
+    out = []
+    for k in range(hosts):
+        block = list(range(k * n // hosts, (k + 1) * n // hosts))
+        groups = [[block[0] + i for i in g] for g in host_groups(len(block), per_process)] \
+            if block else []
+        out.append(SimHost(k, f"{proto}/127.0.0.{k + 2}:{port}", groups))
+    return out
+
+
 def run_up(args: argparse.Namespace) -> int:
     plan = Plan.from_args(args)
     console = Console(stderr=False)
@@ -156,7 +194,13 @@ def run_up(args: argparse.Namespace) -> int:
     if args.dash and not console.is_terminal:
         raise ValueError("--dash needs a terminal (run without it, or use 'fleet dash --plain' "
                          "from another shell)")
-    if not args.no_router:
+    if args.hosts:
+        _, port = endpoint_port(args.meeting)
+        plan.hosts = simulated_hosts(plan.n, args.hosts, port, args.agents_per_process,
+                                     "tls" if args.secure else "tcp")
+        for h in plan.hosts:
+            check_free("tcp/" + h.endpoint.split("/", 1)[1])
+    elif not args.no_router:
         check_free(args.meeting)
     log_dir = Path(args.log_dir) if args.log_dir else Path(
         tempfile.mkdtemp(prefix="fleetform-logs-"))
@@ -193,18 +237,40 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
     """Start everything, fly, and stop everything: (exit status, the views heard)."""
     log = setup_logging("fleet", "warning" if args.quiet else "info")
     stopper = Stopper()
-    with zenoh.open(make_config(connect=[args.meeting])) as session:
-        fleet = Fleet(kids, session, args.meeting, args.start_timeout, lambda: stopper.stopped)
+    meeting = "tls/" + args.meeting[4:] if args.secure and args.meeting.startswith("tcp/") \
+        else args.meeting
+    first = plan.hosts[0] if plan.hosts else None
+    profile = ["--secure", args.secure] if args.secure else []
+    routers = []
+    for h in plan.hosts:  # one router per simulated host, linked to the first
+        links = ["-e", first.endpoint] if h.index else []
+        kids.module(f"router{h.index}", "tools.cli", "router", "-l", h.endpoint, *links,
+                    *profile)
+        routers.append(f"router{h.index}")
+    if not args.no_router and not plan.hosts:
+        kids.module("router", "tools.cli", "router", "-l", meeting, *profile)
+        routers.append("router")
+    # a client of the first host's router (it is up now: a client waits for its router)
+    conf = make_config(connect=[first.endpoint if first else meeting],
+                       mode="client" if first else None,
+                       config_file=role_file(args, "operator"), tls=bool(args.secure))
+    with zenoh.open(conf) as session:
+        fleet = Fleet(kids, session, meeting, args.start_timeout, lambda: stopper.stopped,
+                      secure=args.secure)
+        fleet.vital += routers
         try:
-            if not args.no_router:
-                fleet.router()
             if args.record:
-                fleet.recorder(args.record, "--scenario", plan.scenario.name)
+                fleet.recorder(args.record, "--scenario", plan.scenario.name,
+                               via=first.via if first else None)
             # the launcher serves the timeline too: agents that start fetch it from here
             _queryables = serve_configs(session, lambda kind: [
                 m for m in plan.msgs if config_kind(m).name == kind])
-            fleet.start_agents(plan.groups, "--control-hz", str(plan.scenario.control_hz),
-                               *plan.gain_args)
+            agent_args = ["--control-hz", str(plan.scenario.control_hz), *plan.gain_args]
+            if plan.hosts:
+                for h in plan.hosts:
+                    fleet.start_agents(h.groups, *agent_args, via=h.via)
+            else:
+                fleet.start_agents(plan.groups, *agent_args)
             fleet.wait_agents(range(plan.n))
             client = FleetClient(session)
             fleet.confirm(lambda: client.publish(plan.msgs), {m.version for m in plan.msgs},
@@ -213,7 +279,8 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             # views, not the 100 Hz states: N agents' states cost a process ~70 us each
             states = StateLog(session, plan.n)
             fleet.simd("-n", str(plan.n), "--scenario", plan.scenario_arg, "--clock",
-                       args.clock, "--duration", str(plan.duration))
+                       args.clock, "--duration", str(plan.duration),
+                       via=first.via if first else None)
             if args.dash:
                 completed = _watch_dash(session, args.meeting, kids, stopper)
             else:

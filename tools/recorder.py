@@ -268,7 +268,7 @@ def run_record(args: argparse.Namespace) -> int:
             last_print[0] = time.monotonic()
             print(line, file=sys.stderr, flush=True)
 
-    with zenoh.open(config_from_args(args)) as session, open(args.output, "wb") as f:
+    with zenoh.open(config_from_args(args, "viewer")) as session, open(args.output, "wb") as f:
         if live:
             live.start()
         try:

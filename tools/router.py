@@ -8,7 +8,7 @@ import argparse
 import zenoh
 
 from fleetform.bus.node import Stopper, setup_logging
-from fleetform.bus.session import MEETING_POINT, add_zenoh_args, make_config
+from fleetform.bus.session import MEETING_POINT, add_zenoh_args, make_config, role_file
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -21,11 +21,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 def run_router(args: argparse.Namespace) -> int:
     log = setup_logging("fleet-router", "info")
-    listen = args.listen or [MEETING_POINT]
+    secure = bool(args.secure)
+    listen = args.listen or (None if secure else [MEETING_POINT])
     stopper = Stopper()
-    with zenoh.open(make_config(connect=args.connect or [], listen=listen, mode="router",
-                                cfg=args.cfg, config_file=args.zenoh_config)):
-        log.info("router listening on %s", ", ".join(listen))
+    conf = make_config(connect=args.connect or ([] if not secure else None), listen=listen,
+                       mode="router", cfg=args.cfg, config_file=role_file(args, "router"),
+                       tls=secure)
+    with zenoh.open(conf):
+        log.info("router listening on %s%s", ", ".join(listen or ["its profile's endpoints"]),
+                 " (secured: TLS, mutual authentication, access control)" if secure else "")
         while not stopper.stopped:
             stopper.event.wait(0.5)
     return 0

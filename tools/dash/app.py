@@ -123,7 +123,7 @@ def viewer_config(args: argparse.Namespace, rate_hz: float):
     shared by every key it matches). That saves decoding and drawing, not zenoh's own
     receiving, which is why the view stream exists."""
     import json as _json
-    conf = config_from_args(args)
+    conf = config_from_args(args, "viewer")
     if rate_hz > 0:
         rules = [{"key_expr": f"{args.prefix}fleet/{i}/state", "freq": rate_hz}
                  for i in range(MAX_VIEWED)]

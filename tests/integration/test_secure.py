@@ -1,0 +1,147 @@
+"""A fleet flown with the security profile: only the right process may speak for an agent.
+
+One secured lockstep paper run, with an impostor (agent 2's identity, publishing agent 1's
+state) and a process with no certificate trying to join while it flies: the run is bit for
+bit the undisturbed one, the impostor's messages reach no one (not even the recorder), the
+certificate-less process cannot connect. Then, on a secured realtime fleet, the operator
+may change the formation and the viewer may not."""
+
+import os
+import stat
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+
+from fleetform.bus.messages import State, decode
+from fleetform.scenarios import scenario as scenarios
+from fleetform.tools.harness import module_argv
+from fleetform.tools.mcapio import records, vehicle_messages
+from fleetform.tools.offline import fly
+from tests.conftest import Procs, free_port
+from tests.integration.test_crashes import hline_error
+
+pytestmark = pytest.mark.integration
+
+
+@pytest.fixture(scope="module")
+def profile(tmp_path_factory):
+    d = tmp_path_factory.mktemp("secure") / "profile"
+    r = subprocess.run(module_argv("tools.cli", "secure", "init", str(d), "-n", "3"),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0, r.stderr
+    return d
+
+
+def test_profile_files_are_owner_only_and_complete(profile):
+    assert stat.S_IMODE(os.stat(profile).st_mode) == 0o700
+    for name in ("ca", "router", "simd", "operator", "viewer", "agent-0", "agent-2",
+                 "agents-0-2"):
+        for ext in ([".pem", ".key"] if name == "ca" else [".pem", ".key", ".json5"]):
+            f = profile / f"{name}{ext}"
+            assert f.is_file(), f
+            assert stat.S_IMODE(os.stat(f).st_mode) == 0o600, f
+
+
+@pytest.fixture(scope="module")
+def secured_run(profile, tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("securerun")
+    out = tmp / "secure.mcap"
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    ps = Procs(tmp)
+    try:
+        fleet = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--secure",
+                          str(profile), "--meeting", f"tcp/127.0.0.1:{port}", "--record",
+                          str(out), "--log-dir", str(tmp / "logs"))
+        imp = ps.start("impostor", [sys.executable, "-m", "tests.secure_probe", "impostor",
+                                    str(profile), "agent-2", ep, "60"])
+        time.sleep(3.0)  # while the fleet is starting and flying
+        nocert = subprocess.run([sys.executable, "-m", "tests.secure_probe", "nocert",
+                                 str(profile), ep], capture_output=True, text=True,
+                                timeout=60)
+        assert fleet.wait(300) == 0, ps.log("fleet")
+        impostor_was_running = imp.poll() is None
+        yield out, nocert.stdout, impostor_was_running, ps.log("impostor")
+    finally:
+        ps.stop()
+
+
+def test_no_certificate_no_connection(secured_run):
+    _, nocert, _, _ = secured_run
+    assert "tls: refused" in nocert and "tcp: refused" in nocert, nocert
+
+
+def test_an_impostor_changes_nothing(secured_run):
+    """agent 2's identity publishing fleet/1/state: denied by every receiver; the run is bit
+    for bit the in-process fleet's, and nothing forged was recorded."""
+    out, _, impostor_running, log = secured_run
+    assert impostor_running, log  # it was there for the whole flight
+    states = {}
+    for r in records(out):
+        if r.topic == "fleet/1/state":
+            st = decode(r.data, State)
+            assert st.seq < 10**9  # no forged state reached the recorder
+        if r.topic.endswith("/state"):
+            st = decode(r.data, State)
+            states.setdefault(st.tick, {})[st.id] = st
+    ticks = sorted(states)
+    assert ticks == list(range(4500))
+    pos = np.array([[states[k][i].pos for i in range(3)] for k in ticks])
+    ref = fly(scenarios.load("paper"))
+    assert np.array_equal(pos, ref.pos)
+
+
+def test_the_recorder_records_every_message(secured_run):
+    out, _, _, _ = secured_run
+    seqs = {}
+    for r in records(out):
+        seqs.setdefault(r.topic, []).append(r.sequence)
+    for i in range(3):
+        assert seqs[f"fleet/{i}/state"] == list(range(1, 4501))
+    for what in ("sensor", "cmd"):
+        per = {}
+        for m in vehicle_messages(records(out), what):
+            per.setdefault(m.id, []).append(m.seq)
+        assert all(per[i] == list(range(1, 4501)) for i in range(3)), what
+
+
+def test_operator_may_change_the_formation_viewer_may_not(profile, procs, watcher_factory,
+                                                        tmp_path):
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = tmp_path / "hold.toml"
+    from tests.integration.test_crashes import HOLD
+    sc.write_text(HOLD)
+    sec = ["--secure", str(profile)]
+    procs.module("router", "tools.cli", "router", "-l", ep, *sec)
+    procs.module("agents", "agentd.daemon", "--id", "0-2", "-e", ep, *sec)
+    procs.module("simd", "simd.daemon", "--scenario", str(sc), "-e", ep, *sec)
+    w = watcher_factory(ep, secure=str(profile))
+    w.wait_connected()
+    r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-e", ep, *sec),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
+    w.wait_for(lambda: hline_error(w) < 0.05, 60, "the line forming")
+    # the viewer's forged formation reaches no agent
+    forged = subprocess.run([sys.executable, "-m", "tests.secure_probe", "formation",
+                             str(profile), "viewer", ep], capture_output=True, text=True,
+                            timeout=60)
+    assert forged.returncode == 0, forged.stderr
+    with w.lock:
+        versions = {s.formation_version for s in w.latest.values()}
+    assert 10**12 not in versions and "formation version 1000000000000" not in \
+        procs.log("agents")
+    # the operator's does
+    r = subprocess.run(module_argv("tools.cli", "formation", "vline", "-e", ep, *sec),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
+    from fleetform.topology.formations import formation_error, formation_offsets
+
+    def vline_error():
+        with w.lock:
+            pos = np.array([w.latest[i].pos for i in range(3)])
+        return formation_error(pos, np.array(list(formation_offsets("vline", 3).values())))
+    w.wait_for(lambda: vline_error() < 0.05, 60, "the vertical line")
