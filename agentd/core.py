@@ -94,22 +94,39 @@ class AgentCore:
         graph = self.book.graphs[topo.version]
         b_i = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
         xj, vj, aj, dj = [], [], [], []
+        g = self.gains
+        carry = g.delay_model == "reference" and ref is not None
         for j in graph.in_neighbours(self.id):
             st = neighbours.get(j)
             if st is None or j not in form.offsets:
                 continue
             age = max(t - st.t, 0.0)
-            if age > self.gains.stale_after:
+            if age > g.stale_after:
                 continue
             info.used[j] = NeighbourUse(seq=st.seq, age=age)
-            g = self.gains
-            if g.predict_neighbours and age <= g.predict_max_ticks / self.control_hz + 1e-9:
-                xj.append((st.pos[0] + st.vel[0] * age, st.pos[1] + st.vel[1] * age))
+            p, vel = st.pos, st.vel
+            a = st.acc_d if g.neighbour_acc_source == "commanded" else st.acc
+            if carry and age > 1e-9:
+                # a rigid formation following r moves with it: carry the neighbour's data of
+                # age tau to now by the reference's own motion over tau (exact in steady state)
+                rp, rv, ra = evaluate(ref.kind, ref.params, t - age)
+                p = (p[0] + r[0] - rp[0], p[1] + r[1] - rp[1])
+                vel = (vel[0] + r_dot[0] - rv[0], vel[1] + r_dot[1] - rv[1])
+                a = (a[0] + r_ddot[0] - ra[0], a[1] + r_ddot[1] - ra[1])
+                xj.append(p)
+            elif g.predict_neighbours and age <= g.predict_max_ticks / self.control_hz + 1e-9:
+                xj.append((p[0] + vel[0] * age, p[1] + vel[1] * age))
             else:
-                xj.append(st.pos)
+                xj.append(p)
             fresh = age <= g.fresh_acc_ticks / self.control_hz + 1e-9
-            aj.append(st.acc if fresh or not g.latency_compensation else (0.0, 0.0))
-            vj.append(st.vel)
+            if fresh or not g.latency_compensation:
+                aj.append(a)
+            else:
+                # a delayed acceleration fed forward closes a loop with too little phase
+                # margin; in steady state every agent of a rigid formation accelerates as
+                # the reference does, so that is what stands in for it (0 while it holds)
+                aj.append(r_ddot if carry else (0.0, 0.0))
+            vj.append(vel)
             dj.append(form.offsets[j])
         if not xj and b_i == 0.0:
             info.mode = "holding"  # hears nobody and does not see the reference
@@ -122,7 +139,9 @@ class AgentCore:
             v_d = tanh_velocity(x, delta_i, xj, dj, a_ij, b_i, r, g.tanh_k)
             return (g.tanh_kv * (v_d[0] - v[0]), g.tanh_kv * (v_d[1] - v[1])), target
         acc, e1, e2 = consensus_acceleration(x, v, delta_i, xj, vj, aj, dj, a_ij, b_i, r, r_dot,
-                                             r_ddot, g.pos_a1, g.pos_a2, g.neighbour_acc)
+                                             r_ddot, g.pos_a1, g.pos_a2, g.neighbour_acc,
+                                             g.degree_normalized, g.approach_speed_max,
+                                             g.coupling_max)
         info.e1, info.e2 = e1, e2
         return acc, target
 
@@ -149,8 +168,19 @@ class AgentCore:
             u1 = altitude_thrust(form.altitude, 0.0, 0.0, sensor.pos[2], sensor.vel[2], ph, th,
                                  g, prm)
             acc, target = self._horizontal(sensor, topo, form, ref, neighbours, info)
-            info.acc_d = (float(acc[0]), float(acc[1]))
             ph_d, th_d = desired_attitude(acc[0], acc[1], u1, g, prm)
+            if self._prev_ang_d is not None and math.isfinite(g.att_slew_max):
+                # a step of the desired angle is followed at a rate the attitude loop can
+                # track, so the tilt does not overshoot its limit after a switch
+                step = g.att_slew_max / self.control_hz
+                p0, t0 = self._prev_ang_d
+                ph_d = min(max(ph_d, p0 - step), p0 + step)
+                th_d = min(max(th_d, t0 - step), t0 + step)
+            # what it will get, not what it asked: the tilt limit caps it (eq. 15-16 inverted
+            # at the hover thrust the mapping assumes on the way in)
+            thrust = max(u1, 0.5 * prm.m * prm.g)
+            info.acc_d = (-math.sin(th_d) * thrust / prm.m,
+                          math.cos(th_d) * math.sin(ph_d) * thrust / prm.m)
             if g.rate_feedforward and self._prev_ang_d is not None:
                 lim = g.rate_ff_max  # a jump of the desired angle is not a rate to follow
                 rate_d = (min(max((ph_d - self._prev_ang_d[0]) * self.control_hz, -lim), lim),
@@ -182,5 +212,6 @@ class AgentCore:
                       topology_version=topo.version if topo else 0,
                       formation_version=form.version if form else 0,
                       reference_version=ref.version if ref else 0,
-                      neighbours=info.used, mode=info.mode, target=target, u=u)
+                      neighbours=info.used, mode=info.mode, target=target, u=u,
+                      acc_d=info.acc_d)
         return cmd, state

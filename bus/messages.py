@@ -117,6 +117,9 @@ class State(Struct, kw_only=True):
     neighbours: dict[Id, NeighbourUse] = {}
     mode: Mode = "flying"
     target: Vec2 = (0.0, 0.0)  # this agent's formation target (r + delta_i if pinned)
+    # the horizontal acceleration its controller asked for this tick (m/s^2): what its
+    # out-neighbours feed forward (S_a), not the measured one, which lags by the attitude loop
+    acc_d: Vec2 = (0.0, 0.0)
     u: Vec4 = (0.0, 0.0, 0.0, 0.0)
     rejected: dict[str, int] = {}  # malformed or out-of-order inputs dropped, per key
     lost: dict[Id, int] = {}  # neighbour states lost on the link so far, per neighbour

@@ -42,11 +42,25 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     rate_ff_max: float = 2.0  # rad/s: clamp on that finite difference (tilt overshoot
     # after a switch: 57 deg unclamped, 48 deg at 2 rad/s, same convergence)
     tilt_max: float = math.radians(35.0)
+    tilt_per_axis: bool = False  # clamp roll and pitch each to tilt_max (the tilt may reach 48)
+    # rad/s: how fast the desired roll and pitch may change (inf: as the position loop asks).
+    # A switch asks for the full tilt at once; followed at this rate the attitude loop keeps
+    # the tilt within about 5 deg of tilt_max (docs/control-law.md)
+    att_slew_max: float = math.inf
     thrust_max_g: float = 2.0  # U1 <= thrust_max_g * m * g
     law: str = "backstepping"  # or "tanh" (paper eq. 20-21, first order)
     tanh_k: float = 1.0  # tanh protocol: max speed, m/s
     tanh_kv: float = 3.0  # tanh protocol: velocity-loop gain, 1/s
     neighbour_acc: bool = True  # the S_a term of eq. 38
+    # S_a from what the neighbours asked for ("commanded", State.acc_d) or what simd measured
+    # ("measured", State.acc: it lags by their attitude loops, and that lag, compounded
+    # around a directed ring, sustains an oscillation)
+    neighbour_acc_source: str = "commanded"
+    # any graph, any size (control-law.md section 4b): weights a_ij / d, b_i / d, and the
+    # approach speed and the e1 coupling bounded (inf: the law as printed)
+    degree_normalized: bool = True
+    approach_speed_max: float = 2.0  # m/s
+    coupling_max: float = 1.0  # m
     stale_after: float = 0.5  # s: older neighbour data leaves the sums
     # Latency compensation (docs/control-law.md section 7; our measurements in docs/faults.md):
     # a neighbour's acceleration enters S_a (eq. 38) only from data at most
@@ -54,16 +68,40 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     # phase margin), and a neighbour's position is predicted to now, p + v tau, only from
     # data at most ``predict_max_ticks`` old (it removes the error of loss and short delays;
     # predicting 100 ms-old data destabilises the holds).
+    # How a neighbour's data of age tau is brought to now: "reference" carries it by the
+    # reference's own motion over tau, p_j + r(t) - r(t - tau) (likewise v and a: exact in
+    # steady state for a rigid formation following r); "kinematic" predicts p_j + v_j tau
+    # for data at most predict_max_ticks old; "none" uses it as received.
+    delay_model: str = "reference"
     latency_compensation: bool = True
     fresh_acc_ticks: float = 2.5
     predict_neighbours: bool = True
     predict_max_ticks: float = 6.5
 
+    @classmethod
+    def as_printed(cls, **overrides: Any) -> Gains:
+        """The paper's law with only its typos corrected (docs/control-law.md sections 2-4):
+        neighbour data used as received, measured accelerations fed forward, sums not
+        normalised, no bound on approach speed or coupling, roll and pitch clamped each.
+        The reference figures of section 6 are this law's."""
+        base: dict[str, Any] = dict(latency_compensation=False, predict_neighbours=False,
+                                    delay_model="none", degree_normalized=False,
+                                    approach_speed_max=math.inf, coupling_max=math.inf,
+                                    neighbour_acc_source="measured", tilt_per_axis=True)
+        return gains_with({**base, **overrides})
+
     def check(self) -> Gains:
         for name in self.__struct_fields__:
             v = getattr(self, name)
-            if isinstance(v, float) and not (math.isfinite(v) and v > 0):
+            unbounded_ok = name in ("approach_speed_max", "coupling_max", "att_slew_max")
+            if isinstance(v, float) and not (v > 0 and (math.isfinite(v) or unbounded_ok)):
                 raise ValueError(f"gain {name} must be a positive finite number, got {v}")
+        if self.neighbour_acc_source not in ("commanded", "measured"):
+            raise ValueError("gain neighbour_acc_source must be 'commanded' or 'measured', "
+                             f"got {self.neighbour_acc_source!r}")
+        if self.delay_model not in ("reference", "kinematic", "none"):
+            raise ValueError(f"gain delay_model must be 'reference', 'kinematic' or 'none', "
+                             f"got {self.delay_model!r}")
         if self.law not in ("backstepping", "tanh"):
             raise ValueError(f"gain law must be 'backstepping' or 'tanh', got {self.law!r}")
         if not self.tilt_max < math.pi / 2:
@@ -148,12 +186,23 @@ def desired_attitude(ax: float, ay: float, u1: float, gains: Gains,
                      params: VehicleParams) -> tuple[float, float]:
     """(ph_d, th_d) of eq. 15-16 for a desired horizontal acceleration.
 
-    Ux = ax m / U1, Uy = ay m / U1, th_d = asin(-Ux), ph_d = asin(Uy / cos th_d), with both
-    asin arguments clamped to sin(tilt_max) so the result is always finite."""
+    Ux = ax m / U1, Uy = ay m / U1, th_d = asin(-Ux), ph_d = asin(Uy / cos th_d).
+
+    The tilt limit bounds the tilt itself: since Ux^2 + Uy^2 = sin^2(tilt) for these angles
+    (cos tilt = cos ph cos th), the vector (Ux, Uy) is scaled to length at most
+    sin(tilt_max), its direction kept. (Clamping each asin argument alone, as the paper's
+    note suggests, lets roll and pitch both reach the limit: a 47.8 deg tilt for a 35 deg
+    limit.) With ``gains.tilt_per_axis`` the old per-axis clamp, for comparison."""
     thrust = max(u1, 0.5 * params.m * params.g)  # on the ground U1 ~ 0: map with hover thrust
     lim = math.sin(gains.tilt_max)
     ux = ax * params.m / thrust
     uy = ay * params.m / thrust
-    th_d = math.asin(min(max(-ux, -lim), lim))
-    ph_d = math.asin(min(max(uy / math.cos(th_d), -lim), lim))
+    if gains.tilt_per_axis:
+        th_d = math.asin(min(max(-ux, -lim), lim))
+        return math.asin(min(max(uy / math.cos(th_d), -lim), lim)), th_d
+    norm = math.hypot(ux, uy)
+    if norm > lim:
+        ux, uy = ux * lim / norm, uy * lim / norm
+    th_d = math.asin(-ux)
+    ph_d = math.asin(min(max(uy / math.cos(th_d), -1.0), 1.0))
     return ph_d, th_d

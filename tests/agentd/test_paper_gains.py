@@ -14,8 +14,8 @@ from fleetform.tools.offline import fly
 
 UNIFORM_5 = dict(alt_a1=5.0, alt_a2=5.0, att_a1=5.0, att_a2=5.0, yaw_a1=5.0, yaw_a2=5.0,
                  pos_a1=5.0, pos_a2=5.0)
-PAPER = Gains(**UNIFORM_5, rate_feedforward=False)
-PAPER_WITH_RATE = Gains(**UNIFORM_5, rate_feedforward=True)
+PAPER = Gains.as_printed(**UNIFORM_5, rate_feedforward=False)
+PAPER_WITH_RATE = Gains.as_printed(**UNIFORM_5, rate_feedforward=True)
 
 
 def fly_single(gains: Gains, offset: float = 0.3, seconds: float = 20.0) -> np.ndarray:

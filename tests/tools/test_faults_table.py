@@ -9,7 +9,7 @@ from fleetform.control.backstepping import Gains
 from fleetform.scenarios import scenario as scenarios
 from fleetform.tools.offline import fly
 
-NAIVE = Gains(latency_compensation=False, predict_neighbours=False)  # eq. 38 as received
+NAIVE = Gains.as_printed()  # eq. 38 with data as received
 
 
 def run(rule, gains=None):

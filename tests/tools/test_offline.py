@@ -35,3 +35,14 @@ def test_deterministic():
     sc = scenarios.load("paper")
     a, b = fly(sc, duration=3.0), fly(sc, duration=3.0)
     assert np.array_equal(a.pos, b.pos)
+
+
+def test_the_law_as_printed_reproduces_the_reference_row():
+    """Gains.as_printed(): the paper's law with its typos corrected and nothing else: the
+    reference figures of docs/control-law.md section 6 (circle about 5 mm, leader 2 cm)."""
+    from fleetform.control.backstepping import Gains
+    tr = fly(scenarios.load("paper"), gains=Gains.as_printed())
+    k = tr.at(30.0)
+    assert 0.003 < tr.formation_error[k:].max() < 0.007  # measured: 5.1 mm
+    assert 0.012 < tr.leader_error[k:].max() < 0.025  # measured: 1.9 cm
+    assert tr.max_error(6.0, 15.0) < 1e-3 and tr.max_error(20.0, 25.0) < 1e-3
