@@ -1,5 +1,6 @@
-"""One agent's per-tick logic, without I/O: the configuration in force, neighbour selection
-and the control step (altitude, consensus, position-to-attitude, attitude).
+"""One agent's per-tick logic, without I/O: the configuration in force, which neighbour
+data is usable, the controller (control/contract.py: the backstepping consensus by default,
+or one of the user's), and the checks around it.
 
 The daemon (agentd/daemon.py) and the in-process fleet (tools/offline.py) both call
 ``AgentCore.step``; they only decide which neighbour states they hand in
@@ -11,28 +12,17 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
+from typing import Any
 
-from fleetform.bus.messages import (
-    Command,
-    Formation,
-    Mode,
-    NeighbourUse,
-    Reference,
-    Sensor,
-    State,
-    Topology,
-)
-from fleetform.control.backstepping import (
-    Gains,
-    altitude_thrust,
-    attitude_torques,
-    backstepping_input,
-    desired_attitude,
-)
-from fleetform.control.consensus import consensus_acceleration, tanh_velocity
+from fleetform.bus.messages import Command, Mode, NeighbourUse, Sensor, State
+from fleetform.control.backstepping import Gains
+from fleetform.control.contract import Decision, Neighbour, Situation, hover
+from fleetform.control.controllers import BacksteppingConsensus
 from fleetform.control.reference import evaluate
 from fleetform.control.vehicle import VehicleParams
 from fleetform.scenarios.book import ConfigBook
+
+STALE_AFTER = 0.5  # s: default age past which a neighbour's data is not handed in
 
 
 @dataclass
@@ -41,109 +31,85 @@ class StepInfo:
 
     mode: Mode = "waiting"
     acc_d: tuple[float, float] = (0.0, 0.0)
-    e1: tuple[float, float] = (0.0, 0.0)
-    e2: tuple[float, float] = (0.0, 0.0)
     used: dict[int, NeighbourUse] = field(default_factory=dict)
     nonfinite: bool = False
+    error: str = ""  # why the controller failed this tick ("" if it did not)
 
 
 class AgentCore:
-    """Agent ``agent_id``'s controller state and per-tick step (pure: no I/O, no clock)."""
+    """Agent ``agent_id``'s controller and per-tick step (pure: no I/O, no clock).
+
+    ``controller``: a class of the contract (default BacksteppingConsensus), built with
+    ``options`` (``gains`` is the default controller's options as a Gains)."""
 
     def __init__(self, agent_id: int, gains: Gains | None = None,
-                 params: VehicleParams | None = None, control_hz: float = 100.0) -> None:
+                 params: VehicleParams | None = None, control_hz: float = 100.0,
+                 controller: type | None = None, options: Mapping[str, Any] | None = None
+                 ) -> None:
         self.id = agent_id
-        self.gains = (gains or Gains()).check()
         self.params = params or VehicleParams()
         self.control_hz = control_hz
         self.book = ConfigBook()
-        self._prev_ang_d: tuple[float, float] | None = None
-        self._hold: tuple[float, float] | None = None  # xy held while nobody is heard
+        cls = controller or BacksteppingConsensus
+        opts: Any = gains if gains is not None and options is None else dict(options or {})
+        self.controller = cls(agent_id, self.params, control_hz, opts)
+        self.gains = getattr(self.controller, "gains", None)
+        self.stale_after = getattr(self.gains, "stale_after", STALE_AFTER)
         self._cmd_seq = 0
         self._state_seq = 0
         self.nonfinite_count = 0
+        self.controller_errors = 0
         self.info = StepInfo()
 
-    # -- horizontal laws ---------------------------------------------------------------
-    def _hold_acceleration(self, x: tuple[float, float], v: tuple[float, float]
-                           ) -> tuple[float, float]:
-        if self._hold is None:
-            self._hold = x
-        g = self.gains
-        ax = backstepping_input(self._hold[0], 0.0, 0.0, x[0], v[0], 0.0, 1.0, g.pos_a1,
-                                g.pos_a2)[0]
-        ay = backstepping_input(self._hold[1], 0.0, 0.0, x[1], v[1], 0.0, 1.0, g.pos_a1,
-                                g.pos_a2)[0]
-        return ax, ay
-
-    def _horizontal(self, sensor: Sensor, topo: Topology | None, form: Formation | None,
-                    ref: Reference | None, neighbours: Mapping[int, State], info: StepInfo
-                    ) -> tuple[tuple[float, float], tuple[float, float]]:
-        x = sensor.pos[:2]
-        v = sensor.vel[:2]
+    def situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo
+                  ) -> Situation | None:
+        """What the controller gets this tick (None: no formation yet)."""
         t = sensor.t
-        if ref is not None:
-            r, r_dot, r_ddot = evaluate(ref.kind, ref.params, t)
-        else:
-            r = r_dot = r_ddot = (0.0, 0.0)
-        delta_i = form.offsets.get(self.id) if form is not None else None
+        form = self.book.active("formation", t)
+        if form is None:
+            return None
+        topo = self.book.active("topology", t)
+        ref = self.book.active("reference", t)
+        reference = evaluate(ref.kind, ref.params, t) if ref is not None else None
+        delta_i = form.offsets.get(self.id)
+        r = reference[0] if reference is not None else (0.0, 0.0)
         target = (float(r[0] + delta_i[0]), float(r[1] + delta_i[1])) if delta_i else (0.0, 0.0)
-        if topo is None or delta_i is None:
-            info.mode = "holding"
-            return self._hold_acceleration(x, v), target
-        graph = self.book.graphs[topo.version]
-        b_i = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
-        xj, vj, aj, dj = [], [], [], []
-        g = self.gains
-        carry = g.delay_model == "reference" and ref is not None
-        for j in graph.in_neighbours(self.id):
-            st = neighbours.get(j)
-            if st is None or j not in form.offsets:
-                continue
-            age = max(t - st.t, 0.0)
-            if age > g.stale_after:
-                continue
-            info.used[j] = NeighbourUse(seq=st.seq, age=age)
-            p, vel = st.pos, st.vel
-            a = st.acc_d if g.neighbour_acc_source == "commanded" else st.acc
-            if carry and age > 1e-9:
-                # a rigid formation following r moves with it: carry the neighbour's data of
-                # age tau to now by the reference's own motion over tau (exact in steady state)
-                rp, rv, ra = evaluate(ref.kind, ref.params, t - age)
-                p = (p[0] + r[0] - rp[0], p[1] + r[1] - rp[1])
-                vel = (vel[0] + r_dot[0] - rv[0], vel[1] + r_dot[1] - rv[1])
-                a = (a[0] + r_ddot[0] - ra[0], a[1] + r_ddot[1] - ra[1])
-                xj.append(p)
-            elif g.predict_neighbours and age <= g.predict_max_ticks / self.control_hz + 1e-9:
-                xj.append((p[0] + vel[0] * age, p[1] + vel[1] * age))
-            else:
-                xj.append(p)
-            fresh = age <= g.fresh_acc_ticks / self.control_hz + 1e-9
-            if fresh or not g.latency_compensation:
-                aj.append(a)
-            else:
-                # a delayed acceleration fed forward closes a loop with too little phase
-                # margin; in steady state every agent of a rigid formation accelerates as
-                # the reference does, so that is what stands in for it (0 while it holds)
-                aj.append(r_ddot if carry else (0.0, 0.0))
-            vj.append(vel)
-            dj.append(form.offsets[j])
-        if not xj and b_i == 0.0:
-            info.mode = "holding"  # hears nobody and does not see the reference
-            return self._hold_acceleration(x, v), target
-        self._hold = None
-        info.mode = "flying"
-        a_ij = [1.0] * len(xj)
-        g = self.gains
-        if g.law == "tanh":
-            v_d = tanh_velocity(x, delta_i, xj, dj, a_ij, b_i, r, g.tanh_k)
-            return (g.tanh_kv * (v_d[0] - v[0]), g.tanh_kv * (v_d[1] - v[1])), target
-        acc, e1, e2 = consensus_acceleration(x, v, delta_i, xj, vj, aj, dj, a_ij, b_i, r, r_dot,
-                                             r_ddot, g.pos_a1, g.pos_a2, g.neighbour_acc,
-                                             g.degree_normalized, g.approach_speed_max,
-                                             g.coupling_max)
-        info.e1, info.e2 = e1, e2
-        return acc, target
+        in_nb: list[int] = []
+        usable: dict[int, Neighbour] = {}
+        pinned = 0.0
+        if topo is not None and delta_i is not None:
+            graph = self.book.graphs[topo.version]
+            pinned = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
+            for j in graph.in_neighbours(self.id):
+                if j not in form.offsets:
+                    continue
+                in_nb.append(j)
+                st = neighbours.get(j)
+                if st is None:
+                    continue
+                age = max(t - st.t, 0.0)
+                if age > self.stale_after:
+                    continue  # stale data leaves the sums (the degree is renormalised)
+                usable[j] = Neighbour(st, age, form.offsets[j])
+                info.used[j] = NeighbourUse(seq=st.seq, age=age)
+        return Situation(agent=self.id, t=t, control_hz=self.control_hz, sensor=sensor,
+                         altitude=form.altitude, offset=delta_i, target=target,
+                         reference=reference, reference_msg=ref, pinned=pinned,
+                         in_neighbours=in_nb, neighbours=usable)
+
+    def _decide(self, s: Situation, info: StepInfo) -> Decision:
+        """The controller's decision, or a level hover if it fails (reported, never fatal)."""
+        try:
+            d = self.controller.step(s)
+            u = tuple(float(c) for c in d.u)
+            if len(u) != 4 or not all(math.isfinite(c) for c in u):
+                raise ValueError(f"non-finite or malformed inputs {d.u!r}")
+            return Decision(u=u, mode=d.mode if d.mode in ("flying", "holding") else "flying",
+                            acc_d=tuple(float(a) for a in d.acc_d))
+        except Exception as exc:  # noqa: BLE001 - a user's controller may fail in any way
+            self.controller_errors += 1
+            info.error = f"{type(exc).__name__}: {exc}"[:200]
+            return Decision(u=hover(s.sensor, self.params, s.altitude), mode="fallback")
 
     # -- the step ------------------------------------------------------------------------
     def step(self, sensor: Sensor, neighbours: Mapping[int, State], stamp: int = 0
@@ -154,45 +120,19 @@ class AgentCore:
         previous tick in lockstep, latest in realtime)."""
         info = StepInfo()
         t = sensor.t
-        topo = self.book.active("topology", t)
-        form = self.book.active("formation", t)
-        ref = self.book.active("reference", t)
-        g, prm = self.gains, self.params
-        ph, th, ps = sensor.att
-        if form is None:
+        s = self.situation(sensor, neighbours, info)
+        prm = self.params
+        if s is None:
             info.mode = "waiting"
-            u = (0.0, 0.0, 0.0, 0.0)
+            u: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
             target = (0.0, 0.0)
-            self._prev_ang_d = None
+            reset = getattr(self.controller, "reset", None)
+            if reset is not None:
+                reset()
         else:
-            u1 = altitude_thrust(form.altitude, 0.0, 0.0, sensor.pos[2], sensor.vel[2], ph, th,
-                                 g, prm)
-            acc, target = self._horizontal(sensor, topo, form, ref, neighbours, info)
-            ph_d, th_d = desired_attitude(acc[0], acc[1], u1, g, prm)
-            if self._prev_ang_d is not None and math.isfinite(g.att_slew_max):
-                # a step of the desired angle is followed at a rate the attitude loop can
-                # track, so the tilt does not overshoot its limit after a switch
-                step = g.att_slew_max / self.control_hz
-                p0, t0 = self._prev_ang_d
-                ph_d = min(max(ph_d, p0 - step), p0 + step)
-                th_d = min(max(th_d, t0 - step), t0 + step)
-            # what it will get, not what it asked: the tilt limit caps it (eq. 15-16 inverted
-            # at the hover thrust the mapping assumes on the way in)
-            thrust = max(u1, 0.5 * prm.m * prm.g)
-            info.acc_d = (-math.sin(th_d) * thrust / prm.m,
-                          math.cos(th_d) * math.sin(ph_d) * thrust / prm.m)
-            if g.rate_feedforward and self._prev_ang_d is not None:
-                lim = g.rate_ff_max  # a jump of the desired angle is not a rate to follow
-                rate_d = (min(max((ph_d - self._prev_ang_d[0]) * self.control_hz, -lim), lim),
-                          min(max((th_d - self._prev_ang_d[1]) * self.control_hz, -lim), lim),
-                          0.0)
-            else:
-                rate_d = (0.0, 0.0, 0.0)
-            self._prev_ang_d = (ph_d, th_d)
-            u2, u3, u4 = attitude_torques((ph_d, th_d, 0.0), rate_d, sensor.att, sensor.rate,
-                                          g, prm)
-            u = (u1, u2, u3, u4)
-            if form.altitude <= 0.0 and sensor.landed:
+            d = self._decide(s, info)
+            u, target, info.mode, info.acc_d = d.u, s.target, d.mode, d.acc_d
+            if s.altitude <= 0.0 and sensor.landed:
                 info.mode = "landed"
                 u = (0.0, 0.0, 0.0, 0.0)
             elif sensor.landed and info.mode == "flying":
@@ -205,6 +145,9 @@ class AgentCore:
         self.info = info
         self._cmd_seq += 1
         self._state_seq += 1
+        topo = self.book.active("topology", t)
+        form = self.book.active("formation", t)
+        ref = self.book.active("reference", t)
         cmd = Command(seq=self._cmd_seq, t=t, stamp=stamp, id=self.id, sensor_seq=sensor.seq,
                       tick=sensor.tick, u=u)
         state = State(seq=self._state_seq, t=t, stamp=stamp, id=self.id, tick=sensor.tick,
@@ -213,5 +156,5 @@ class AgentCore:
                       formation_version=form.version if form else 0,
                       reference_version=ref.version if ref else 0,
                       neighbours=info.used, mode=info.mode, target=target, u=u,
-                      acc_d=info.acc_d)
+                      acc_d=info.acc_d, controller_errors=self.controller_errors)
         return cmd, state

@@ -55,7 +55,10 @@ from fleetform.bus.node import (
     wait_linked,
 )
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
-from fleetform.control.backstepping import Gains, gains_from
+from fleetform.control.backstepping import options_from
+from fleetform.control.contract import load_controller
+from fleetform.control.controllers import BacksteppingConsensus
+from fleetform.control.vehicle import VehicleParams
 
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
@@ -75,7 +78,8 @@ class AgentSettings:
 
     ids: tuple[int, ...]
     control_hz: float
-    gains: Gains
+    controller: type  # the controller class (control/contract.py)
+    options: dict  # its options (--gains files, --gain NAME=VALUE)
     view_every: int
     log_level: str
     zenoh: zenoh.Config
@@ -88,8 +92,18 @@ class AgentSettings:
             raise ValueError("--control-hz must be > 0")
         if args.view_every < 0:
             raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
-        return cls(ids=ids, control_hz=args.control_hz,
-                   gains=gains_from(args.gains, args.gain), view_every=args.view_every,
+        controller = load_controller(args.controller) if args.controller else \
+            BacksteppingConsensus
+        options = options_from(args.gains, args.gain)
+        try:  # built once here, so bad options are one line at start, not a crash later
+            controller(ids[0], VehicleParams(), args.control_hz, dict(options))
+        except ValueError as exc:
+            raise ValueError(str(exc)) from None
+        except Exception as exc:  # noqa: BLE001 - a user's controller may fail in any way
+            raise ValueError(f"controller {controller.__name__} cannot be built: "
+                             f"{type(exc).__name__}: {exc}") from None
+        return cls(ids=ids, control_hz=args.control_hz, controller=controller,
+                   options=options, view_every=args.view_every,
                    log_level=args.log_level, zenoh=config_from_args(args, identity(ids)),
                    meeting=meeting_point(args))
 
@@ -100,7 +114,9 @@ class AgentNode:
     def __init__(self, agent_id: int, cfg: AgentSettings, host: Host) -> None:
         self.id = agent_id
         self.host = host
-        self.core = AgentCore(agent_id, cfg.gains, control_hz=cfg.control_hz)
+        self.core = AgentCore(agent_id, control_hz=cfg.control_hz, controller=cfg.controller,
+                              options=cfg.options)
+        self._errors_told = 0
         self.neighbours = NeighbourTracker(agent_id, cfg.control_hz)
         self.remote: dict[int, zenoh.Subscriber] = {}  # in-neighbours heard over zenoh
         self.local: set[int] = set()  # in-neighbours hosted here (delivered in-process)
@@ -247,6 +263,13 @@ class AgentNode:
         view = self.neighbours.view(s.t, self.core.book.active("faults", s.t))
         cmd, st = self.core.step(s, view, stamp=stamp)
         self.last_sensor, self.last_u = s, cmd.u
+        errors = self.core.controller_errors
+        if errors > self._errors_told and (errors == 1 or errors >= 10 * self._errors_told):
+            # 1, 10, 100, ... failures: told, not flooding; State.controller_errors counts
+            self.host.log.warning("agent %d: its controller failed %d time(s), the last at "
+                                  "t=%.2f (%s): flying a level hover on those ticks", self.id,
+                                  errors, s.t, self.core.info.error)
+            self._errors_told = errors
         if self.host.rejects.counts:
             st.rejected = self.host.rejects.as_dict()
         st.lost = self.neighbours.lost()
@@ -533,10 +556,16 @@ def build_parser() -> argparse.ArgumentParser:
                    help="the agent id(s) this process runs: 2, or ranges and lists: 0-9,20")
     p.add_argument("--control-hz", type=float, default=100.0,
                    help="control rate used for the desired-angle rate (default 100)")
+    p.add_argument("--controller", default=None, metavar="MODULE:CLASS",
+                   help="the controller to fly (docs/controllers.md): a class of the contract "
+                        "in fleetform.control.contract, as package.module:Class or "
+                        "path/to/file.py:Class (default: the backstepping consensus, "
+                        "fleetform.control.controllers:BacksteppingConsensus)")
     p.add_argument("--gains", action="append", default=[], metavar="FILE.toml",
-                   help="gains file (see fleetform.control.backstepping.Gains)")
+                   help="the controller's options, a TOML file (the default's: "
+                        "fleetform.control.backstepping.Gains)")
     p.add_argument("--gain", action="append", default=[], metavar="NAME=VALUE",
-                   help="override one gain, e.g. --gain att_a1=20 (repeatable)")
+                   help="override one option, e.g. --gain att_a1=20 (repeatable)")
     p.add_argument("--view-every", type=int, default=10, metavar="TICKS",
                    help="also publish every TICKS-th state on fleet/<id>/view for viewers "
                         "such as fleet dash (default 10: 10 Hz at 100 Hz control; 0 = off)")

@@ -87,8 +87,9 @@ class CommandBatch(Struct, kw_only=True):
 
 # What an agent is doing, as its state says: no formation yet (on the ground) | on the
 # ground with altitude 0 | leaving the ground | flying its formation | holding its position
-# (hears nobody it may use and does not see the reference).
-Mode = Literal["waiting", "landed", "takeoff", "flying", "holding"]
+# (hears nobody it may use and does not see the reference) | level hover because its
+# controller raised or returned a non-finite input this tick.
+Mode = Literal["waiting", "landed", "takeoff", "flying", "holding", "fallback"]
 MODES: tuple[str, ...] = Mode.__args__
 
 
@@ -120,6 +121,7 @@ class State(Struct, kw_only=True):
     # the horizontal acceleration its controller asked for this tick (m/s^2): what its
     # out-neighbours feed forward (S_a), not the measured one, which lags by the attitude loop
     acc_d: Vec2 = (0.0, 0.0)
+    controller_errors: Seq = 0  # ticks its controller raised or returned non-finite inputs
     u: Vec4 = (0.0, 0.0, 0.0, 0.0)
     rejected: dict[str, int] = {}  # malformed or out-of-order inputs dropped, per key
     lost: dict[Id, int] = {}  # neighbour states lost on the link so far, per neighbour

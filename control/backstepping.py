@@ -122,6 +122,12 @@ def gains_with(overrides: Mapping[str, Any], base: Gains | None = None) -> Gains
 
 def gains_from(files: Sequence[str], items: Sequence[str]) -> Gains:
     """Gains from TOML files and NAME=VALUE overrides (values parsed as TOML literals)."""
+    return gains_with(options_from(files, items))
+
+
+def options_from(files: Sequence[str], items: Sequence[str]) -> dict[str, Any]:
+    """A controller's options from TOML files and NAME=VALUE overrides (values parsed as
+    TOML literals; a value that is not one is kept as a string)."""
     raw: dict[str, Any] = {}
     for f in files:
         with open(f, "rb") as fh:
@@ -134,7 +140,7 @@ def gains_from(files: Sequence[str], items: Sequence[str]) -> Gains:
             raw[name.strip()] = tomllib.loads(f"v = {value.strip()}")["v"]
         except tomllib.TOMLDecodeError:
             raw[name.strip()] = value.strip()
-    return gains_with(raw)
+    return raw
 
 
 def backstepping_input(eta_d: float, eta_d_dot: float, eta_d_ddot: float, eta1: float,

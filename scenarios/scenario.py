@@ -60,6 +60,7 @@ class Scenario(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     physics_hz: float = 1000.0
     fleet: FleetSpec = msgspec.field(default_factory=FleetSpec)
     gains: dict[str, Any] = {}
+    controller: str | None = None  # MODULE:CLASS or FILE.py:CLASS (docs/controllers.md)
     phases: list[str] = []  # optional names, one per event
     events: list[Event] = []
 
@@ -115,7 +116,13 @@ def load(name_or_path: str) -> Scenario:
         raise ScenarioError(f"{path}: duration must be > 0")
     if [e.t for e in sc.events] != sorted(e.t for e in sc.events):
         raise ScenarioError(f"{path}: events must be in time order")
-    sc.gain_set()
+    if sc.controller:
+        where, sep, name = sc.controller.rpartition(":")
+        if where.endswith(".py") and not Path(where).is_absolute():
+            # a controller file named in a scenario is found beside the scenario
+            sc.controller = f"{(path.resolve().parent / where)}{sep}{name}"
+    else:
+        sc.gain_set()  # the default controller's options: checked now, in one line
     return sc
 
 

@@ -25,6 +25,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
 from fleetform.bus.session import MEETING_POINT, make_config, role_file
+from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import nonneg, probability
@@ -46,6 +47,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="realtime (default) or lockstep (deterministic, faster than real time)")
     u.add_argument("--duration", type=float, default=None,
                    help="sim seconds to fly (default: the scenario's)")
+    u.add_argument("--controller", default=None, metavar="MODULE:CLASS",
+                   help="fly this controller instead of the scenario's (docs/controllers.md):"
+                        " package.module:Class or path/to/file.py:Class")
     u.add_argument("--meeting", default=MEETING_POINT, metavar="ENDPOINT",
                    help=f"meeting point the fleet's router listens on (default {MEETING_POINT})")
     u.add_argument("--no-router", action="store_true",
@@ -126,6 +130,14 @@ def check_free(endpoint: str) -> None:
                              "pick another with --meeting tcp/127.0.0.1:PORT") from None
 
 
+def absolute_controller(spec: str) -> str:
+    """A FILE.py:CLASS spec with an absolute path (daemons may run elsewhere)."""
+    where, sep, name = spec.rpartition(":")
+    if where.endswith(".py"):
+        return f"{Path(where).resolve()}{sep}{name}"
+    return spec
+
+
 @dataclass
 class Plan:
     """Everything ``fleet up`` will do, validated before anything starts."""
@@ -145,7 +157,6 @@ class Plan:
             sc = load(args.scenario)
             n = sc.n_agents(args.n)
             msgs = timeline(sc, n)
-            sc.gain_set()
         except ScenarioError as exc:
             raise ValueError(str(exc)) from None
         if args.loss or args.delay or args.jitter:
@@ -154,6 +165,14 @@ class Plan:
                                rules=[rule], seed=args.fault_seed, t_apply=0.0))
         gains = [f"--gain={k}={v!r}" if isinstance(v, str) else f"--gain={k}={v}"
                  for k, v in sc.gains.items()]
+        if getattr(args, "controller", None):
+            sc.controller = absolute_controller(args.controller)
+        if sc.controller:
+            try:  # one line now rather than every agent failing at start
+                load_controller(sc.controller)
+            except ControllerError as exc:
+                raise ValueError(str(exc)) from None
+            gains.append(f"--controller={sc.controller}")
         groups = host_groups(n, args.agents_per_process)
         return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains, groups)
 

@@ -16,6 +16,7 @@ from fleetform.agentd.core import AgentCore
 from fleetform.agentd.neighbours import NeighbourTracker
 from fleetform.bus.messages import Formation, Reference, State
 from fleetform.control.backstepping import Gains
+from fleetform.control.contract import load_controller
 from fleetform.control.failsafe import LevelDescent
 from fleetform.scenarios.scenario import Scenario, timeline
 from fleetform.simd.clock import LockstepClock, Verdict
@@ -45,19 +46,24 @@ class Trace:
 
 
 def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
-        gains: Gains | None = None, extra: list | None = None) -> Trace:
+        gains: Gains | None = None, extra: list | None = None,
+        controller: str | None = None) -> Trace:
     """Fly ``sc`` in-process, its faults (and any ``extra`` configuration messages, e.g. a
     Faults) applied by the same link layer the daemons use: sensor links (simd -> agent),
     state links (agent -> agent), command links (agent -> simd)."""
     n = sc.n_agents(n)
-    gains = gains or sc.gain_set()
+    spec = controller or sc.controller
+    cls = load_controller(spec) if spec else None
+    options = gains if gains is not None else (dict(sc.gains) if cls else sc.gain_set())
     phys = Physics(spawn_from(sc.spawn(), n, sc.fleet.seed, sc.fleet.area),
                    control_hz=sc.control_hz, physics_hz=sc.physics_hz,
                    failsafe=LevelDescent(control_hz=sc.control_hz))
     clock = LockstepClock()
     for i in range(n):
         clock.alive(i, True)
-    agents = [AgentCore(i, gains, phys.params, sc.control_hz) for i in range(n)]
+    agents = [AgentCore(i, params=phys.params, control_hz=sc.control_hz, controller=cls,
+                        options=options) if cls else
+              AgentCore(i, options, phys.params, sc.control_hz) for i in range(n)]
     for msg in [*timeline(sc, n), *(extra or [])]:
         for a in agents:
             why = a.book.add(msg)

@@ -168,3 +168,14 @@ def render_text(m, now):
     con = Console(width=140, height=40, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
     con.print(render(m, now))
     return con.export_text()
+
+
+def test_an_agent_whose_controller_fails_is_shown_on_fallback():
+    m = model()
+    feed(m)
+    st = m.agents[1].state
+    m.on_state(msgspec.structs.replace(st, seq=st.seq + 1, tick=st.tick + 1, mode="fallback",
+                                       controller_errors=3), NOW)
+    text = screen(m)
+    assert any(ln.strip("│ ").startswith("1   fallback") for ln in text.splitlines())
+    assert "agent 1: flying -> fallback" in text  # and the change is an event

@@ -47,8 +47,8 @@ class AgentView:
             return "silent"
         if self.state.mode in ("waiting", "landed"):
             return "landed"
-        if self.state.mode == "holding":
-            return "holding"
+        if self.state.mode in ("holding", "fallback"):
+            return self.state.mode  # fallback: its controller failed, hovering level
         return "flying"
 
     def loop_rate(self) -> tuple[float, float]:

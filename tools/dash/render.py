@@ -12,7 +12,7 @@ from fleetform.tools.dash.frame import Frame, Line, beside, box
 from fleetform.tools.dash.model import STALE_AGE, FleetModel
 
 MODE_STYLE = {"flying": "green", "holding": "yellow", "lost": "bold red", "landed": "blue",
-              "silent": "bold magenta"}
+              "silent": "bold magenta", "fallback": "bold yellow"}
 
 
 def _f(v: float, fmt: str = "{:.2f}", none: str = "-") -> str:
