@@ -3,11 +3,8 @@ killed by PID at teardown), and a Zenoh session that watches a fleet."""
 
 from __future__ import annotations
 
-import random
-import socket
 import threading
 import time
-from pathlib import Path
 
 import pytest
 import zenoh
@@ -16,38 +13,9 @@ from fleetform.bus import keys
 from fleetform.bus.messages import DecodeError, SimStatus, State, decode
 from fleetform.bus.session import make_config
 from fleetform.tools.harness import Supervisor, module_argv
+from fleetform.tools.harness import free_port as free_port  # re-exported for the tests
 
 FLEET = module_argv("tools.cli")  # the fleet command, as this interpreter runs it
-
-_GIVEN: set[int] = set()
-
-
-def _ephemeral_low() -> int:
-    try:
-        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
-    except (OSError, ValueError, IndexError):
-        return 32768
-
-
-def free_port() -> int:
-    """A free loopback port for a fleet's meeting point, chosen below the kernel's ephemeral
-    range: every fleetform peer listens on port 0, so a port the kernel handed out once
-    (bind to 0) can be handed to one of them before the test's router binds it, and the
-    test would then meet another fleet. Random, so parallel runs rarely pick the same."""
-    low = _ephemeral_low()
-    for _ in range(500):
-        port = random.randrange(max(1024, low - 12000), low)
-        if port in _GIVEN:
-            continue
-        with socket.socket() as s:
-            try:
-                s.bind(("127.0.0.1", port))
-            except OSError:
-                continue
-        _GIVEN.add(port)
-        return port
-    raise RuntimeError("no free loopback port below the ephemeral range")
-
 
 class Procs(Supervisor):
     """Processes started by a test, under the fleet harness: own session (process group),

@@ -4,6 +4,7 @@ phases, formation error, leader tracking, tilt and per-link statistics. Pure fun
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -11,7 +12,7 @@ import numpy as np
 from fleetform.bus.messages import Formation, State, Topology
 from fleetform.scenarios.book import active_at
 from fleetform.tools.mcapio import Run
-from fleetform.topology.formations import formation_error
+from fleetform.topology.formations import formation_error, pairwise_error
 
 
 @dataclass
@@ -36,13 +37,16 @@ def series(run: Run) -> Series:
 
 
 def formation_errors(t: np.ndarray, pos: np.ndarray, ids: list[int],
-                     formations: list[Formation]) -> np.ndarray:
-    """Formation error at each time under the formation in force then (NaN before one)."""
+                     formations: list[Formation],
+                     metric: Callable[[np.ndarray, np.ndarray], float] = formation_error
+                     ) -> np.ndarray:
+    """Formation error (or another ``metric`` of positions and offsets, e.g.
+    pairwise_error) at each time under the formation in force then (NaN before one)."""
     err = np.full(len(t), np.nan)
     for k, tk in enumerate(t):
         f = active_at(formations, tk)
         if f is not None and all(i in f.offsets for i in ids):
-            err[k] = formation_error(pos[k], np.array([f.offsets[i] for i in ids]))
+            err[k] = metric(pos[k], np.array([f.offsets[i] for i in ids]))
     return err
 
 
@@ -105,10 +109,12 @@ def phase_rows(run: Run, names: list[str] | None = None
                ) -> tuple[Series, np.ndarray, np.ndarray, list[dict]]:
     """The phase table of a run (``fleet report`` and the ``fleet up`` summary): per phase,
     when the formation error (RMS about the centroid) settled below 5 cm and 1 cm, its RMS
-    and maximum in the steady window, its value at the phase end, the leader's tracking RMS
+    and maximum in the steady window, the largest pairwise distance error there
+    (pairwise_error), its value at the phase end, the leader's tracking RMS
     in the steady window, and the largest tilt of any agent."""
     s = series(run)
     err = formation_errors(s.t, s.pos, s.ids, run.formations)
+    pair = formation_errors(s.t, s.pos, s.ids, run.formations, pairwise_error)
     lead = leader_errors(s, run.topologies)
     til = tilt(s.att)
     end = float(s.t[-1]) + 1e-9 if len(s.t) else 0.0
@@ -120,6 +126,8 @@ def phase_rows(run: Run, names: list[str] | None = None
         t, e = s.t[sel], err[sel]
         steady = t >= max(ph.end - STEADY, (ph.start + ph.end) / 2)
         ee = e[steady & np.isfinite(e)]
+        pe = pair[sel][steady]
+        pe = pe[np.isfinite(pe)]
         le = lead[sel][steady]
         le = le[np.isfinite(le)]
         rows.append({
@@ -128,6 +136,7 @@ def phase_rows(run: Run, names: list[str] | None = None
             "settle_1cm": settled_after(t, e, 0.01, ph.start),
             "steady_rms": float(np.sqrt(np.mean(ee ** 2))) if ee.size else None,
             "steady_max": float(ee.max()) if ee.size else None,
+            "steady_pairwise_max": float(pe.max()) if pe.size else None,
             "end_error": float(e[-1]) if np.isfinite(e[-1]) else None,
             "leader_rms": float(np.sqrt(np.mean(le ** 2))) if le.size else None,
             "max_tilt_deg": float(np.degrees(til[sel].max())),

@@ -23,6 +23,7 @@ from fleetform.tools import (
     report,
     router,
     secure,
+    sweep,
 )
 from fleetform.tools.dash import app as dash
 from fleetform.tools.mcapio import RecordingError
@@ -47,6 +48,7 @@ def build_parser() -> argparse.ArgumentParser:
     dash.add_parser(sub)
     mcapio.add_parser(sub)
     secure.add_parser(sub)
+    sweep.add_parser(sub)
     bench.add_parser(sub)
     return p
 

@@ -14,7 +14,9 @@ Used by ``fleet up``, ``fleet bench`` and the tests.
 from __future__ import annotations
 
 import os
+import random
 import signal
+import socket
 import subprocess
 import sys
 import threading
@@ -29,6 +31,36 @@ def module_argv(module: str, *args: str) -> list[str]:
     """The command line of a fleetform module (``tools.cli``, ``agentd.daemon``, ...) run
     with this interpreter: the installed package's, never a folder of the same name."""
     return [sys.executable, "-m", f"fleetform.{module}", *args]
+
+
+_GIVEN: set[int] = set()
+
+
+def _ephemeral_low() -> int:
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return 32768
+
+
+def free_port() -> int:
+    """A free loopback port for a fleet's meeting point, chosen below the kernel's ephemeral
+    range: every fleetform peer listens on port 0, so a port the kernel handed out once
+    (bind to 0) can be handed to one of them before the test's router binds it, and the
+    test would then meet another fleet. Random, so parallel runs rarely pick the same."""
+    low = _ephemeral_low()
+    for _ in range(500):
+        port = random.randrange(max(1024, low - 12000), low)
+        if port in _GIVEN:
+            continue
+        with socket.socket() as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+        _GIVEN.add(port)
+        return port
+    raise RuntimeError("no free loopback port below the ephemeral range")
 
 
 class ChildDiedError(RuntimeError):

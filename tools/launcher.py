@@ -68,6 +68,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--jitter", type=nonneg, default=0.0, metavar="MS",
                    help="uniform +-jitter on that delay, ms")
     u.add_argument("--fault-seed", type=int, default=0, help="seed of the link faults")
+    u.add_argument("--seed", type=int, default=None,
+                   help="spawn seed: where the vehicles start (default: the scenario's)")
     u.add_argument("--agents-per-process", type=int, default=None, metavar="K",
                    help="agents hosted by each agentd process (default: at most one process "
                         f"per core, each hosting up to {AGENTS_PER_HOST} agents; 1 = one "
@@ -297,8 +299,9 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             log.info("%d agents up, scenario %s confirmed", plan.n, plan.scenario.name)
             # views, not the 100 Hz states: N agents' states cost a process ~70 us each
             states = StateLog(session, plan.n)
+            seed = () if args.seed is None else ("--seed", str(args.seed))
             fleet.simd("-n", str(plan.n), "--scenario", plan.scenario_arg, "--clock",
-                       args.clock, "--duration", str(plan.duration),
+                       args.clock, "--duration", str(plan.duration), *seed,
                        via=first.via if first else None)
             if args.dash:
                 completed = _watch_dash(session, args.meeting, kids, stopper)

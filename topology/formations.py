@@ -105,3 +105,15 @@ def formation_error(positions: np.ndarray, offsets: np.ndarray) -> float:
     """
     e = np.asarray(positions, float)[:, :2] - np.asarray(offsets, float)[:, :2]
     return float(np.sqrt(np.mean(np.sum((e - e.mean(axis=0)) ** 2, axis=1))))
+
+
+def pairwise_error(positions: np.ndarray, offsets: np.ndarray) -> float:
+    """Largest error of any inter-agent distance against the formation's, metres: what an
+    observer measures, blind to where the formation is and how it is turned."""
+    p = np.asarray(positions, float)[:, :2]
+    d = np.asarray(offsets, float)[:, :2]
+    if len(p) < 2:
+        return 0.0
+    dist_p = np.linalg.norm(p[:, None] - p[None], axis=2)
+    dist_d = np.linalg.norm(d[:, None] - d[None], axis=2)
+    return float(np.max(np.abs(dist_p - dist_d)))

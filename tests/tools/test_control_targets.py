@@ -2,7 +2,6 @@
 run over Zenoh reproduces bit for bit): delay-robust, tilt within its limit, any graph of
 any size. Bounds are the targets of docs/control-law.md section 8 and docs/faults.md."""
 
-import itertools
 
 import numpy as np
 import pytest
@@ -14,7 +13,7 @@ from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import Event, FleetSpec, Scenario
 from fleetform.tools.analysis import tilt
 from fleetform.tools.offline import fly
-from fleetform.topology.formations import FORMATIONS, formation_offsets
+from fleetform.topology.formations import FORMATIONS, formation_offsets, pairwise_error
 from fleetform.topology.named import TOPOLOGIES
 
 
@@ -32,10 +31,7 @@ def circle_rms(tr):
 def pairwise(tr):
     """Largest error of any pairwise distance over 30-40 s, as seen from outside."""
     offs = np.array(list(formation_offsets("triangle", 3).values()))
-    p = tr.pos[tr.at(30.0):tr.at(40.0), :, :2]
-    return max(float(np.max(np.abs(np.linalg.norm(p[:, i] - p[:, j], axis=1)
-                                   - np.linalg.norm(offs[i] - offs[j]))))
-               for i, j in itertools.combinations(range(3), 2))
+    return max(pairwise_error(p, offs) for p in tr.pos[tr.at(30.0):tr.at(40.0)])
 
 
 def holds(tr):
@@ -87,3 +83,16 @@ def test_any_named_graph_any_named_formation_converges(n, topology, formation, s
                                 altitude=1.0, reference={"kind": "hold", "x": 0.0, "y": 0.0})])
     tr = fly(sc)
     assert tr.formation_error[-1] < 0.01, (n, topology, formation, seed)
+
+
+def test_a_long_directed_ring_follows_a_moving_reference():
+    """Seven agents on the directed ring, circle formation, the reference flying a circle:
+    the commanded accelerations fed forward keep it tight (measured ones: ~5 cm RMS)."""
+    sc = Scenario(name="ring7", duration=30.0, fleet=FleetSpec(n=7, seed=7, area=3.0),
+                  events=[Event(t=0.0, topology="ring", pinned="leader", formation="circle",
+                                altitude=1.0, reference={"kind": "hold", "x": 0.0, "y": 0.0}),
+                          Event(t=10.0, reference={"kind": "circle", "cx": -2.0, "cy": 0.0,
+                                                   "radius": 2.0, "period": 20.0})])
+    tr = fly(sc)
+    e = tr.formation_error[tr.at(20.0):]
+    assert np.sqrt(np.mean(e ** 2)) < 0.01  # below 1 cm (measured: < 0.001 cm)

@@ -9,6 +9,7 @@ from fleetform.topology.formations import (
     check_offsets,
     formation_error,
     formation_offsets,
+    pairwise_error,
 )
 from fleetform.topology.graph import TopologyError
 
@@ -65,6 +66,17 @@ def test_formation_error_is_translation_invariant_and_zero_in_formation():
     e = formation_error(pos, off)
     # one agent 0.3 m off: RMS about the centroid = 0.3 sqrt(2/9)
     assert e == pytest.approx(0.3 * math.sqrt(2 / 9))
+
+
+def test_pairwise_error_ignores_where_the_formation_is_and_how_it_is_turned():
+    off = np.array(list(formation_offsets("hline", 3).values()))
+    c, s = math.cos(0.7), math.sin(0.7)
+    pos = np.c_[off @ np.array([[c, s], [-s, c]]) + [1.0, 2.0], np.ones(3)]
+    assert pairwise_error(pos, off) == pytest.approx(0.0, abs=1e-12)
+    assert formation_error(pos, off) > 0.1  # the centroid error sees the turn
+    pos[2, :2] = pos[1, :2] + 1.25 * (pos[2, :2] - pos[1, :2])  # 1 -> 2 stretched to 1.25 m
+    assert pairwise_error(pos, off) == pytest.approx(0.25)
+    assert pairwise_error(pos[:1], off[:1]) == 0.0
 
 
 def test_all_formations_listed():
