@@ -27,6 +27,7 @@ from fleetform.tools import (
 )
 from fleetform.tools.dash import app as dash
 from fleetform.tools.mcapio import RecordingError
+from fleetform.tools.scene import bridge as foxglove_bridge
 from fleetform.topology.graph import TopologyError
 
 
@@ -46,6 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     plot.add_parser(sub)
     report.add_parser(sub)
     dash.add_parser(sub)
+    foxglove_bridge.add_parser(sub)
     mcapio.add_parser(sub)
     secure.add_parser(sub)
     sweep.add_parser(sub)

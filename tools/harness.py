@@ -283,6 +283,12 @@ class Fleet:
         finally:
             tokens.close()
 
+    def foxglove(self, port: int, via: list[str] | None = None) -> None:
+        """Start ``fleet foxglove`` on 127.0.0.1:``port`` (not vital: the fleet flies on
+        without it)."""
+        self.sup.module("foxglove", "tools.cli", "foxglove", "--port", str(port),
+                        *(via or ["-e", self.meeting]), *self.profile)
+
     def start_agents(self, groups: list[list[int]], *args: str,
                      via: list[str] | None = None) -> list[str]:
         """One agentd per group of ids (a lone agent or a host of several): their names.

@@ -75,6 +75,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"per core, each hosting up to {AGENTS_PER_HOST} agents; 1 = one "
                         "process per agent)")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
+    u.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+                   help="serve the fleet to Foxglove while flying (fleet foxglove on "
+                        "ws://127.0.0.1:PORT, default 8765)")
     u.add_argument("--hosts", type=int, default=None, metavar="K",
                    help="simulate K hosts on this machine: host k's router listens on "
                         "127.0.0.(k+2) (the --meeting port), the routers are linked to the "
@@ -283,6 +286,9 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             if args.record:
                 fleet.recorder(args.record, "--scenario", plan.scenario.name,
                                via=first.via if first else None)
+            if args.foxglove is not None:
+                fleet.foxglove(args.foxglove, via=first.via if first else None)
+                log.info("Foxglove: open ws://127.0.0.1:%d (docs/foxglove.md)", args.foxglove)
             # the launcher serves the timeline too: agents that start fetch it from here
             _queryables = serve_configs(session, lambda kind: [
                 m for m in plan.msgs if config_kind(m).name == kind])

@@ -15,17 +15,18 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import queue
 import sys
 import time
 from collections.abc import Callable
+from contextlib import nullcontext
 from dataclasses import dataclass, field
 from importlib.metadata import version
 from typing import BinaryIO
 
 import msgspec
 import zenoh
+from foxglove import messages as fm
 from mcap.writer import CompressionType, Writer
 
 from fleetform.bus import keys
@@ -43,6 +44,8 @@ from fleetform.bus.messages import (
 )
 from fleetform.bus.node import Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
+from fleetform.tools.scene.draw import SceneFromMessages
+from fleetform.tools.scene.draw import quaternion as euler_quaternion
 
 FIFO = 1 << 16  # samples buffered per subscription before zenoh pushes back
 IDLE = 0.005  # s the loop sleeps when nothing was waiting
@@ -70,30 +73,35 @@ class RecorderStats:
 
 
 def quaternion(roll: float, pitch: float, yaw: float) -> FoxgloveQuaternion:
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return FoxgloveQuaternion(x=sr * cp * cy - cr * sp * sy, y=cr * sp * cy + sr * cp * sy,
-                              z=cr * cp * sy - sr * sp * cy, w=cr * cp * cy + sr * sp * sy)
+    x, y, z, w = euler_quaternion(roll, pitch, yaw)
+    return FoxgloveQuaternion(x=x, y=y, z=z, w=w)
 
 
 class McapSink:
-    """The MCAP side: schemas and channels registered on first sight of a key."""
+    """The MCAP side: schemas and channels registered on first sight of a key; the derived
+    Foxglove channels (poses at every tick, the 3D scene at every round of views)."""
 
     def __init__(self, stream: BinaryIO, metadata: dict[str, str],
-                 chunk_size: int = 1 << 20) -> None:
+                 chunk_size: int = 1 << 20, scene: SceneFromMessages | None = None,
+                 stats: RecorderStats | None = None, last_seq: dict[str, int] | None = None
+                 ) -> None:
+        self.stream = stream
         self.writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
         self.writer.start(profile="", library=f"fleetform {version('fleetform')}")
         self.writer.add_metadata("fleetform", metadata)
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
-        self.stats = RecorderStats()
-        self._last_seq: dict[str, int] = {}
+        self.stats = stats if stats is not None else RecorderStats()
+        self._last_seq: dict[str, int] = last_seq if last_seq is not None else {}
         self._header = msgspec.json.Decoder(Header)
         self._pose = msgspec.json.Decoder(_Pose)
         self._poses: dict[int, _Pose] = {}
         self._poses_max_tick = -1
         self._poses_seq = 1
+        # a split recording hands its scene on, so each file's scene starts complete
+        self.scene = scene if scene is not None else SceneFromMessages()
+        self._scene_seq = 1
+        self.first_log_time: int | None = None
 
     def _schema(self, kind: type | None, name: str | None = None) -> int:
         """The schema of a Struct, generated from it (0: a key fleetform does not know)."""
@@ -115,6 +123,8 @@ class McapSink:
         return ch
 
     def write(self, key: str, data: bytes, log_time: int) -> None:
+        if self.first_log_time is None:
+            self.first_log_time = log_time
         ch = self.channel(key)
         try:
             h = self._header.decode(data)
@@ -136,6 +146,21 @@ class McapSink:
             self._last_seq[key] = seq
         if key.endswith("/state"):
             self._foxglove(data, log_time)
+        elif not key.endswith(("/sensor", "/cmd")):  # views, configuration, status, tokens
+            scene = self.scene.take(key, data, log_time / 1e9)
+            if scene is not None:
+                self._write_scene(scene, log_time)
+
+    def _write_scene(self, scene: fm.SceneUpdate, log_time: int) -> None:
+        ch = self.channels.get(keys.FOXGLOVE_SCENE)
+        if ch is None:
+            s = fm.SceneUpdate.get_schema()  # foxglove's own protobuf schema, from the SDK
+            sid = self.writer.register_schema(name=s.name, encoding=s.encoding, data=s.data)
+            ch = self.channels[keys.FOXGLOVE_SCENE] = self.writer.register_channel(
+                topic=keys.FOXGLOVE_SCENE, message_encoding="protobuf", schema_id=sid)
+        self.writer.add_message(ch, log_time=log_time, data=scene.encode(),
+                                publish_time=log_time, sequence=self._scene_seq)
+        self._scene_seq += 1
 
     def _foxglove(self, data: bytes, log_time: int) -> None:
         """One foxglove.PosesInFrame per tick with every agent's latest pose."""
@@ -164,17 +189,79 @@ class McapSink:
         self.writer.finish()
 
 
-def record(session: zenoh.Session, stream: BinaryIO, metadata: dict[str, str],
+def split_name(path: str, index: int) -> str:
+    """``run.mcap`` -> ``run_0.mcap``, ``run_1.mcap``, ... (as rosbag2 numbers its files)."""
+    stem, dot, ext = path.rpartition(".")
+    return f"{stem}_{index}.{ext}" if dot and "/" not in ext else f"{path}_{index}"
+
+
+class SplitSink:
+    """Numbered files, each a complete MCAP (its own schemas, channels, summary and
+    metadata): a new one once the current file holds ``split_size`` bytes or spans
+    ``split_duration`` s of log time. Counts, sequence gaps and the scene carry across."""
+
+    CHECK_EVERY = 256  # writes between size checks (a tell() per message is not free)
+
+    def __init__(self, path: str, metadata: dict[str, str], chunk_size: int,
+                 split_size: int | None, split_duration: float | None) -> None:
+        self.path, self.metadata = path, metadata
+        self.split_size, self.split_duration = split_size, split_duration
+        # chunks no larger than a file, so a small split size still splits
+        self.chunk_size = (min(chunk_size, max(split_size // 2, 4096)) if split_size
+                           else chunk_size)
+        self.stats = RecorderStats()
+        self._last_seq: dict[str, int] = {}
+        self._scene = SceneFromMessages()
+        self.files: list[str] = []
+        self._writes = 0
+        self._open()
+
+    def _open(self) -> None:
+        name = split_name(self.path, len(self.files))
+        self.files.append(name)
+        self._stream = open(name, "wb")  # noqa: SIM115 - closed in _close
+        self.sink = McapSink(self._stream, {**self.metadata, "split_index":
+                                            str(len(self.files) - 1)}, self.chunk_size,
+                             self._scene, self.stats, self._last_seq)
+
+    def _close(self) -> None:
+        self.sink.finish()
+        self._stream.close()
+
+    def _full(self, log_time: int) -> bool:
+        first = self.sink.first_log_time
+        if self.split_duration and first is not None and \
+                log_time - first >= self.split_duration * 1e9:
+            return True
+        if self.split_size:
+            self._writes += 1
+            if self._writes % self.CHECK_EVERY == 0 and self._stream.tell() >= self.split_size:
+                return True
+        return False
+
+    def write(self, key: str, data: bytes, log_time: int) -> None:
+        if self._full(log_time):
+            self._close()
+            self._open()
+        self.sink.write(key, data, log_time)
+
+    def flush(self) -> None:
+        self.sink.flush()
+
+    def finish(self) -> None:
+        self._close()
+
+
+def record(session: zenoh.Session, sink: McapSink | SplitSink,
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
-           | None = None, flush_period: float = 1.0, duration: float | None = None,
-           chunk_size: int = 1 << 20) -> RecorderStats:
-    """Record until ``should_stop()`` (or ``duration`` s); returns the counts.
+           | None = None, flush_period: float = 1.0, duration: float | None = None
+           ) -> RecorderStats:
+    """Record into ``sink`` until ``should_stop()`` (or ``duration`` s); returns the counts.
 
     The loop takes everything waiting, then sleeps IDLE s when there was nothing: waking
     for each message (blocking on the channel) or every half millisecond cost a third more
     CPU here, and the recorder shares two cores with the fleet it records. log_time is when
     the loop took the message, so within about IDLE of its arrival."""
-    sink = McapSink(stream, metadata, chunk_size)
     fleet = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(FIFO))
     sim = session.declare_subscriber("sim/**", zenoh.handlers.FifoChannel(FIFO))
     alive_q: queue.SimpleQueue[tuple[str, bool, int]] = queue.SimpleQueue()
@@ -240,6 +327,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("-o", "--output", required=True, metavar="FILE.mcap")
     rec.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
     rec.add_argument("--scenario", default=None, help="scenario name for the metadata")
+    rec.add_argument("--split-size", type=byte_size, default=None, metavar="SIZE",
+                     help="start a new file once one holds SIZE bytes (e.g. 500K, 100M, 2G): "
+                          "FILE_0.mcap, FILE_1.mcap, ..., each a complete MCAP")
+    rec.add_argument("--split-duration", type=float, default=None, metavar="S",
+                     help="start a new file every S seconds (numbered as --split-size)")
     rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record, gains_json=None)
@@ -268,15 +360,37 @@ def run_record(args: argparse.Namespace) -> int:
             last_print[0] = time.monotonic()
             print(line, file=sys.stderr, flush=True)
 
-    with zenoh.open(config_from_args(args, "viewer")) as session, open(args.output, "wb") as f:
+    if args.split_duration is not None and not args.split_duration > 0:
+        raise ValueError(f"--split-duration must be > 0, got {args.split_duration}")
+    split = bool(args.split_size or args.split_duration)
+    with zenoh.open(config_from_args(args, "viewer")) as session, \
+            (nullcontext(None) if split else open(args.output, "wb")) as f:
+        sink = SplitSink(args.output, meta, 1 << 20, args.split_size, args.split_duration) \
+            if split else McapSink(f, meta)
         if live:
             live.start()
         try:
-            st = record(session, f, meta, lambda: stopper.stopped, status,
-                        duration=args.duration)
+            st = record(session, sink, lambda: stopper.stopped, status, duration=args.duration)
         finally:
             if live:
                 live.stop()
-    print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {args.output} "
+    where = args.output if not split else \
+        f"{len(sink.files)} files {sink.files[0]} .. {sink.files[-1]}"
+    print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
           f"({st.gaps} missing by seq)", file=sys.stderr)
     return 0
+
+
+def byte_size(text: str) -> int:
+    """``500K``, ``100M``, ``2G`` or a number of bytes (at least 64 KiB)."""
+    units = {"": 1, "K": 1 << 10, "M": 1 << 20, "G": 1 << 30}
+    t = text.strip().upper().removesuffix("B").removesuffix("I")
+    num, unit = (t[:-1], t[-1]) if t and t[-1] in units else (t, "")
+    try:
+        n = int(float(num) * units[unit])
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a size is a number of bytes or 500K, 100M, 2G; got "
+                                         f"{text!r}") from None
+    if n < 64 << 10:
+        raise argparse.ArgumentTypeError(f"a split size must be at least 64K, got {text!r}")
+    return n

@@ -30,8 +30,19 @@ from fleetform.bus.session import add_zenoh_args, config_holding_meeting_point, 
 from fleetform.tools.mcapio import Record, records
 
 
-def select_records(path: str, topics: list[str] | None, start_offset: float) -> list[Record]:
-    recs = [r for r in records(path) if r.topic != keys.FOXGLOVE_POSES]
+def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float
+                   ) -> list[Record]:
+    """The records to replay: of one file, or of several in the order given (a split
+    recording's FILE_0.mcap, FILE_1.mcap, ...), which must follow each other in time."""
+    recs: list[Record] = []
+    prev = ""
+    for path in [paths] if isinstance(paths, str) else paths:
+        these = [r for r in records(path) if r.topic not in keys.DERIVED]
+        if recs and these and these[0].log_time < recs[-1].log_time:
+            raise ValueError(f"{path} starts before {prev} ends: give the files in the order "
+                             "they were recorded")
+        recs += these
+        prev = path
     if topics:
         recs = [r for r in recs if any(fnmatch.fnmatchcase(r.topic, p) for p in topics)]
     if recs and start_offset > 0:
@@ -147,7 +158,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rp = sub.add_parser("replay", help="re-publish a recording",
                         description="Re-publish a recording's payloads byte for byte on their "
                                     "keys with the recorded timing; space pauses on a TTY.")
-    rp.add_argument("file", metavar="FILE.mcap")
+    rp.add_argument("file", metavar="FILE.mcap", nargs="+",
+                    help="a recording, or several in order (a split one: FILE_0.mcap ...)")
     rp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
     rp.add_argument("--loop", action="store_true", help="start again at the end")
     rp.add_argument("--start-offset", type=float, default=0.0, metavar="S",
@@ -169,7 +181,8 @@ def run_replay(args: argparse.Namespace) -> int:
         raise ValueError("--rate must be > 0")
     recs = select_records(args.file, args.topics, args.start_offset)
     if not recs:
-        raise ValueError(f"nothing to replay in {args.file} (check --topics / --start-offset)")
+        raise ValueError(f"nothing to replay in {' '.join(args.file)} (check --topics / "
+                         "--start-offset)")
     console = Console(stderr=True)
     stopper = Stopper()
     span = (recs[-1].log_time - recs[0].log_time) / 1e9
@@ -204,5 +217,5 @@ def run_replay(args: argparse.Namespace) -> int:
                                 poll, pubs)
             if not args.loop or stopper.stopped:
                 break
-    print(f"replayed {total} messages from {args.file}", file=sys.stderr)
+    print(f"replayed {total} messages from {' '.join(args.file)}", file=sys.stderr)
     return 130 if stopper.stopped else 0

@@ -94,3 +94,75 @@ def test_memory_stays_flat_however_long_it_records(tmp_path):
         tracemalloc.stop()
         sink.finish()
     assert late - early < 1_000_000  # 100k more messages, under 1 MB more (chunk indexes)
+
+
+def views(ticks, n=3):
+    from tests.tools.test_dash import HLINE, L1
+    yield "fleet/topology", encode(L1)
+    yield "fleet/formation", encode(HLINE)
+    for tick in ticks:
+        for i in range(n):
+            yield f"fleet/{i}/view", encode(state(i, tick + 1, tick))
+
+
+def test_the_scene_is_recorded_next_to_the_poses_in_foxglove_s_schema():
+    from mcap_protobuf.decoder import DecoderFactory
+
+    buf = io.BytesIO()
+    sink = McapSink(buf, {})
+    for k, (key, data) in enumerate(views(range(0, 50, 10))):
+        sink.write(key, data, 10**18 + k)
+    sink.finish()
+    buf.seek(0)
+    r = make_reader(buf, decoder_factories=[DecoderFactory()])
+    scenes = [(s, dec) for s, _c, _m, dec in
+              r.iter_decoded_messages(topics=["fleet/foxglove/scene"])]
+    assert len(scenes) == 4  # rounds 0..30, each drawn when the next began
+    schema, msg = scenes[-1]
+    assert schema.name == "foxglove.SceneUpdate" and schema.encoding == "protobuf"
+    ids = {e.id for e in msg.entities}
+    assert {"vehicle/0", "vehicle/1", "vehicle/2", "links", "info"} <= ids
+    v1 = next(e for e in msg.entities if e.id == "vehicle/1").cubes[0].pose.position
+    assert (v1.x, v1.y, v1.z) == (1.0, 0.5, 1.0)  # where agent 1's view put it
+
+
+def test_a_split_recording_is_complete_files_that_add_up(tmp_path):
+    from fleetform.tools.mcapio import check, records
+    from fleetform.tools.recorder import SplitSink, split_name
+
+    sink = SplitSink(str(tmp_path / "run.mcap"), {"scenario": "t"}, 1 << 20, 64 << 10, None)
+    sent = []
+    for tick in range(3000):
+        for i in range(3):
+            key, data = f"fleet/{i}/state", encode(state(i, tick + 1, tick))
+            sink.write(key, data, 10**18 + tick * 10 + i)
+            sent.append((key, data))
+    sink.finish()
+    assert len(sink.files) >= 3 and sink.files[1] == split_name(str(tmp_path / "run.mcap"), 1)
+    assert sink.files[1].endswith("run_1.mcap")
+    got = []
+    for f in sink.files:
+        assert check(f) == []  # each a complete MCAP with its summary
+        r = make_reader(open(f, "rb"))
+        assert r.get_summary().statistics.message_count > 0
+        got += [(x.topic, x.data) for x in records(f) if not x.topic.startswith("fleet/foxglove")]
+    assert got == sent and sink.stats.messages == len(sent)
+
+
+def test_split_by_duration_and_sizes_parse(tmp_path):
+    import argparse
+
+    import pytest
+
+    from fleetform.tools.recorder import SplitSink, byte_size
+
+    sink = SplitSink(str(tmp_path / "d.mcap"), {}, 1 << 20, None, 1.0)
+    for k in range(35):  # 3.4 s of log time
+        sink.write("fleet/0/state", encode(state(0, k + 1, k)), 10**18 + k * 10**8)
+    sink.finish()
+    assert len(sink.files) == 4
+    assert byte_size("500K") == 500 << 10 and byte_size("2g") == 2 << 30
+    assert byte_size("100MiB") == 100 << 20 and byte_size("70000") == 70000
+    for bad in ("abc", "10", "1K"):
+        with pytest.raises(argparse.ArgumentTypeError):
+            byte_size(bad)
