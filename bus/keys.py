@@ -23,7 +23,9 @@ ALIVE_PREFIX = "fleet/alive"
 RECORDER_ALIVE = "fleet/alive/recorder"  # held by fleet record while it records
 FOXGLOVE_POSES = "fleet/foxglove/poses"  # written by the recorder only
 FOXGLOVE_SCENE = "fleet/foxglove/scene"  # the 3D scene: recorded, and fleet foxglove's
-DERIVED = (FOXGLOVE_POSES, FOXGLOVE_SCENE)  # drawn from the fleet's messages, not published
+FOXGLOVE_METRICS = "fleet/foxglove/metrics"  # FleetMetrics beside the scene
+DERIVED = (FOXGLOVE_POSES, FOXGLOVE_SCENE, FOXGLOVE_METRICS)  # drawn from the fleet's
+# messages by the recorder and the bridge, never published on the bus
 
 
 

@@ -309,6 +309,28 @@ class FoxglovePosesInFrame(Struct):
     poses: list[FoxglovePose]
 
 
+class LinkMetrics(Struct):
+    """One edge j -> i of the topology in force, as agent i used it."""
+
+    link: str  # "j->i"
+    src: int
+    dst: int
+    used: bool  # i used data from j at its last state
+    age_ms: float | None  # age of that data, ms of sim time (None: not used)
+    loss: float | None  # recent loss rate on the link, 0..1 (None: not known yet)
+
+
+class FleetMetrics(Struct):
+    """Figures drawn from the fleet's messages, beside the 3D scene (fleet/foxglove/metrics,
+    written by fleet record and served by fleet foxglove): what a plot and a table show."""
+
+    t: float  # sim time, s
+    formation: str  # the formation in force ("" before one)
+    formation_error_cm: float | None  # RMS about the centroid of p_i - delta_i
+    agent_error_cm: dict[int, float]  # each agent's part of it
+    links: list[LinkMetrics]
+
+
 ConfigMessage = Topology | Formation | Reference | Faults
 
 

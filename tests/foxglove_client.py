@@ -1,4 +1,4 @@
-"""A minimal Foxglove WebSocket protocol client for the tests (foxglove.websocket.v1): it
+"""A minimal Foxglove WebSocket protocol client for the tests: it
 reads the server's advertisements, subscribes to channels by topic and decodes message
 data (JSON channels as dicts, protobuf channels with their advertised schema)."""
 
@@ -14,7 +14,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from websockets.exceptions import ConnectionClosed
 from websockets.sync.client import connect
 
-SUBPROTOCOL = "foxglove.websocket.v1"
+SUBPROTOCOL = "foxglove.sdk.v1"  # the SDK server's name for the Foxglove WebSocket protocol
 MESSAGE_DATA = 0x01
 
 
@@ -23,8 +23,9 @@ class FoxgloveClient:
         deadline = time.monotonic() + timeout
         while True:  # the server may still be starting
             try:
-                self.ws = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=2,
-                                  max_size=None)
+                self._conn = connect(url, subprotocols=[SUBPROTOCOL], open_timeout=2,
+                                     max_size=None)
+                self.ws = self._conn.__enter__()  # websockets wants it used as a context
                 break
             except OSError:
                 if time.monotonic() > deadline:
@@ -38,7 +39,7 @@ class FoxgloveClient:
         self.received: dict[str, list] = {}  # topic -> decoded messages
 
     def close(self) -> None:
-        self.ws.close()
+        self._conn.__exit__(None, None, None)
 
     def topics(self) -> dict[str, dict]:
         return {c["topic"]: c for c in self.channels.values()}

@@ -65,7 +65,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="loopback ports used from here on (default 17800)")
     b.add_argument("--only", nargs="+", metavar="PART", default=None,
                    choices=["step", "latency", "realtime", "lockstep", "memory", "secure",
-                            "recorder", "dash"],
+                            "recorder", "dash", "foxglove"],
                    help="measure only these parts (the rest of an earlier run's figures are "
                         "kept from OUTPUT.json)")
     b.set_defaults(func=run_bench)
@@ -514,6 +514,54 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
     return out
 
 
+def foxglove_cpu(port: int, seconds: float, log_dir: Path) -> dict[str, float]:
+    """Percent of one core used by ``fleet foxglove`` with a realtime fleet of 10 agents:
+    idle (no client), and with one client watching the scene, the metrics and one agent's
+    100 Hz states (a minimal Foxglove protocol client in this process)."""
+    try:
+        from websockets.sync.client import connect
+    except ImportError:  # the client is a test dependency
+        return {"skipped": "needs websockets: pip install 'fleetform[test]'"}
+    ep = f"tcp/127.0.0.1:{port}"
+    ws_port = port + 1000
+    out: dict[str, float] = {}
+
+    def during(session: zenoh.Session, kids: Supervisor) -> None:
+        fox = kids.start("foxglove", module_argv("tools.cli", "foxglove", "--port",
+                                                  str(ws_port), "-e", ep))
+        time.sleep(4.0)  # startup and the agents' channels advertised
+        c0, w0 = _cpu_s(fox.pid), time.monotonic()
+        time.sleep(seconds)
+        out["idle"] = 100.0 * (_cpu_s(fox.pid) - c0) / (time.monotonic() - w0)
+        with connect(f"ws://127.0.0.1:{ws_port}", subprotocols=["foxglove.sdk.v1"],
+                     max_size=None) as ws:
+            channels: dict[str, int] = {}
+            end = time.monotonic() + 3.0
+            while time.monotonic() < end:
+                try:
+                    frame = ws.recv(timeout=0.2)
+                except TimeoutError:
+                    continue
+                if isinstance(frame, str) and json.loads(frame).get("op") == "advertise":
+                    channels.update({c["topic"]: c["id"] for c in json.loads(frame)["channels"]})
+            want = [keys.FOXGLOVE_SCENE, keys.FOXGLOVE_METRICS, "fleet/0/state"]
+            ws.send(json.dumps({"op": "subscribe", "subscriptions": [
+                {"id": k + 1, "channelId": channels[t]} for k, t in enumerate(want)
+                if t in channels]}))
+            got = 0
+            c0, w0 = _cpu_s(fox.pid), time.monotonic()
+            while time.monotonic() - w0 < seconds:
+                try:
+                    got += isinstance(ws.recv(timeout=0.2), bytes)
+                except TimeoutError:
+                    pass
+            out["watched"] = 100.0 * (_cpu_s(fox.pid) - c0) / (time.monotonic() - w0)
+            out["messages_per_s"] = got / (time.monotonic() - w0)
+        kids.stop(["foxglove"])
+    fly(port, 10, "ring", "realtime", seconds * 2 + 15.0, log_dir / "foxglove", during=during)
+    return out
+
+
 # -- the run -------------------------------------------------------------------------------
 def _machine() -> str:
     cpu = "unknown CPU"
@@ -538,7 +586,7 @@ def run_bench(args: argparse.Namespace) -> int:
     port = args.port_base
     res: dict = json.loads(out_json.read_text()) if args.only and out_json.exists() else {}
     parts = args.only or ["step", "latency", "realtime", "lockstep", "memory", "secure",
-                          "recorder", "dash"]
+                          "recorder", "dash", "foxglove"]
     jobs = []
     if "step" in parts:
         jobs.append(("control step", lambda: res.__setitem__("step", control_step_us())))
@@ -573,6 +621,9 @@ def run_bench(args: argparse.Namespace) -> int:
             port + 70, 5.0 if quick else 10.0, log_dir,
             {"views": ["--refresh", "10"], "full": ["--refresh", "10", "--full-states"],
              "1fps": ["--refresh", "1"]}))))
+    if "foxglove" in parts:
+        jobs.append(("fleet foxglove CPU, 10 agents", lambda: res.__setitem__(
+            "foxglove", foxglove_cpu(port + 80, 5.0 if quick else 10.0, log_dir))))
     with Progress(console=console, transient=True) as prog:
         task = prog.add_task("benchmarks", total=len(jobs))
         for what, job in jobs:
@@ -702,6 +753,15 @@ def render(res: dict, rt_s: float) -> str:
                   f"{d['1fps']:.1f} % of a core", "", ""),
                  ("fleet dash CPU, 10 refreshes/s, --full-states",
                   f"{d['full']:.1f} % of a core", "", "")]
+    if "foxglove" in res and "skipped" in res["foxglove"]:
+        rows += [("fleet foxglove CPU", res["foxglove"]["skipped"], "<= 10 %", "")]
+    elif "foxglove" in res:
+        fx = res["foxglove"]
+        rows += [("fleet foxglove CPU, 10 agents, one client (scene, metrics, one state stream)",
+                  f"{fx['watched']:.1f} % of a core ({fx['messages_per_s']:.0f} msg/s to it)",
+                  "<= 10 %", _mark(fx["watched"] <= 10)),
+                 ("fleet foxglove CPU, same fleet, no client", f"{fx['idle']:.1f} % of a core",
+                  "", "")]
     if "rec" in res:
         rec = res["rec"]
         rows += [

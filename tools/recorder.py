@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, Writer
 
 from fleetform.bus import keys
 from fleetform.bus.messages import (
+    FleetMetrics,
     FoxglovePose,
     FoxglovePosesInFrame,
     FoxgloveQuaternion,
@@ -147,11 +148,12 @@ class McapSink:
         if key.endswith("/state"):
             self._foxglove(data, log_time)
         elif not key.endswith(("/sensor", "/cmd")):  # views, configuration, status, tokens
-            scene = self.scene.take(key, data, log_time / 1e9)
-            if scene is not None:
-                self._write_scene(scene, log_time)
+            drawn = self.scene.take(key, data, log_time / 1e9)
+            if drawn is not None:
+                self._write_scene(*drawn, log_time)
 
-    def _write_scene(self, scene: fm.SceneUpdate, log_time: int) -> None:
+    def _write_scene(self, scene: fm.SceneUpdate, metrics: FleetMetrics, log_time: int
+                     ) -> None:
         ch = self.channels.get(keys.FOXGLOVE_SCENE)
         if ch is None:
             s = fm.SceneUpdate.get_schema()  # foxglove's own protobuf schema, from the SDK
@@ -159,6 +161,9 @@ class McapSink:
             ch = self.channels[keys.FOXGLOVE_SCENE] = self.writer.register_channel(
                 topic=keys.FOXGLOVE_SCENE, message_encoding="protobuf", schema_id=sid)
         self.writer.add_message(ch, log_time=log_time, data=scene.encode(),
+                                publish_time=log_time, sequence=self._scene_seq)
+        ch = self.channel(keys.FOXGLOVE_METRICS, FleetMetrics)
+        self.writer.add_message(ch, log_time=log_time, data=encode(metrics),
                                 publish_time=log_time, sequence=self._scene_seq)
         self._scene_seq += 1
 
@@ -254,8 +259,8 @@ class SplitSink:
 
 def record(session: zenoh.Session, sink: McapSink | SplitSink,
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
-           | None = None, flush_period: float = 1.0, duration: float | None = None
-           ) -> RecorderStats:
+           | None = None, flush_period: float = 1.0, duration: float | None = None,
+           on_ready: Callable[[], None] | None = None) -> RecorderStats:
     """Record into ``sink`` until ``should_stop()`` (or ``duration`` s); returns the counts.
 
     The loop takes everything waiting, then sleeps IDLE s when there was nothing: waking
@@ -269,6 +274,8 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
         "fleet/alive/**", lambda s: alive_q.put(
             (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
     token = session.liveliness().declare_token(keys.RECORDER_ALIVE)
+    if on_ready is not None:
+        on_ready()
     alive_seq = 0
     start = time.monotonic()
     last_flush = last_status = start
@@ -370,7 +377,11 @@ def run_record(args: argparse.Namespace) -> int:
         if live:
             live.start()
         try:
-            st = record(session, sink, lambda: stopper.stopped, status, duration=args.duration)
+            st = record(session, sink, lambda: stopper.stopped, status, duration=args.duration,
+                        on_ready=None if args.quiet else lambda: print(
+                            f"fleet record: recording to {args.output}"
+                            f"{' (split)' if split else ''}; Ctrl-C stops", file=sys.stderr,
+                            flush=True))
         finally:
             if live:
                 live.stop()

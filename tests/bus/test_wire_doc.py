@@ -11,7 +11,7 @@ from fleetform.bus import messages as m
 DOC = (Path(__file__).resolve().parents[2] / "docs" / "wire.md").read_text()
 STRUCTS = [m.Sensor, m.Command, m.SensorBatch, m.CommandBatch, m.State, m.NeighbourUse,
            m.Topology, m.Formation, m.Reference, m.Faults, m.FaultRule, m.SimStatus,
-           m.ConfigHeld, m.VehicleSnapshot, m.Liveliness]
+           m.ConfigHeld, m.VehicleSnapshot, m.Liveliness, m.FleetMetrics, m.LinkMetrics]
 
 
 @pytest.mark.parametrize("kind", STRUCTS, ids=lambda k: k.__name__)

@@ -5,6 +5,7 @@ configuration. Under load: a busy loop takes one core for the whole test."""
 import subprocess
 import sys
 import threading
+import time
 
 import pytest
 import zenoh
@@ -55,7 +56,11 @@ def test_twenty_commands_from_two_operators_under_load(procs, watcher_factory, t
         assert rc == 0 and "applied by 3/3 agents" in out, (argv, out)
     # versions never collided: every published version is distinct and held by all
     with zenoh.open(make_config(connect=[ep])) as s:
-        known = fetch_configs(s)
+        # a session just opened may ask before it knows the agents' queryables: ask again
+        deadline = time.monotonic() + 30
+        while not all((known := fetch_configs(s)).get(k) for k in ("topology", "formation")):
+            assert time.monotonic() < deadline, "no agent answered with its configuration"
+            time.sleep(0.2)
     versions = [m.version for ms in known.values() for m in ms]
     assert len(versions) == len(set(versions))
     last_topo = max(m.version for m in known["topology"])

@@ -124,6 +124,11 @@ def test_the_scene_is_recorded_next_to_the_poses_in_foxglove_s_schema():
     assert {"vehicle/0", "vehicle/1", "vehicle/2", "links", "info"} <= ids
     v1 = next(e for e in msg.entities if e.id == "vehicle/1").cubes[0].pose.position
     assert (v1.x, v1.y, v1.z) == (1.0, 0.5, 1.0)  # where agent 1's view put it
+    buf.seek(0)
+    metrics = [json.loads(m.data) for _s, c, m in make_reader(buf).iter_messages(
+        topics=["fleet/foxglove/metrics"])]
+    assert len(metrics) == 4 and metrics[-1]["formation"] == "hline"
+    assert [ln["link"] for ln in metrics[-1]["links"]] == ["1->0", "2->1", "0->2"]
 
 
 def test_a_split_recording_is_complete_files_that_add_up(tmp_path):

@@ -9,7 +9,13 @@ from mcap.records import Schema
 from mcap_protobuf.decoder import DecoderFactory
 
 from fleetform.bus.messages import Reference, State, encode
-from fleetform.tools.scene.draw import PATH_POINTS, SceneFromMessages, link_rgb, scene_update
+from fleetform.tools.scene.draw import (
+    PATH_POINTS,
+    SceneFromMessages,
+    fleet_metrics,
+    link_rgb,
+    scene_update,
+)
 from tests.tools.test_dash import HLINE, L1, NOW, feed, model
 
 
@@ -55,6 +61,18 @@ def test_a_link_not_used_is_red_and_fresh_ones_green():
     assert link_rgb(0.5, 0.0)[0] > link_rgb(0.01, 0.0)[0]  # older: towards orange
 
 
+def test_metrics_give_the_error_and_a_row_per_link():
+    m = model()
+    feed(m, stale_links=[(1, 0)])
+    fm_ = fleet_metrics(m)
+    assert fm_.formation == "hline" and fm_.t == m.sim_time()
+    rows = {ln.link: ln for ln in fm_.links}
+    assert set(rows) == {"1->0", "2->1", "0->2"}
+    assert not rows["1->0"].used and rows["1->0"].age_ms is None
+    assert rows["2->1"].used and rows["2->1"].age_ms == 10.0
+    assert fm_.formation_error_cm is not None and set(fm_.agent_error_cm) == {0, 1, 2}
+
+
 def test_the_reference_path_lies_on_the_circle_ahead():
     m = model()
     feed(m)
@@ -78,8 +96,25 @@ def test_recorded_messages_give_a_scene_at_each_round_of_views():
                        formation_version=2, target=(float(i), 0.0))
             scenes.append(s.take(f"fleet/{i}/view", encode(st), NOW + k / 100))
         assert s.take(f"fleet/{i}/state", encode(st), NOW) is None  # states are not drawn
-    drawn = [decode(sc) for sc in scenes if sc is not None]
+    drawn = [(decode(sc), metrics) for sc, metrics in (x for x in scenes if x is not None)]
     assert len(drawn) == 2  # at ticks 10 and 20: the rounds of 0 and 10, complete
-    assert sum(e.id.startswith("vehicle/") for e in drawn[0].entities) == 3
+    scene, metrics = drawn[0]
+    assert sum(e.id.startswith("vehicle/") for e in scene.entities) == 3
+    assert metrics.formation == "hline" and metrics.formation_error_cm == 0.0
+    assert [ln.link for ln in metrics.links] == ["1->0", "2->1", "0->2"]
     assert s.take("fleet/2/view", b"{garbage", NOW) is None  # hostile bytes are not drawn
     assert s.take("fleet/0/view", msgspec.json.encode({"seq": 1}), NOW) is None
+
+
+def test_the_shipped_layout_is_the_one_the_code_builds_and_names_our_topics():
+    from pathlib import Path
+
+    from fleetform.bus import keys
+    from fleetform.tools.scene.layout import layout_json
+
+    shipped = (Path(__file__).resolve().parents[2] / "docs" / "foxglove-layout.json")
+    assert shipped.read_text() == layout_json(), "regenerate: fleet foxglove --write-layout"
+    text = shipped.read_text()
+    assert f'"{keys.FOXGLOVE_SCENE}"' in text and '"visible": true' in text
+    assert f"{keys.FOXGLOVE_METRICS}.formation_error_cm" in text
+    assert f"{keys.FOXGLOVE_METRICS}.links" in text

@@ -27,12 +27,13 @@ import zenoh
 from foxglove.channels import SceneUpdateChannel
 
 from fleetform.bus import keys
-from fleetform.bus.messages import CONFIG_KINDS, json_schema, message_type
+from fleetform.bus.messages import CONFIG_KINDS, FleetMetrics, encode, json_schema, message_type
 from fleetform.bus.node import Stopper, setup_logging
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.tools.dash.app import DashFeed
 from fleetform.tools.dash.model import FleetModel
-from fleetform.tools.scene.draw import scene_update
+from fleetform.tools.scene.draw import fleet_metrics, scene_update
+from fleetform.tools.scene.layout import layout_json
 
 SCENE_TOPIC = keys.FOXGLOVE_SCENE  # the recordings' topic: one layout fits both
 PORT = 8765  # Foxglove's default
@@ -40,8 +41,8 @@ AGENT_KEYS = ("state", "view", "sensor", "cmd")
 HOST_KEYS = ("sensor", "cmd")
 
 
-def fleet_schema(key: str) -> foxglove.Schema | None:
-    kind = message_type(key)
+def fleet_schema(key: str, kind: type | None = None) -> foxglove.Schema | None:
+    kind = kind or message_type(key)
     if kind is None:
         return None
     return foxglove.Schema(name=f"fleetform.{kind.__name__}", encoding="jsonschema",
@@ -64,6 +65,8 @@ class Bridge(foxglove.ServerListener):
         self.subs: dict[str, zenoh.Subscriber] = {}
         self.lock = threading.Lock()
         self.scene = SceneUpdateChannel(SCENE_TOPIC)
+        self.metrics = foxglove.Channel(keys.FOXGLOVE_METRICS, message_encoding="json",
+                                        schema=fleet_schema("", FleetMetrics))
         self.scenes = 0
         self.forwarded = 0
         self._arrivals: queue.SimpleQueue[tuple[str, bool]] = queue.SimpleQueue()
@@ -129,9 +132,13 @@ class Bridge(foxglove.ServerListener):
             if alive:
                 self._on_alive(key)
         self.feed.drain(now)
-        if self.scene.has_sinks() and self.model.agents:
+        if not self.model.agents:
+            return
+        if self.scene.has_sinks():
             self.scene.log(scene_update(self.model, now, time.time_ns()))
             self.scenes += 1
+        if self.metrics.has_sinks():
+            self.metrics.log(encode(fleet_metrics(self.model)))
 
     def close(self) -> None:
         self._alive.undeclare()
@@ -169,12 +176,19 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--scene-hz", type=float, default=10.0,
                    help="scene updates per second (default 10; the views come at 10 Hz)")
     p.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
+    p.add_argument("--write-layout", metavar="FILE.json", default=None,
+                   help="write the Foxglove layout (3D scene, error plot, link table) and exit")
     p.add_argument("--log-level", default="info")
     add_zenoh_args(p)
     p.set_defaults(func=run_foxglove)
 
 
 def run_foxglove(args: argparse.Namespace) -> int:
+    if args.write_layout:
+        with open(args.write_layout, "w") as f:
+            f.write(layout_json())
+        print(f"wrote {args.write_layout}: import it in Foxglove (Layouts > Import from file)")
+        return 0
     if not 0 < args.scene_hz <= 60:
         raise ValueError(f"--scene-hz must be in (0, 60], got {args.scene_hz}")
     if not 0 <= args.port < 65536:
@@ -191,7 +205,7 @@ def run_foxglove(args: argparse.Namespace) -> int:
             bridge.close()
             raise ValueError(f"cannot serve on {args.host}:{args.port}: {exc}") from None
         # the port line is what scripts and tests wait for
-        print(f"fleet foxglove: serving ws://{args.host}:{server.port()} "
+        print(f"fleet foxglove: serving ws://{args.host}:{server.port} "
               f"(fleet at {meeting_point(args)}{', prefix ' + args.prefix if args.prefix else ''})",
               flush=True)
         start = time.monotonic()

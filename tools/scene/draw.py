@@ -12,6 +12,9 @@ recorder writes next to the poses. Entities (frame ``world``, z up, metres):
 - ``reference``: the leader's reference path ahead (one period of a circle or figure eight,
   20 s otherwise) and the point r(t);
 - ``info``: the formation, its error (RMS about the centroid) and sim time, as text.
+
+``fleet_metrics`` gives the same figures as data (FleetMetrics on fleet/foxglove/metrics)
+for a plot of the formation error and a table of the links.
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ from foxglove import messages as fm
 from fleetform.bus import keys
 from fleetform.bus.messages import (
     DecodeError,
+    FleetMetrics,
+    LinkMetrics,
     Liveliness,
     SimStatus,
     State,
@@ -93,6 +98,25 @@ def reference_path(model: FleetModel, t: float) -> list[tuple[float, float]]:
 def formation_rms(model: FleetModel) -> float:
     errs = [e for i in model.agents if not math.isnan(e := model.formation_error(i))]
     return math.sqrt(sum(e * e for e in errs) / len(errs)) if errs else float("nan")
+
+
+def fleet_metrics(model: FleetModel) -> FleetMetrics:
+    """The formation error (whole and per agent) and every link of the topology in force."""
+    t = model.sim_time()
+    form = model.active("formation", t)
+    topo = model.active("topology", t)
+    per = {i: e * 100 for i in sorted(model.agents)
+           if not math.isnan(e := model.formation_error(i))}
+    rms = formation_rms(model)
+    links = []
+    for j, i in sorted(topo.edges, key=lambda e: (e[1], e[0])) if topo is not None else []:
+        age, loss = model.link(j, i)
+        links.append(LinkMetrics(link=f"{j}->{i}", src=j, dst=i, used=age is not None,
+                                 age_ms=None if age is None else round(age * 1e3, 3),
+                                 loss=None if math.isnan(loss) else round(loss, 4)))
+    return FleetMetrics(t=t, formation=form.name if form is not None else "",
+                        formation_error_cm=None if math.isnan(rms) else rms * 100,
+                        agent_error_cm=per, links=links)
 
 
 def scene_update(model: FleetModel, now: float, stamp_ns: int) -> fm.SceneUpdate:
@@ -183,7 +207,9 @@ class SceneFromMessages:
         self.model = FleetModel("", "recording")
         self._round = -1  # tick of the last round of views drawn
 
-    def take(self, key: str, data: bytes, now: float) -> fm.SceneUpdate | None:
+    def take(self, key: str, data: bytes, now: float
+             ) -> tuple[fm.SceneUpdate, FleetMetrics] | None:
+        """The scene and metrics now due (of the round of views before this one), if any."""
         kind = message_type(key)
         if kind is None:
             return None
@@ -192,7 +218,8 @@ class SceneFromMessages:
             if key.endswith("/view"):
                 st = decode(data, State)
                 due = self._round >= 0 and st.tick > self._round and bool(m.agents)
-                scene = scene_update(m, now, int(now * 1e9)) if due else None
+                scene = (scene_update(m, now, int(now * 1e9)), fleet_metrics(m)) if due \
+                    else None
                 m.on_state(st, now)
                 self._round = max(self._round, st.tick)
                 return scene

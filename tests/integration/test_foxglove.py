@@ -1,0 +1,145 @@
+"""Foxglove, live and recorded, over real fleets: a Foxglove protocol client sees every
+channel with its schema during a lockstep run and decodes the agents' own messages and the
+scene; a split recording adds up to an unsplit one of the same run."""
+
+import time
+
+import pytest
+
+from fleetform.bus.messages import State, decode
+from fleetform.tools.mcapio import check, records
+from tests.conftest import Procs, free_port
+from tests.foxglove_client import FoxgloveClient
+
+pytestmark = pytest.mark.integration
+
+
+def test_a_foxglove_client_watches_a_lockstep_run(tmp_path):
+    meeting = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    out = tmp_path / "run.mcap"
+    ps = Procs(tmp_path)
+    client = None
+    try:
+        ps.module("router", "tools.cli", "router", "-l", meeting)
+        ps.module("foxglove", "tools.cli", "foxglove", "--port", str(port), "-e", meeting)
+        client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        client.wait_for(lambda: "sim/status" in client.topics(), 20, "the fleet's channels")
+        up = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--no-router",
+                       "--meeting", meeting, "--record", str(out))
+        client.wait_for(lambda: {"fleet/0/state", "fleet/2/view"} <= set(client.topics()),
+                        60, "the agents' channels")
+        topics = client.topics()
+        state_ch = topics["fleet/0/state"]
+        assert state_ch["encoding"] == "json" and state_ch["schemaEncoding"] == "jsonschema"
+        assert state_ch["schemaName"] == "fleetform.State" and '"pos"' in state_ch["schema"]
+        scene_ch = topics["fleet/foxglove/scene"]
+        assert scene_ch["schemaName"] == "foxglove.SceneUpdate"
+        assert scene_ch["encoding"] == "protobuf"
+        for key in ("fleet/topology", "fleet/formation", "fleet/reference", "fleet/1/cmd"):
+            assert key in topics
+        client.subscribe("fleet/0/state")
+        client.subscribe("fleet/foxglove/scene")
+        client.wait_for(lambda: len(client.received.get("fleet/0/state", [])) >= 200
+                        and len(client.received.get("fleet/foxglove/scene", [])) >= 5,
+                        120, "states and scenes")
+        assert up.wait(300) == 0, ps.log("fleet")
+    finally:
+        if client is not None:
+            client.close()
+        ps.stop()
+    got_states = client.received["fleet/0/state"]
+    assert {s["id"] for s in got_states} == {0}
+    # what Foxglove got is what agent 0 published (the recording has every message)
+    recorded = {st.seq: st for st in (decode(r.data, State) for r in records(out)
+                                      if r.topic == "fleet/0/state")}
+    for s in got_states:
+        assert tuple(s["pos"]) == recorded[s["seq"]].pos and s["tick"] == recorded[s["seq"]].tick
+    # the scene puts each vehicle where its views said, and draws the links and the error
+    views = {}
+    for r in records(out):
+        if r.topic.endswith("/view"):
+            st = decode(r.data, State)
+            views.setdefault(st.id, set()).add(st.pos)
+    last = client.received["fleet/foxglove/scene"][-1]
+    ents = {e.id: e for e in last.entities}
+    assert {"vehicle/0", "vehicle/1", "vehicle/2", "links", "reference", "info"} <= set(ents)
+    for i in range(3):
+        p = ents[f"vehicle/{i}"].cubes[0].pose.position
+        assert (p.x, p.y, p.z) in views[i]
+    assert len(ents["links"].lines) == 3 and "error" in ents["info"].texts[0].text
+
+
+def test_a_split_recording_adds_up_to_an_unsplit_one_of_the_same_run(tmp_path):
+    meeting = f"tcp/127.0.0.1:{free_port()}"
+    whole = tmp_path / "whole.mcap"
+    parts = tmp_path / "part.mcap"
+    ps = Procs(tmp_path)
+    try:
+        ps.module("router", "tools.cli", "router", "-l", meeting)
+        # both recorders on the same run, started before it (fleet up's own recorder would
+        # take the other's liveliness token for its own)
+        ps.module("whole", "tools.cli", "record", "-o", str(whole), "-e", meeting)
+        ps.module("split", "tools.cli", "record", "-o", str(parts), "--split-size", "256K",
+                  "-e", meeting)
+        deadline = time.monotonic() + 30
+        while not all("recording to" in ps.log(n) for n in ("whole", "split")):
+            assert time.monotonic() < deadline, ps.log("whole") + ps.log("split")
+            time.sleep(0.1)
+        time.sleep(1.0)  # their subscriptions reach the router before the fleet publishes
+        up = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--no-router",
+                       "--meeting", meeting, "--duration", "20")
+        assert up.wait(300) == 0, ps.log("fleet")
+        ps.stop(["whole", "split"], timeout=30)
+    finally:
+        ps.stop()
+    files = sorted(tmp_path.glob("part_*.mcap"), key=lambda f: int(f.stem.split("_")[1]))
+    assert len(files) >= 3, [f.name for f in files]
+    for f in files:
+        assert check(f) == []  # each file complete: summary, index, CRCs
+
+    def fleet_messages(paths):
+        """What the fleet published, per key in arrival order (not the recorders' own
+        liveliness stamps nor the scene and poses they draw)."""
+        out = {}
+        for p in paths:
+            for r in records(p):
+                if not r.topic.startswith(("fleet/alive/", "fleet/foxglove/")):
+                    out.setdefault(r.topic, []).append(r.data)
+        return out
+
+    split, unsplit = fleet_messages(files), fleet_messages([whole])
+    assert split == unsplit
+    assert sum(len(v) for v in unsplit.values()) > 10_000
+
+
+def test_the_bridge_serves_a_replay(lockstep_recording, tmp_path):
+    """fleet replay --prefix replay/ and fleet foxglove --prefix replay/: the recorded
+    states arrive on their own topics, and the scene is drawn from the replayed views."""
+    meeting = f"tcp/127.0.0.1:{free_port()}"
+    port = free_port()
+    ps = Procs(tmp_path)
+    client = None
+    try:
+        ps.module("router", "tools.cli", "router", "-l", meeting)
+        ps.module("foxglove", "tools.cli", "foxglove", "--port", str(port), "--prefix",
+                  "replay/", "-e", meeting)
+        client = FoxgloveClient(f"ws://127.0.0.1:{port}")
+        client.wait_for(lambda: "fleet/foxglove/scene" in client.topics(), 20, "the scene")
+        client.subscribe("fleet/foxglove/scene")
+        ps.module("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "5",
+                  "--prefix", "replay/", "-q", "-e", meeting)
+        client.wait_for(lambda: "fleet/1/state" in client.topics(), 60, "replayed agents")
+        client.subscribe("fleet/1/state")
+        client.wait_for(lambda: len(client.received.get("fleet/1/state", [])) >= 50
+                        and client.received.get("fleet/foxglove/scene"), 120,
+                        "replayed states and a scene")
+    finally:
+        if client is not None:
+            client.close()
+        ps.stop()
+    recorded = {st.seq: st.pos for st in (decode(r.data, State) for r in
+                                          records(lockstep_recording)
+                                          if r.topic == "fleet/1/state")}
+    for s in client.received["fleet/1/state"]:
+        assert tuple(s["pos"]) == recorded[s["seq"]]
