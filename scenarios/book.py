@@ -33,6 +33,20 @@ def _content(msg: ConfigMessage) -> tuple:
     return tuple(getattr(msg, f) for f in msg.__struct_fields__ if f not in ("seq", "stamp", "t"))
 
 
+def config_problem(msg: ConfigMessage) -> str | None:
+    """Why an agent would refuse ``msg`` (a graph that cannot be flown, a reference that
+    cannot be evaluated), in one line; None if it is sound. Viewers use it too, so they show
+    only what the agents can hold."""
+    try:
+        if isinstance(msg, Topology):
+            Graph.build(msg.n, msg.edges, msg.pinned)
+        elif isinstance(msg, Reference):
+            check_reference(msg.kind, msg.params)
+    except (TopologyError, ReferenceError) as exc:
+        return str(exc)
+    return None
+
+
 class ConfigBook:
     """Every configuration message this agent (or tool) knows, by kind.
 
@@ -58,13 +72,11 @@ class ConfigBook:
             # content is a mistake or a forgery, never an update
             return None if _content(same) == _content(msg) else \
                 f"{kind} version {msg.version} already held with other content"
-        try:
-            if isinstance(msg, Topology):
-                self.graphs[msg.version] = Graph.build(msg.n, msg.edges, msg.pinned)
-            elif isinstance(msg, Reference):
-                check_reference(msg.kind, msg.params)
-        except (TopologyError, ReferenceError) as exc:
-            return str(exc)
+        why = config_problem(msg)
+        if why is not None:
+            return why
+        if isinstance(msg, Topology):
+            self.graphs[msg.version] = Graph.build(msg.n, msg.edges, msg.pinned)
         known.append(msg)
         known.sort(key=lambda m: m.version)
         self.changes += 1

@@ -236,8 +236,14 @@ def run_up(args: argparse.Namespace) -> int:
     try:
         with Supervisor(log_dir) as kids:
             rc, views = _fly(plan, args, kids, console)
+            recorder = kids.procs.get("recorder")
     except (ChildDiedError, TimeoutError) as exc:
         raise ValueError(str(exc)) from None
+    if rc == 0 and recorder is not None and recorder.returncode not in (0, None):
+        # the fleet flew, but the recording it was asked for is not whole: say so, fail
+        console.print(f"[red]fleet: the recorder exited with status {recorder.returncode} "
+                      f"during the flight; {args.record} ends there (see {log_dir}/recorder.log)")
+        return 1
     if rc == 0:
         _summary(console, plan, args, views)
     return rc
@@ -337,7 +343,7 @@ def _watch(console: Console, kids: Supervisor, client: FleetClient, states: Stat
         task = progress.add_task("fly", total=duration, info="")
         progress.start()
     last_print = 0.0
-    router_warned = False
+    router_warned = recorder_warned = False
     try:
         while not stopper.stopped:
             if simd.poll() is not None:
@@ -346,6 +352,11 @@ def _watch(console: Console, kids: Supervisor, client: FleetClient, states: Stat
                 console.print(f"[red]simd exited with status {simd.returncode}"
                               f"{kids.log_hint('simd')}")
                 return False
+            rec = kids.procs.get("recorder")
+            if rec is not None and rec.poll() is not None and not recorder_warned:
+                recorder_warned = True
+                console.print(f"[red]warning: the recorder exited ({rec.returncode}) "
+                              f"{kids.log_hint('recorder')}")
             router = kids.procs.get("router")
             if router is not None and router.poll() is not None and not router_warned:
                 router_warned = True

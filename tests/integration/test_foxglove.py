@@ -2,11 +2,13 @@
 channel with its schema during a lockstep run and decodes the agents' own messages and the
 scene; a split recording adds up to an unsplit one of the same run."""
 
-import time
-
 import pytest
+import zenoh
 
+from fleetform.bus import keys
 from fleetform.bus.messages import State, decode
+from fleetform.bus.session import make_config
+from fleetform.tools.harness import Tokens, wait_until
 from fleetform.tools.mcapio import check, records
 from tests.conftest import Procs, free_port
 from tests.foxglove_client import FoxgloveClient
@@ -79,14 +81,16 @@ def test_a_split_recording_adds_up_to_an_unsplit_one_of_the_same_run(tmp_path):
         ps.module("router", "tools.cli", "router", "-l", meeting)
         # both recorders on the same run, started before it (fleet up's own recorder would
         # take the other's liveliness token for its own)
-        ps.module("whole", "tools.cli", "record", "-o", str(whole), "-e", meeting)
-        ps.module("split", "tools.cli", "record", "-o", str(parts), "--split-size", "256K",
-                  "-e", meeting)
-        deadline = time.monotonic() + 30
-        while not all("recording to" in ps.log(n) for n in ("whole", "split")):
-            assert time.monotonic() < deadline, ps.log("whole") + ps.log("split")
-            time.sleep(0.1)
-        time.sleep(1.0)  # their subscriptions reach the router before the fleet publishes
+        with zenoh.open(make_config(connect=[meeting])) as s:
+            tokens = Tokens(s, keys.RECORDER_ALIVE)
+            for name, argv in (("whole", ["-o", str(whole)]),
+                               ("split", ["-o", str(parts), "--split-size", "256K"])):
+                ps.module(name, "tools.cli", "record", *argv, "-e", meeting)
+                # "recording to": its subscriptions and token are declared; the token seen
+                # here (the first recorder's): they have reached the router
+                assert wait_until(lambda n=name: "recording to" in ps.log(n) and
+                                  keys.RECORDER_ALIVE in tokens, 30, f"recorder {name}")
+            tokens.close()
         up = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--no-router",
                        "--meeting", meeting, "--duration", "20")
         assert up.wait(300) == 0, ps.log("fleet")

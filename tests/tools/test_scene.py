@@ -118,3 +118,26 @@ def test_the_shipped_layout_is_the_one_the_code_builds_and_names_our_topics():
     assert f'"{keys.FOXGLOVE_SCENE}"' in text and '"visible": true' in text
     assert f"{keys.FOXGLOVE_METRICS}.formation_error_cm" in text
     assert f"{keys.FOXGLOVE_METRICS}.links" in text
+
+
+def test_hostile_configuration_is_never_drawn_and_never_stops_the_drawing():
+    """The hostile flood's configuration garbage (a reference of period 0, graphs no agent
+    can fly): the model refuses what agents would refuse, and the scene goes on."""
+    from tests.hostile import CONFIG_GARBAGE, CONFIG_KEYS
+
+    s = SceneFromMessages()
+    s.take("fleet/topology", encode(L1), NOW)
+    s.take("fleet/formation", encode(HLINE), NOW)
+    for key, data in zip(CONFIG_KEYS, CONFIG_GARBAGE, strict=True):
+        s.take(key, data, NOW)
+    drawn = []
+    for k in range(0, 60, 10):
+        for i in range(3):
+            st = State(seq=k + 1, t=k / 100, stamp=0, id=i, tick=k, pos=(float(i), 0.0, 1.0),
+                       vel=(0, 0, 0), acc=(0, 0, 0), att=(0, 0, 0), topology_version=1,
+                       formation_version=2, target=(float(i), 0.0))
+            drawn.append(s.take(f"fleet/{i}/view", encode(st), NOW))
+    assert sum(d is not None for d in drawn) == 5 and s.failures == 0
+    assert s.model.active("topology").version == L1.version  # not the garbage graphs
+    assert s.model.active("reference") is None  # period 0 is no reference
+    assert s.model.rejected.get("dash:fleet/reference", 0) >= 1

@@ -21,7 +21,7 @@ from fleetform.bus.messages import (
     config_kind,
     describe_version,
 )
-from fleetform.scenarios.book import active_at
+from fleetform.scenarios.book import active_at, config_problem
 
 LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
 STALE_AGE = 0.1  # s: a link whose data is older than this is stale
@@ -181,6 +181,10 @@ class FleetModel:
         kind = config_kind(msg).name
         store = self._stores[kind]
         if msg.version in store:
+            return
+        if config_problem(msg) is not None:  # no agent holds it: never shown as in force
+            key = "dash:" + config_kind(msg).key  # counted like undecodable input
+            self.rejected[key] = self.rejected.get(key, 0) + 1
             return
         store[msg.version] = msg
         self.events.append(Event(now, f"{kind} v{describe_version(msg.version)} "

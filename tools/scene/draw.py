@@ -206,6 +206,8 @@ class SceneFromMessages:
     def __init__(self) -> None:
         self.model = FleetModel("", "recording")
         self._round = -1  # tick of the last round of views drawn
+        self.failures = 0
+        self.last_failure = ""
 
     def take(self, key: str, data: bytes, now: float
              ) -> tuple[fm.SceneUpdate, FleetMetrics] | None:
@@ -217,9 +219,10 @@ class SceneFromMessages:
         try:
             if key.endswith("/view"):
                 st = decode(data, State)
+                if st.tick < 0 or st.id < 0:
+                    return None  # no agent sends that
                 due = self._round >= 0 and st.tick > self._round and bool(m.agents)
-                scene = (scene_update(m, now, int(now * 1e9)), fleet_metrics(m)) if due \
-                    else None
+                scene = self._draw(now) if due else None
                 m.on_state(st, now)
                 self._round = max(self._round, st.tick)
                 return scene
@@ -235,3 +238,12 @@ class SceneFromMessages:
         except DecodeError:
             pass  # a foreign or hostile payload: recorded as it came, not drawn
         return None
+
+    def _draw(self, now: float) -> tuple[fm.SceneUpdate, FleetMetrics] | None:
+        try:
+            return scene_update(self.model, now, int(now * 1e9)), fleet_metrics(self.model)
+        except (ValueError, ArithmeticError, KeyError) as exc:
+            # a drawing must never cost the recording: skip this frame, count it
+            self.failures += 1
+            self.last_failure = f"{type(exc).__name__}: {exc}"
+            return None
