@@ -64,6 +64,7 @@ LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-ti
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 CMD_CHUNK = 16  # a host sends its commands in messages of at most this many agents
+REFETCH = 0.25  # s between asks for configuration the fleet has and this host lacks
 
 
 def identity(ids: tuple[int, ...]) -> str:
@@ -503,12 +504,13 @@ class Host:
                 self.log.info("late join: got %s up to version %d", kind, msgs[-1].version)
 
     def _refetch_loop(self) -> None:
-        """While topology or formation is still unknown (peers not linked yet at start, or
-        nobody running), ask again every second; off the control thread."""
-        while not self.stopper.event.wait(1.0):
+        """While topology, formation or reference is still unknown, ask again, soon: a
+        fresh session learns its peers' queryables a moment after it links, and a query sent
+        before reaches no one (or nobody is running yet). Off the control thread."""
+        while not self.stopper.event.wait(REFETCH):
             with self.lock:
-                missing = any(n.core.book.active("topology", 1e9) is None or
-                              n.core.book.active("formation", 1e9) is None
+                missing = any(n.core.book.active(kind, 1e9) is None
+                              for kind in ("topology", "formation", "reference")
                               for n in self.nodes.values())
             if missing:
                 try:

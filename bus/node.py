@@ -130,6 +130,22 @@ def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
     return True
 
 
+def wait_queryable(session: zenoh.Session, key_expr: str, timeout: float) -> bool:
+    """Wait until some queryable on ``key_expr`` is known to this session (True) or
+    ``timeout`` s pass. A fresh session learns the others' queryables a moment after it
+    links; a query sent before reaches no one and returns empty, as if nobody knew."""
+    querier = session.declare_querier(key_expr)
+    try:
+        deadline = time.monotonic() + timeout
+        while not querier.matching_status.matching:
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.01)
+        return True
+    finally:
+        querier.undeclare()
+
+
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
     """Parse, run, and turn expected errors into one line on stderr and exit status 2."""

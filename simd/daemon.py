@@ -40,6 +40,7 @@ from fleetform.bus.node import (
     fetch_configs,
     setup_logging,
     wait_linked,
+    wait_queryable,
 )
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.control.failsafe import LevelDescent
@@ -51,6 +52,7 @@ from fleetform.simd.physics import CommandLinks, Physics, SensorLinks, spawn_fro
 STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
 SILENT_AFTER = 0.5  # s of wall time without a command from a fed, live agent: "silent"
 READY_WAIT = 2.0  # s at most to wait for the fleet's subscriptions before tick 0
+ROUTE_WAIT = 1.0  # s at most to wait for the agents' queryables before asking them
 
 
 @dataclass
@@ -365,6 +367,7 @@ class Sim:
                     self.log.info("lockstep: waiting for agents %s",
                                   sorted(set(range(p.n)) - self._live_agents()))
                 time.sleep(0.02)
+        wait_queryable(self.session, keys.FAULTS, ROUTE_WAIT)  # agents (or fleet up) answer
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
                 self.book.add(m)
@@ -388,10 +391,7 @@ class Sim:
                 break
             time.sleep(0.005)
 
-    def _resume(self) -> None:
-        """A restarted simd: continue every vehicle whose agent still knows it from where it
-        was (its agent's last sensor and command), the clock at their newest tick; the rest
-        start on the ground."""
+    def _ask_snapshots(self) -> dict[int, VehicleSnapshot]:
         snaps: dict[int, VehicleSnapshot] = {}
         for reply in self.session.get(keys.ALL_VEHICLES, timeout=0.5,
                                       consolidation=zenoh.ConsolidationMode.NONE,
@@ -405,6 +405,21 @@ class Sim:
                 continue
             if str(reply.ok.key_expr) == keys.vehicle(snap.id):
                 snaps[snap.id] = snap
+        return snaps
+
+    def _resume(self) -> None:
+        """A restarted simd: continue every vehicle whose agent still knows it from where it
+        was (its agent's last sensor and command), the clock at their newest tick; the rest
+        start on the ground."""
+        wait_queryable(self.session, keys.ALL_VEHICLES, ROUTE_WAIT)
+        snaps = self._ask_snapshots()
+        # some agents answered: this is a restart. Ask again (briefly) while a live agent's
+        # answer is missing; its queryable may be routed a moment after the first ones.
+        deadline = time.monotonic() + ROUTE_WAIT
+        while snaps and not self._live_agents() <= snaps.keys() and \
+                time.monotonic() < deadline:
+            time.sleep(0.05)
+            snaps.update(self._ask_snapshots())
         if not snaps:
             return
         with self.lock:

@@ -38,12 +38,13 @@ from fleetform.control.reference import check_reference
 from fleetform.scenarios.scenario import Scenario, load, timeline
 from fleetform.tools.argtypes import burst, nonneg, probability, window
 from fleetform.tools.client import FleetClient
-from fleetform.tools.harness import Tokens, configs_held
+from fleetform.tools.harness import Tokens, configs_held, configs_held_by_kind
 from fleetform.topology.formations import FORMATIONS, formation_offsets
 from fleetform.topology.graph import Graph
 from fleetform.topology.named import TOPOLOGIES, named_topology, pinning
 
 APPLY_LEAD = 0.1  # s of sim time between publishing a change and applying it
+SETTLE = 3.0  # s to wait for every live agent to answer before picking versions
 REPUBLISH = 0.5  # s between publications while an agent has not confirmed
 
 
@@ -57,11 +58,45 @@ class Change:
         self.args = args
         self.client = FleetClient(session)
         self.agents = Tokens(session, keys.AGENT_ALIVE)
+        held = self._settle()
         self.known = fetch_configs(session)
         # this session's tag: distinct for two operators, or two commands at once
         self.operator = int(str(session.zid()), 16) & 0xFFFFFFFF
+        # above every version anyone holds: one below would be stored and confirmed, and
+        # never be in force (the newest version wins)
         counters = [version_counter(m.version) for ms in self.known.values() for m in ms]
+        counters += [version_counter(v) for kinds in held.values() for vs in kinds.values()
+                     for v in vs]
         self._counters = itertools.count(max(counters, default=0) + 1)
+
+    def _settle(self, timeout: float = SETTLE) -> dict[int, dict[str, set[int]]]:
+        """Wait until every live agent answers for what it holds (a fresh session learns
+        the agents' queryables a moment after it links; a query sent before reaches no
+        one). Returns what they hold."""
+        deadline = time.monotonic() + timeout
+        while True:
+            held = configs_held_by_kind(self.session, timeout=0.3)
+            live = self.agents.ids()
+            if (live and live <= held.keys()) or time.monotonic() >= deadline:
+                return held
+            time.sleep(0.05)
+
+    def superseding(self, msgs: list[ConfigMessage]) -> dict[str, int]:
+        """Per kind of ``msgs`` that will never be in force: the version the fleet holds
+        that wins instead (newer and applying no later than ours: another operator's change
+        at the same moment, or ours picked from stale knowledge)."""
+        mine: dict[str, ConfigMessage] = {}
+        for m in msgs:  # a timeline: its first message of a kind is the one to check
+            mine.setdefault(config_kind(m).name, m)
+        own = {m.version for m in msgs}
+        out: dict[str, int] = {}
+        for kind, held in fetch_configs(self.session, list(mine), timeout=0.5).items():
+            ours = mine[kind]
+            winners = [m.version for m in held if m.version not in own
+                       and m.version > ours.version and m.t_apply <= ours.t_apply]
+            if winners:
+                out[kind] = max(winners)
+        return out
 
     def versions(self):
         """Fresh versions, in order (each above every version known)."""
@@ -123,7 +158,12 @@ def _change(args: argparse.Namespace,
     with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
         msgs = build(ch, ch.fleet_size(), ch.t_apply())
-        return _report(msgs, *ch.publish_confirmed(msgs))
+        rc = _report(msgs, *ch.publish_confirmed(msgs))
+        newer = ch.superseding(msgs)
+        for kind, version in sorted(newer.items()):
+            print(f"{kind}: not in force: the agents hold a newer version "
+                  f"v{describe_version(version)} (another operator's change?)")
+        return 1 if newer else rc
 
 
 # -- the commands --------------------------------------------------------------------------

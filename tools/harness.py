@@ -203,10 +203,17 @@ class Tokens:
 
 def configs_held(session: zenoh.Session, timeout: float = 1.0) -> dict[int, set[int]]:
     """Per agent that answers ``fleet/<id>/config``: every configuration version it holds."""
+    return {i: {v for vs in kinds.values() for v in vs}
+            for i, kinds in configs_held_by_kind(session, timeout).items()}
+
+
+def configs_held_by_kind(session: zenoh.Session,
+                         timeout: float = 1.0) -> dict[int, dict[str, set[int]]]:
+    """Per agent that answers ``fleet/<id>/config``: per kind, the versions it holds."""
     from fleetform.bus import keys
     from fleetform.bus.messages import ConfigHeld, DecodeError, decode
 
-    out: dict[int, set[int]] = {}
+    out: dict[int, dict[str, set[int]]] = {}
     for reply in session.get(keys.ALL_CONFIG_HELD, timeout=timeout,
                              consolidation=zenoh.ConsolidationMode.NONE,
                              target=zenoh.QueryTarget.ALL):
@@ -218,7 +225,9 @@ def configs_held(session: zenoh.Session, timeout: float = 1.0) -> dict[int, set[
             continue
         if str(reply.ok.key_expr) != keys.config_held(held.id):
             continue  # an answer on another agent's key: not this agent's word
-        out.setdefault(held.id, set()).update(v for vs in held.versions.values() for v in vs)
+        mine = out.setdefault(held.id, {})
+        for kind, vs in held.versions.items():
+            mine.setdefault(kind, set()).update(vs)
     return out
 
 

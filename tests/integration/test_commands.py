@@ -2,6 +2,7 @@
 operators at once never pick the same version, and at the end every agent flies the last
 configuration. Under load: a busy loop takes one core for the whole test."""
 
+import re
 import subprocess
 import sys
 import threading
@@ -10,6 +11,7 @@ import time
 import pytest
 import zenoh
 
+from fleetform.bus.messages import describe_version
 from fleetform.bus.node import fetch_configs
 from fleetform.bus.session import make_config
 from fleetform.tools.harness import module_argv
@@ -53,7 +55,10 @@ def test_twenty_commands_from_two_operators_under_load(procs, watcher_factory, t
     results = results_a + results_b
     assert len(results) == 20
     for argv, rc, out in results:
-        assert rc == 0 and "applied by 3/3 agents" in out, (argv, out)
+        # held by every agent; a change the other operator's outran at the same moment
+        # (newer, applying no later) is never in force, and the command says so
+        assert "applied by 3/3 agents" in out, (argv, out)
+        assert rc == 0 or "not in force: the agents hold a newer version" in out, (argv, out)
     # versions never collided: every published version is distinct and held by all
     with zenoh.open(make_config(connect=[ep])) as s:
         # a session just opened may ask before it knows the agents' queryables: ask again
@@ -84,3 +89,62 @@ def test_a_command_to_a_fleet_with_nobody_listening_fails_in_one_line():
                            capture_output=True, text=True, timeout=60)
     assert r.returncode != 0
     assert "no fleet answers" in r.stderr or "not confirmed" in r.stdout, r.stdout + r.stderr
+
+
+def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_path):
+    """A command that says "applied" is in force once its t_apply has come: its version is
+    the one every agent flies. (A version picked below one the fleet holds, say by a
+    session that asked before it knew the agents, would be stored and confirmed, and never
+    be used: the newest version wins.) Each command is a fresh process, right after the
+    scenario another process published."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep, "--clock", "lockstep")
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: len(w.latest) == 3 and all(s.formation_version for s in
+                                                  w.latest.values()), 30, "a configured fleet")
+    for name in ["vline", "hline", "line", "vline", "hline"]:
+        r = subprocess.run(module_argv("tools.cli", "formation", name, "-e", ep,
+                                       "--timeout", "20"),
+                           capture_output=True, text=True, timeout=90)
+        assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
+        m = re.search(r"formation v(\S+): applied by 3/3 agents \(applies at t=([\d.]+) s\)",
+                      r.stdout)
+        assert m, r.stdout
+        version, t_apply = m.group(1), float(m.group(2))
+        w.wait_for(lambda t_apply=t_apply: len(w.latest) == 3 and
+                   all(s.t > t_apply + 0.02 for s in w.latest.values()), 30,
+                   f"t past {t_apply}")
+        with w.lock:
+            flown = {i: describe_version(s.formation_version) for i, s in w.latest.items()}
+        assert set(flown.values()) == {version}, (name, version, flown)
+
+
+def test_a_change_picked_below_the_fleets_newest_says_it_is_not_in_force(
+        procs, watcher_factory, tmp_path, monkeypatch, capsys):
+    """The last line of defence: a command whose session knew nothing of the fleet's
+    configuration (its queries went out before it knew the agents) picks a version below
+    the one in force. It must not exit 0: it names the newer version and fails."""
+    from fleetform.tools import change
+    from fleetform.tools.cli import build_parser
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = start_fleet(procs, tmp_path, ep, "--clock", "lockstep")
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: len(w.latest) == 3 and all(s.formation_version for s in
+                                                  w.latest.values()), 30, "a configured fleet")
+    real_fetch, calls = change.fetch_configs, []
+
+    def first_reaches_no_one(*a, **k):  # the session's first question, sent too early
+        calls.append(a)
+        return {} if len(calls) == 1 else real_fetch(*a, **k)
+    monkeypatch.setattr(change, "fetch_configs", first_reaches_no_one)
+    monkeypatch.setattr(change.Change, "_settle", lambda self, timeout=0: {})
+    args = build_parser().parse_args(["formation", "vline", "-e", ep, "--timeout", "20"])
+    assert args.func(args) == 1
+    out = capsys.readouterr().out
+    assert "applied by 3/3 agents" in out  # held by all...
+    assert "formation: not in force: the agents hold a newer version" in out, out  # ...not used

@@ -36,13 +36,16 @@ def start_fleet(procs, tmp_path, ep, *simd_args):
     return sc
 
 
-def hline_error(w):
+def hline_error(w, altitude=1.0):
+    """The horizontal line's error in the plane, or how far a vehicle is off the held
+    altitude if that is more (a landed vehicle in its slot is not in formation)."""
     with w.lock:
         latest = dict(w.latest)
     if len(latest) < 3:
         return float("inf")
     pos = np.array([latest[i].pos for i in range(3)])
-    return formation_error(pos, np.array(list(formation_offsets("hline", 3).values())))
+    plane = formation_error(pos, np.array(list(formation_offsets("hline", 3).values())))
+    return max(plane, float(np.max(np.abs(pos[:, 2] - altitude))))
 
 
 def publish_scenario(ep, sc):
