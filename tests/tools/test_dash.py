@@ -179,3 +179,22 @@ def test_an_agent_whose_controller_fails_is_shown_on_fallback():
     text = screen(m)
     assert any(ln.strip("│ ").startswith("1   fallback") for ln in text.splitlines())
     assert "agent 1: flying -> fallback" in text  # and the change is an event
+
+
+def test_link_loss_counts_follow_the_window_exactly():
+    """The running per-link counts equal a recount of the window as it slides."""
+    import random
+
+    from fleetform.tools.dash.model import WINDOW, AgentView
+
+    rng = random.Random(4)
+    a = AgentView(0)
+    for _ in range(3 * WINDOW + 7):
+        expected = {j for j in (1, 2, 3) if rng.random() < 0.8}
+        a.note_use(expected, {j for j in expected if rng.random() < 0.6})
+        for j in (1, 2, 3, None):
+            exp = sum(1 for e, _ in a.used for k in e if j is None or k == j)
+            got = sum(1 for e, g in a.used for k in e if (j is None or k == j) and k in g)
+            want = 1.0 - got / exp if exp else float("nan")
+            have = a.link_loss(j)
+            assert (have != have and want != want) or abs(have - want) < 1e-12, (j, have, want)

@@ -7,7 +7,7 @@ are wall-clock seconds passed in by the caller, so the model never reads a clock
 from __future__ import annotations
 
 import math
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass, field
 
 from fleetform.bus.messages import (
@@ -37,6 +37,10 @@ class AgentView:
     stamps: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (tick, stamp s)
     used: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (expected, used) sets
     losses: deque = field(default_factory=lambda: deque(maxlen=WINDOW))  # (tick, lost counts)
+    # per in-neighbour, over ``used``: ticks it was expected, ticks its data was used (kept
+    # as the window moves, so a link's loss costs nothing to read at a hundred agents)
+    expected_n: Counter = field(default_factory=Counter)
+    used_n: Counter = field(default_factory=Counter)
 
     silent: bool = False  # simd says: fed sensors, no command for 0.5 s (hung, cut off)
 
@@ -70,6 +74,16 @@ class AgentView:
             jitter = math.sqrt(sum((x - mean) ** 2 for x in d) / len(d)) * 1e3
         return (k1 - k0) / (s1 - s0), jitter
 
+    def note_use(self, expected: set[int], got: set[int]) -> None:
+        """One tick's expected in-neighbours and those whose data the agent used."""
+        if len(self.used) == self.used.maxlen:
+            old_expected, old_got = self.used[0]
+            self.expected_n.subtract(old_expected)
+            self.used_n.subtract(old_expected & old_got)
+        self.used.append((expected, got))
+        self.expected_n.update(expected)
+        self.used_n.update(expected & got)
+
     def link_loss(self, j: int | None = None) -> float:
         """Recent loss rate on incoming links: states the link layer lost per tick (from the
         agent's own ``lost`` counters), else the fraction of ticks with nothing to use."""
@@ -79,12 +93,10 @@ class AgentView:
                 ids = [j] if j is not None else sorted(set(l0) | set(l1))
                 lost = sum(l1.get(k, 0) - l0.get(k, 0) for k in ids)
                 return lost / ((k1 - k0) * max(len(ids), 1))
-        exp = used = 0
-        for expected, got in self.used:
-            for k in expected:
-                if j is None or k == j:
-                    exp += 1
-                    used += k in got
+        if j is None:
+            exp, used = sum(self.expected_n.values()), sum(self.used_n.values())
+        else:
+            exp, used = self.expected_n[j], self.used_n[j]
         return 1.0 - used / exp if exp else float("nan")
 
 
@@ -113,6 +125,17 @@ class FleetModel:
         self._in_force: dict[str, int | None] = dict.fromkeys(KIND_NAMES)
         self._stores = {"topology": self.topologies, "formation": self.formations,
                         "reference": self.references, "faults": self.faults}
+        self._in_nbrs: tuple[int, dict[int, set[int]]] = (-1, {})  # (topology version, map)
+        self._updates = 0  # bumped by every state, status and configuration
+        self._errors: tuple[int, dict[int, float]] = (-1, {})  # (updates, formation errors)
+
+    def _in_neighbours(self, topo: Topology) -> dict[int, set[int]]:
+        if self._in_nbrs[0] != topo.version:
+            m: dict[int, set[int]] = {}
+            for j, i in topo.edges:
+                m.setdefault(i, set()).add(j)
+            self._in_nbrs = (topo.version, m)
+        return self._in_nbrs[1]
 
     # -- updates -------------------------------------------------------------------------
     def agent(self, i: int) -> AgentView:
@@ -132,8 +155,8 @@ class FleetModel:
         a.losses.append((st.tick, dict(st.lost)))
         topo = self.active("topology", st.t)
         if topo is not None:
-            expected = {j for j, i in topo.edges if i == st.id}
-            a.used.append((expected, set(st.neighbours)))
+            a.note_use(self._in_neighbours(topo).get(st.id, set()), set(st.neighbours))
+        self._updates += 1
         if prev_mode is not None and prev_mode != st.mode:
             self.events.append(Event(now, f"agent {st.id}: {prev_mode} -> {st.mode}"))
         for key, n in st.rejected.items():
@@ -151,6 +174,7 @@ class FleetModel:
         a.alive = alive
 
     def on_status(self, st: SimStatus, now: float) -> None:
+        self._updates += 1  # sim time moved: the formation in force may have changed
         if self.status is None:
             self.events.append(Event(now, f"simd: {len(st.vehicles)} vehicles, {st.clock} clock"))
         self.status, self.status_seen = st, now
@@ -178,6 +202,7 @@ class FleetModel:
                                                   f"{_name(msg)} v{describe_version(v)}"))
 
     def on_config(self, msg, now: float) -> None:
+        self._updates += 1
         kind = config_kind(msg).name
         store = self._stores[kind]
         if msg.version in store:
@@ -202,17 +227,25 @@ class FleetModel:
 
     def formation_error(self, i: int) -> float:
         """|(p_i - delta_i) - mean_k(p_k - delta_k)|: this agent's part of the error."""
+        return self.formation_errors().get(i, float("nan"))
+
+    def formation_errors(self) -> dict[int, float]:
+        """``formation_error`` of every agent in the formation, computed once per update."""
+        if self._errors[0] == self._updates:
+            return self._errors[1]
         form = self.active("formation")
         pts = {}
         for k, a in self.agents.items():
             if a.state is not None and form is not None and k in form.offsets:
                 d = form.offsets[k]
                 pts[k] = (a.state.pos[0] - d[0], a.state.pos[1] - d[1])
-        if i not in pts:
-            return float("nan")
-        cx = sum(p[0] for p in pts.values()) / len(pts)
-        cy = sum(p[1] for p in pts.values()) / len(pts)
-        return math.hypot(pts[i][0] - cx, pts[i][1] - cy)
+        out = {}
+        if pts:
+            cx = sum(p[0] for p in pts.values()) / len(pts)
+            cy = sum(p[1] for p in pts.values()) / len(pts)
+            out = {k: math.hypot(p[0] - cx, p[1] - cy) for k, p in pts.items()}
+        self._errors = (self._updates, out)
+        return out
 
     def link(self, j: int, i: int) -> tuple[float | None, float]:
         """(age of j's data as i used it last tick, recent loss rate) for edge j -> i."""
