@@ -52,7 +52,8 @@ from fleetform.simd.physics import CommandLinks, Physics, SensorLinks, spawn_fro
 STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
 SILENT_AFTER = 0.5  # s of wall time without a command from a fed, live agent: "silent"
 READY_WAIT = 2.0  # s at most to wait for the fleet's subscriptions before tick 0
-ROUTE_WAIT = 1.0  # s at most to wait for the agents' queryables before asking them
+ROUTE_WAIT = 1.0  # s at most to wait for live agents' queryables before asking them
+TOKEN_WAIT = 0.3  # s at most to wait for any agent's token (none: nobody to ask)
 
 
 @dataclass
@@ -367,7 +368,7 @@ class Sim:
                     self.log.info("lockstep: waiting for agents %s",
                                   sorted(set(range(p.n)) - self._live_agents()))
                 time.sleep(0.02)
-        wait_queryable(self.session, keys.FAULTS, ROUTE_WAIT)  # agents (or fleet up) answer
+        self._wait_routed(keys.FAULTS)  # agents (or fleet up) answer
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
                 self.book.add(m)
@@ -391,6 +392,15 @@ class Sim:
                 break
             time.sleep(0.005)
 
+    def _wait_routed(self, key_expr: str) -> None:
+        """Before asking the agents: if any is alive (its token seen, briefly waited for),
+        wait until a queryable on ``key_expr`` is known here, bounded; else ask at once."""
+        deadline = time.monotonic() + TOKEN_WAIT
+        while not self._live_agents() and time.monotonic() < deadline:
+            time.sleep(0.01)
+        if self._live_agents():
+            wait_queryable(self.session, key_expr, ROUTE_WAIT)
+
     def _ask_snapshots(self) -> dict[int, VehicleSnapshot]:
         snaps: dict[int, VehicleSnapshot] = {}
         for reply in self.session.get(keys.ALL_VEHICLES, timeout=0.5,
@@ -411,7 +421,7 @@ class Sim:
         """A restarted simd: continue every vehicle whose agent still knows it from where it
         was (its agent's last sensor and command), the clock at their newest tick; the rest
         start on the ground."""
-        wait_queryable(self.session, keys.ALL_VEHICLES, ROUTE_WAIT)
+        self._wait_routed(keys.ALL_VEHICLES)
         snaps = self._ask_snapshots()
         # some agents answered: this is a restart. Ask again (briefly) while a live agent's
         # answer is missing; its queryable may be routed a moment after the first ones.
