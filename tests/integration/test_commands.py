@@ -91,12 +91,9 @@ def test_a_command_to_a_fleet_with_nobody_listening_fails_in_one_line():
     assert "no fleet answers" in r.stderr or "not confirmed" in r.stdout, r.stdout + r.stderr
 
 
-def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_path):
-    """A command that says "applied" is in force once its t_apply has come: its version is
-    the one every agent flies. (A version picked below one the fleet holds, say by a
-    session that asked before it knew the agents, would be stored and confirmed, and never
-    be used: the newest version wins.) Each command is a fresh process, right after the
-    scenario another process published."""
+def configured_lockstep_fleet(procs, watcher_factory, tmp_path):
+    """A lockstep fleet of three flying the hold scenario another process published, and a
+    watcher on it: (endpoint, watcher)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     sc = start_fleet(procs, tmp_path, ep, "--clock", "lockstep")
     w = watcher_factory(ep)
@@ -104,6 +101,16 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
     publish_scenario(ep, sc)
     w.wait_for(lambda: len(w.latest) == 3 and all(s.formation_version for s in
                                                   w.latest.values()), 30, "a configured fleet")
+    return ep, w
+
+
+def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_path):
+    """A command that says "applied" is in force once its t_apply has come: its version is
+    the one every agent flies. (A version picked below one the fleet holds, say by a
+    session that asked before it knew the agents, would be stored and confirmed, and never
+    be used: the newest version wins.) Each command is a fresh process, right after the
+    scenario another process published."""
+    ep, w = configured_lockstep_fleet(procs, watcher_factory, tmp_path)
     for name in ["vline", "hline", "line", "vline", "hline"]:
         r = subprocess.run(module_argv("tools.cli", "formation", name, "-e", ep,
                                        "--timeout", "20"),
@@ -129,13 +136,7 @@ def test_a_change_picked_below_the_fleets_newest_says_it_is_not_in_force(
     from fleetform.tools import change
     from fleetform.tools.cli import build_parser
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    sc = start_fleet(procs, tmp_path, ep, "--clock", "lockstep")
-    w = watcher_factory(ep)
-    w.wait_connected()
-    publish_scenario(ep, sc)
-    w.wait_for(lambda: len(w.latest) == 3 and all(s.formation_version for s in
-                                                  w.latest.values()), 30, "a configured fleet")
+    ep, w = configured_lockstep_fleet(procs, watcher_factory, tmp_path)
     real_fetch, calls = change.fetch_configs, []
 
     def first_reaches_no_one(*a, **k):  # the session's first question, sent too early

@@ -98,9 +98,13 @@ def test_dash_on_a_replay(lockstep_recording, procs):
     procs.module("router", "tools.cli", "router", "-l", ep)
     dash, master = spawn_dash("--prefix", "replay/", "-e", ep)
     try:
-        time.sleep(2.0)  # the dashboard's subscriptions are in place before the replay starts
-        procs.module("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "2",
-                    "--prefix", "replay/", "-q", "-e", ep)
+        # its first frame: its subscriptions are declared (and the replay waits for one)
+        read_for(master, 30.0, until=lambda s: frame_width(s) > 0)
+        # at real speed: 45 s of replay, more than the checks below take even on a loaded
+        # machine (at twice the speed, under load, the replay could end, and its agents be
+        # shown lost, before the resized frame was read)
+        procs.module("replay", "tools.cli", "replay", str(lockstep_recording),
+                     "--prefix", "replay/", "-q", "-e", ep)
         seen = read_for(master, 40.0, until=all_flying)
         seen += read_for(master, 2.0)
         assert all_flying(seen[-20000:]), seen[-3000:]
@@ -109,7 +113,8 @@ def test_dash_on_a_replay(lockstep_recording, procs):
         assert frame_width(seen[-8000:]) == 140
         # the terminal is resized: the next frames are laid out for the new size
         fcntl.ioctl(master, termios.TIOCSWINSZ, struct.pack("HHHH", 30, 100, 0, 0))
-        resized = read_for(master, 20.0, until=lambda s: frame_width(s[-6000:]) == 100)
+        resized = read_for(master, 20.0, until=lambda s: frame_width(s[-6000:]) == 100
+                           and all_flying(s[-6000:]))
         assert frame_width(resized[-6000:]) == 100 and all_flying(resized[-6000:])
     finally:
         stop_dash(dash, master)
