@@ -128,6 +128,9 @@ class Change:
                 live = self.agents.ids()
                 ok = {i for i in live if want <= held.get(i, set())}
                 if live and ok == live:
+                    # once more: a subscriber this session learned of after its first put
+                    # (a dashboard, a recorder) gets it too (the agents ignore a repeat)
+                    self.client.publish(msgs)
                     return ok, set()
                 if stopper.stopped or time.monotonic() >= end:
                     break

@@ -74,3 +74,33 @@ def test_no_fall_back_while_no_agent_is_up():
     """simd ticking on its own (agents not started yet) is no reason to take full states."""
     model, feed = fly(views=False, ticks=3 * FALLBACK_TICKS, alive=False)
     assert feed.views is not None and feed.states is None
+
+
+def test_a_configuration_put_it_missed_is_learned_by_asking_again(monkeypatch):
+    """A command's session can put before it knows the dashboard's subscriber: the dashboard
+    then never receives that put, but every agent holds the change. It asks again now and
+    then, and shows it."""
+    from fleetform.bus.messages import FaultRule, Faults, Topology
+    from fleetform.bus.node import serve_configs
+    from fleetform.tools.dash import app
+
+    monkeypatch.setattr(app, "REFETCH", 0.2, raising=False)
+    ring = Topology(seq=1, t=0.0, stamp=0, version=1, name="ring", n=2, edges=[(0, 1), (1, 0)])
+    held = {"topology": [ring], "formation": [], "reference": [], "faults": []}
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
+            zenoh.open(make_config(connect=[ep])) as viewer:
+        _qs = serve_configs(fleet, lambda kind: list(held[kind]))
+        model = FleetModel(ep)
+        feed = DashFeed(viewer, model)
+        time.sleep(0.5)
+        feed.drain(time.time())
+        assert 1 in model.topologies and not model.faults
+        # the fleet now holds a fault rule that was never put where the dashboard hears it
+        held["faults"].append(Faults(seq=1, t=0.0, stamp=0, version=9, rules=[
+            FaultRule(dst=0, loss=1.0)]))
+        deadline = time.monotonic() + 10
+        while not model.faults and time.monotonic() < deadline:
+            time.sleep(0.1)
+            feed.drain(time.time())
+        assert 9 in model.faults

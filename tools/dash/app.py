@@ -26,6 +26,7 @@ from fleetform.tools.dash.model import Event, FleetModel
 from fleetform.tools.dash.render import fleet_table, render, sim_line
 
 FALLBACK_TICKS = 100  # sim ticks without a view (10 would be expected): take the states
+REFETCH = 5.0  # s between asks for the configuration the fleet holds (a missed put)
 
 
 class DashFeed:
@@ -89,7 +90,10 @@ class DashFeed:
 
     def drain(self, now: float) -> None:
         m = self.model
-        if not self.prefix and not m.topologies and time.monotonic() - self._fetched > 2.0:
+        # ask again now and then: a put this session missed (a command's session can put
+        # before it has learned of this subscriber) is still held by every agent
+        every = 2.0 if not m.topologies else REFETCH
+        if not self.prefix and time.monotonic() - self._fetched > every:
             self._fetch(now)
         if self.views is not None:
             self._viewed |= self._drain_states(self.views, now) > 0
