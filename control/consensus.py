@@ -47,31 +47,10 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
     V' = -p(e1) s(a1 e1) - a2 e2^2 <= 0 for any error: an agent far from its place asks for
     at most about v_max approach speed and e_max of coupling, not a1 and 1 times metres.
     """
-    if normalize or math.isfinite(v_max) or math.isfinite(e_max):
-        return _bounded(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot,
-                        r_ddot, a1, a2, use_neighbour_acc, normalize, v_max, e_max)
-    d = b_i
-    for w in a_ij:
-        d += w
-    acc: list[float] = []
-    e1s: list[float] = []
-    e2s: list[float] = []
-    for k in (0, 1):
-        xi = x_i[k] - delta_i[k]
-        e1 = b_i * (r[k] + delta_i[k] - x_i[k])
-        s_v = b_i * r_dot[k]
-        s_a = b_i * r_ddot[k]
-        for j, w in enumerate(a_ij):
-            e1 += w * ((x_j[j][k] - delta_j[j][k]) - xi)
-            s_v += w * v_j[j][k]
-            if use_neighbour_acc:
-                s_a += w * acc_j[j][k]
-        e1_dot = s_v - d * v_i[k]
-        e2 = v_i[k] - (s_v + a1 * e1) / d
-        acc.append((s_a + a1 * e1_dot) / d + d * e1 - a2 * e2)
-        e1s.append(e1)
-        e2s.append(e2)
-    return (acc[0], acc[1]), (e1s[0], e1s[1]), (e2s[0], e2s[1])
+    # one computation for both forms: without normalisation or limits it is eq. 38 exactly
+    # (scale 1, s(z) = z, s' = 1, p(z) = z), the same floats as the law as printed
+    return _bounded(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot,
+                    a1, a2, use_neighbour_acc, normalize, v_max, e_max)
 
 
 def _sat(z: float, lim: float) -> tuple[float, float]:
@@ -84,7 +63,12 @@ def _sat(z: float, lim: float) -> tuple[float, float]:
 
 def _bounded(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot, a1,
              a2, use_neighbour_acc, normalize, v_max, e_max):
-    d = b_i + sum(a_ij)
+    if normalize or math.isfinite(v_max) or math.isfinite(e_max):
+        d = b_i + sum(a_ij)
+    else:  # the law as printed sums from b_i: kept, so its reference figures stay bit for bit
+        d = b_i
+        for a in a_ij:
+            d += a
     scale = 1.0 / d if normalize else 1.0
     w = [a * scale for a in a_ij]
     b = b_i * scale
