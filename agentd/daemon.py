@@ -508,8 +508,8 @@ class Host:
         fresh session learns its peers' queryables a moment after it links, and a query sent
         before reaches no one (or nobody is running yet). Off the control thread."""
         while not self.stopper.event.wait(REFETCH):
-            with self.lock:
-                missing = any(n.core.book.active(kind, 1e9) is None
+            with self.lock:  # (not book.active: its memo serves the control loop's t)
+                missing = any(not n.core.book.messages[kind]
                               for kind in ("topology", "formation", "reference")
                               for n in self.nodes.values())
             if missing:
@@ -538,9 +538,9 @@ class Host:
                         "'simd -n')")
         with self.lock:
             books = [n.core.book for n in self.nodes.values()]
-            if any(b.active("formation", 1e9) is None for b in books):
+            if any(not b.messages["formation"] for b in books):
                 what.append("a formation on fleet/formation")
-            if any(b.active("topology", 1e9) is None for b in books):
+            if any(not b.messages["topology"] for b in books):
                 what.append("a topology on fleet/topology")
         return "; ".join(what)
 

@@ -12,6 +12,7 @@ import threading
 import time
 from collections import Counter
 from collections.abc import Callable, Iterable
+from typing import TypeVar
 
 import zenoh
 
@@ -24,6 +25,8 @@ from fleetform.bus.messages import (
     decode,
     encode,
 )
+
+T = TypeVar("T")
 
 
 def setup_logging(name: str, level: str = "info") -> logging.Logger:
@@ -74,6 +77,33 @@ def decode_config(kind: str, payload: bytes) -> ConfigMessage:
     return decode(payload, config_kind(kind).type)
 
 
+def ask_all(session: zenoh.Session, key_expr: str, kind: type[T], timeout: float,
+            own_key: Callable[[T], str] | None = None,
+            on_reject: Callable[[str, str], None] | None = None) -> list[T]:
+    """Every answer of every queryable on ``key_expr`` (none consolidated away), decoded as
+    ``kind``. An answer that does not decode, or (with ``own_key``) comes on another key
+    than its sender's own, is left out: told to ``on_reject(key, why)`` if given."""
+    out: list[T] = []
+    for reply in session.get(key_expr, timeout=timeout,
+                             consolidation=zenoh.ConsolidationMode.NONE,
+                             target=zenoh.QueryTarget.ALL):
+        if reply.ok is None:
+            continue
+        key = str(reply.ok.key_expr)
+        try:
+            msg = decode(reply.ok.payload.to_bytes(), kind)
+        except DecodeError as exc:
+            if on_reject is not None:
+                on_reject(key, str(exc))
+            continue
+        if own_key is not None and key != own_key(msg):
+            if on_reject is not None:  # an answer on another's key is not its word
+                on_reject(key, f"answer for another key ({own_key(msg)})")
+            continue
+        out.append(msg)
+    return out
+
+
 def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = KIND_NAMES,
                   timeout: float = 1.0) -> dict[str, list[ConfigMessage]]:
     """Ask every peer serving configuration (agents, the launcher) what it knows, per kind.
@@ -83,16 +113,7 @@ def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = KIND_NAMES,
     out: dict[str, list[ConfigMessage]] = {}
     for kind in kinds:
         seen: dict[int, ConfigMessage] = {}
-        replies = session.get(config_kind(kind).key, timeout=timeout,
-                              consolidation=zenoh.ConsolidationMode.NONE,
-                              target=zenoh.QueryTarget.ALL)
-        for reply in replies:
-            if reply.ok is None:
-                continue
-            try:
-                msg = decode_config(kind, reply.ok.payload.to_bytes())
-            except DecodeError:
-                continue
+        for msg in ask_all(session, config_kind(kind).key, config_kind(kind).type, timeout):
             seen.setdefault(msg.version, msg)
         out[kind] = [seen[v] for v in sorted(seen)]
     return out
@@ -130,20 +151,27 @@ def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
     return True
 
 
-def wait_queryable(session: zenoh.Session, key_expr: str, timeout: float) -> bool:
-    """Wait until some queryable on ``key_expr`` is known to this session (True) or
+def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
+                   timeout: float) -> bool:
+    """Wait until a queryable on each of ``key_exprs`` is known to this session (True) or
     ``timeout`` s pass. A fresh session learns the others' queryables a moment after it
-    links; a query sent before reaches no one and returns empty, as if nobody knew."""
-    querier = session.declare_querier(key_expr)
+    links; a query sent before reaches no one and returns empty, as if nobody knew.
+
+    Give concrete keys (``fleet/3/vehicle``, not ``fleet/*/vehicle``): a querier on a
+    wildcard never reports a match with queryables on the keys inside it (zenoh 1.10),
+    though its queries reach them."""
+    queriers = [session.declare_querier(k) for k in
+                ([key_exprs] if isinstance(key_exprs, str) else key_exprs)]
     try:
         deadline = time.monotonic() + timeout
-        while not querier.matching_status.matching:
+        while not all(q.matching_status.matching for q in queriers):
             if time.monotonic() >= deadline:
                 return False
             time.sleep(0.01)
         return True
     finally:
-        querier.undeclare()
+        for q in queriers:
+            q.undeclare()
 
 
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,

@@ -13,6 +13,7 @@ import argparse
 import threading
 import time
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,7 @@ from fleetform.bus.node import (
     Inbox,
     Rejects,
     Stopper,
+    ask_all,
     cli_main,
     decode_config,
     fetch_configs,
@@ -368,7 +370,7 @@ class Sim:
                     self.log.info("lockstep: waiting for agents %s",
                                   sorted(set(range(p.n)) - self._live_agents()))
                 time.sleep(0.02)
-        self._wait_routed(keys.FAULTS)  # agents (or fleet up) answer
+        self._wait_routed(lambda _live: [keys.FAULTS])  # agents (or fleet up) answer
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
                 self.book.add(m)
@@ -392,36 +394,27 @@ class Sim:
                 break
             time.sleep(0.005)
 
-    def _wait_routed(self, key_expr: str) -> None:
+    def _wait_routed(self, keys_of: Callable[[set[int]], list[str]]) -> None:
         """Before asking the agents: if any is alive (its token seen, briefly waited for),
-        wait until a queryable on ``key_expr`` is known here, bounded; else ask at once."""
+        wait until a queryable on each of ``keys_of(live agents)`` is known here, bounded;
+        else ask at once."""
         deadline = time.monotonic() + TOKEN_WAIT
         while not self._live_agents() and time.monotonic() < deadline:
             time.sleep(0.01)
-        if self._live_agents():
-            wait_queryable(self.session, key_expr, ROUTE_WAIT)
+        live = self._live_agents()
+        if live:
+            wait_queryable(self.session, keys_of(live), ROUTE_WAIT)
 
     def _ask_snapshots(self) -> dict[int, VehicleSnapshot]:
-        snaps: dict[int, VehicleSnapshot] = {}
-        for reply in self.session.get(keys.ALL_VEHICLES, timeout=0.5,
-                                      consolidation=zenoh.ConsolidationMode.NONE,
-                                      target=zenoh.QueryTarget.ALL):
-            if reply.ok is None:
-                continue
-            try:
-                snap = decode(reply.ok.payload.to_bytes(), VehicleSnapshot)
-            except DecodeError as exc:
-                self.rejects.reject(str(reply.ok.key_expr), str(exc))
-                continue
-            if str(reply.ok.key_expr) == keys.vehicle(snap.id):
-                snaps[snap.id] = snap
-        return snaps
+        return {snap.id: snap for snap in ask_all(
+            self.session, keys.ALL_VEHICLES, VehicleSnapshot, 0.5,
+            own_key=lambda s: keys.vehicle(s.id), on_reject=self.rejects.reject)}
 
     def _resume(self) -> None:
         """A restarted simd: continue every vehicle whose agent still knows it from where it
         was (its agent's last sensor and command), the clock at their newest tick; the rest
         start on the ground."""
-        self._wait_routed(keys.ALL_VEHICLES)
+        self._wait_routed(lambda live: [keys.vehicle(j) for j in sorted(live)])
         snaps = self._ask_snapshots()
         # some agents answered: this is a restart. Ask again (briefly) while a live agent's
         # answer is missing; its queryable may be routed a moment after the first ones.

@@ -211,20 +211,12 @@ def configs_held_by_kind(session: zenoh.Session,
                          timeout: float = 1.0) -> dict[int, dict[str, set[int]]]:
     """Per agent that answers ``fleet/<id>/config``: per kind, the versions it holds."""
     from fleetform.bus import keys
-    from fleetform.bus.messages import ConfigHeld, DecodeError, decode
+    from fleetform.bus.messages import ConfigHeld
+    from fleetform.bus.node import ask_all
 
     out: dict[int, dict[str, set[int]]] = {}
-    for reply in session.get(keys.ALL_CONFIG_HELD, timeout=timeout,
-                             consolidation=zenoh.ConsolidationMode.NONE,
-                             target=zenoh.QueryTarget.ALL):
-        if reply.ok is None:
-            continue
-        try:
-            held = decode(reply.ok.payload.to_bytes(), ConfigHeld)
-        except DecodeError:
-            continue
-        if str(reply.ok.key_expr) != keys.config_held(held.id):
-            continue  # an answer on another agent's key: not this agent's word
+    for held in ask_all(session, keys.ALL_CONFIG_HELD, ConfigHeld, timeout,
+                        own_key=lambda h: keys.config_held(h.id)):
         mine = out.setdefault(held.id, {})
         for kind, vs in held.versions.items():
             mine.setdefault(kind, set()).update(vs)

@@ -1,0 +1,54 @@
+"""bus/node.py: asking every queryable (ask_all) keeps each sender's own word only."""
+
+import time
+
+import zenoh
+
+from fleetform.bus import keys
+from fleetform.bus.messages import ConfigHeld, encode
+from fleetform.bus.node import ask_all, wait_queryable
+from fleetform.bus.session import make_config
+from tests.conftest import free_port
+
+
+def held(i: int) -> bytes:
+    return encode(ConfigHeld(seq=1, t=0.0, stamp=time.time_ns(), id=i,
+                             versions={"topology": [i + 1]}))
+
+
+def test_ask_all_keeps_each_senders_own_answer_and_tells_the_rest():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
+            zenoh.open(make_config(connect=[ep])) as asker:
+        answers = {
+            keys.config_held(0): lambda q: q.reply(keys.config_held(0), held(0)),
+            # agent 1 answers as agent 2: not its own word
+            keys.config_held(1): lambda q: q.reply(keys.config_held(1), held(2)),
+            keys.config_held(3): lambda q: q.reply(keys.config_held(3), b"{not json"),
+            keys.config_held(4): lambda q: q.reply(keys.config_held(4), held(4)),
+        }
+        qs = [fleet.declare_queryable(k, f) for k, f in answers.items()]
+        assert wait_queryable(asker, list(answers), 5.0)
+        rejected: list[tuple[str, str]] = []
+        got = ask_all(asker, keys.ALL_CONFIG_HELD, ConfigHeld, 2.0,
+                      own_key=lambda h: keys.config_held(h.id),
+                      on_reject=lambda key, why: rejected.append((key, why)))
+        assert sorted(h.id for h in got) == [0, 4]
+        assert sorted(k for k, _ in rejected) == [keys.config_held(1), keys.config_held(3)]
+        # without own_key every answer that decodes counts, whatever its key
+        assert sorted(h.id for h in ask_all(asker, keys.ALL_CONFIG_HELD, ConfigHeld,
+                                            2.0)) == [0, 2, 4]
+        for q in qs:
+            q.undeclare()
+
+
+def test_wait_queryable_waits_for_every_key_and_gives_up_when_one_is_missing():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
+            zenoh.open(make_config(connect=[ep])) as asker:
+        q = fleet.declare_queryable(keys.vehicle(0), lambda q: None)
+        assert wait_queryable(asker, keys.vehicle(0), 5.0)
+        t0 = time.monotonic()
+        assert not wait_queryable(asker, [keys.vehicle(0), keys.vehicle(1)], 0.5)
+        assert time.monotonic() - t0 >= 0.5
+        q.undeclare()
