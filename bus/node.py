@@ -25,6 +25,7 @@ from fleetform.bus.messages import (
     decode,
     encode,
 )
+from fleetform.bus.session import pin_cpus
 
 T = TypeVar("T")
 
@@ -176,9 +177,11 @@ def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
 
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
-    """Parse, run, and turn expected errors into one line on stderr and exit status 2."""
+    """Parse, place the process (``--cpus``), run, and turn expected errors into one line on
+    stderr and exit status 2."""
     args = parser.parse_args(argv)
     try:
+        pin_cpus(getattr(args, "cpus", None))
         return run(args)
     except (ValueError, OSError, zenoh.ZError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)

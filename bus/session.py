@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import socket
 from collections.abc import Sequence
 from pathlib import Path
@@ -41,6 +42,39 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
                         "process's own identity and config (DIR/<role>.json5): TLS links with "
                         "mutual authentication, access control by role; tcp/ endpoints given "
                         "with -e/-l become tls/")
+    p = parser.add_argument_group("process")
+    p.add_argument("--cpus", type=cpu_list, default=None, metavar="LIST",
+                   help="run on these CPUs only, as taskset -c spells them: 0, 0,2 or 0-3 "
+                        "(fleet up places its processes this way: docs/architecture.md, "
+                        "'Placement')")
+
+
+def cpu_list(text: str) -> set[int]:
+    """``0``, ``0,2`` or ``0-3`` (as ``taskset -c``): a set of CPU numbers."""
+    cpus: set[int] = set()
+    try:
+        for part in text.split(","):
+            lo, _, hi = part.strip().partition("-")
+            first, last = int(lo), int(hi or lo)
+            if first < 0 or last < first:
+                raise ValueError
+            cpus.update(range(first, last + 1))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"a CPU list looks like 0, 0,2 or 0-3; got "
+                                         f"{text!r}") from None
+    return cpus
+
+
+def pin_cpus(cpus: set[int] | None) -> None:
+    """Run this process on ``cpus`` only (None: leave it). Called before the session opens,
+    so every thread Zenoh starts inherits it."""
+    if not cpus:
+        return
+    try:
+        os.sched_setaffinity(0, cpus)
+    except OSError:
+        raise ValueError(f"--cpus {','.join(map(str, sorted(cpus)))}: not CPUs this process "
+                         f"may run on (this machine has {os.cpu_count()})") from None
 
 
 def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,

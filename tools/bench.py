@@ -26,6 +26,7 @@ import platform
 import signal
 import subprocess
 import sys
+import tempfile
 import threading
 import time
 from importlib.metadata import version
@@ -45,7 +46,7 @@ from fleetform.scenarios.scenario import timeline
 from fleetform.simd.physics import Physics, spawn_from
 from fleetform.tools.client import FleetClient
 from fleetform.tools.harness import Fleet, Supervisor, module_argv
-from fleetform.tools.launcher import host_groups
+from fleetform.tools.launcher import cpus_arg, host_groups, placement
 from fleetform.tools.mcapio import records, vehicle_messages
 
 ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
@@ -135,6 +136,21 @@ def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_di
     out: dict = {"n": n, "processes": len(groups)}
     conf = make_config(connect=[ep], tls=bool(secure),
                        config_file=str(secure / "operator.json5") if secure else None)
+    # placed as fleet up places it: this process and what it starts on the observers' CPUs
+    mine = os.sched_getaffinity(0)
+    on_fleet, on_observers = placement(len(groups), mine)
+    out["placed"] = on_fleet is not None
+    if on_observers:
+        os.sched_setaffinity(0, on_observers)
+    try:
+        return _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf,
+                    cpus_arg(on_fleet), record, during, secure)
+    finally:
+        os.sched_setaffinity(0, mine)
+
+
+def _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf, cpus, record,
+         during, secure) -> dict:
     with Supervisor(log_dir) as kids, zenoh.open(conf) as session:
         fleet = Fleet(kids, session, ep, timeout=120, secure=str(secure) if secure else None)
         try:
@@ -142,14 +158,14 @@ def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_di
             if record is not None:
                 fleet.recorder(str(record))
             watch = StatusWatch(session)
-            hosts = fleet.start_agents(groups)
+            hosts = fleet.start_agents(groups, *cpus)
             fleet.wait_agents(range(n))
             client = FleetClient(session)
             fleet.confirm(lambda: client.publish(msgs), {m.version for m in msgs}, range(n))
             pids = [kids.procs[h].pid for h in hosts]
             cpu0, wall0 = sum(_cpu_s(p) for p in pids), time.monotonic()
             fleet.simd("-n", str(n), "--scenario", scenario, "--clock", clock, "--duration",
-                       str(sim_seconds))
+                       str(sim_seconds), *cpus)
             extra = during(session, kids) if during else None
             rss = [_rss_mb(p) for p in pids]
             if kids.procs["simd"].wait(max(600.0, sim_seconds * 30)) != 0:
@@ -234,10 +250,31 @@ def floor_agent(i: int, n: int, endpoint: str) -> int:
             time.sleep(1.0)
 
 
-def floor_rtf(port: int, n: int, ticks: int, log_dir: Path) -> float:
+def floor_rtf(port: int, n: int, ticks: int, log_dir: Path, cpu: int | None = None) -> float:
     """Ticks per second / 100 of the bare one-process-per-agent zenoh lockstep: each tick
     one 300-byte sensor per agent, every agent's answer awaited (the shape of
-    ``lockstep_floor.py``, which the project was given to compare against)."""
+    ``lockstep_floor.py``, which the project was given to compare against). Its sim is a
+    process of its own that starts the agents, as the script's is (not this one, whose
+    other threads would share its CPU). ``cpu``: every process of it on that CPU."""
+    argv = module_argv("tools.bench", "floor-sim", str(n), str(ticks), str(port),
+                       str(-1 if cpu is None else cpu))
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120 + ticks / 10)
+    (log_dir / f"floor{n}").mkdir(parents=True, exist_ok=True)
+    (log_dir / f"floor{n}" / f"sim{'' if cpu is None else '-cpu'}.log").write_text(done.stderr)
+    if done.returncode != 0:
+        raise RuntimeError(f"the floor N={n} failed, see {log_dir}/floor{n}")
+    return float(done.stdout.split()[-1])
+
+
+def floor_sim(n: int, ticks: int, port: int, cpu: int) -> int:
+    """The floor's sim (``floor_rtf``): prints its real-time factor as its last word."""
+    if cpu >= 0:
+        os.sched_setaffinity(0, {cpu})  # before its session and its agents: they inherit it
+    print(f"{_floor_rtf(port, n, ticks, Path(tempfile.mkdtemp(prefix='floor-'))):.3f}")
+    return 0
+
+
+def _floor_rtf(port: int, n: int, ticks: int, log_dir: Path) -> float:
     ep = f"tcp/127.0.0.1:{port}"
     with Supervisor(log_dir / f"floor{n}") as kids, \
             zenoh.open(make_config(connect=[], listen=[ep])) as s:
@@ -603,10 +640,15 @@ def run_bench(args: argparse.Namespace) -> int:
             jobs.append((f"lockstep N={n}, recorder on", lambda n=n, k=k, s=sim_s: res.setdefault(
                 "lockstep", {}).__setitem__(str(n), lockstep_scale(port + 20 + k, n, s,
                                                                    log_dir))))
+        first_cpu = min(os.sched_getaffinity(0))
         for k, n in enumerate((3, 10)):
             jobs.append((f"bare zenoh lockstep floor N={n}", lambda n=n, k=k: res.setdefault(
                 "floor", {}).__setitem__(str(n), floor_rtf(port + 30 + k, n,
                                                            1500 if quick else 3000, log_dir))))
+            jobs.append((f"bare zenoh lockstep floor N={n}, on one CPU",
+                         lambda n=n, k=k: res.setdefault("floor_placed", {}).__setitem__(
+                             str(n), floor_rtf(port + 32 + k, n, 1500 if quick else 3000,
+                                               log_dir, cpu=first_cpu))))
     if "memory" in parts:
         jobs.append(("memory per hosted agent", lambda: res.__setitem__(
             "memory", memory_per_hosted_agent(port + 40, log_dir))))
@@ -725,9 +767,16 @@ def render(res: dict, rt_s: float) -> str:
                      _mark(r["rtf"] >= want) if want else ""))
         if n in floor:
             ratio = r["rtf"] / floor[n]
-            rows.append((f"bare zenoh lockstep floor N={n}, same run; fleetform / floor",
+            rows.append((f"bare zenoh lockstep floor N={n}, same run, placed by the OS; "
+                         "fleetform / floor",
                          f"{floor[n]:.1f}x; {ratio:.2f}", ">= 0.75" if n == "3" else "",
                          _mark(ratio >= 0.75) if n == "3" else ""))
+        placed = res.get("floor_placed", {})
+        if n in placed:
+            ratio = r["rtf"] / placed[n]
+            rows.append((f"the same floor N={n} with all its processes on one CPU (as fleet up "
+                         "places a small fleet); fleetform / it", f"{placed[n]:.1f}x; "
+                         f"{ratio:.2f}", "", ""))
     if "memory" in res:
         m = res["memory"]
         rows.append((f"memory per additional hosted agent (agentd of 1 vs of {m['k']})",
@@ -798,7 +847,12 @@ def render(res: dict, rt_s: float) -> str:
             "floor is a bare zenoh-python lockstep of the same shape run in the same bench "
             "(one sim process and N agent processes; each tick one 300-byte sensor per agent, "
             "each agent answers in its callback with a command and a state and drains its "
-            "two ring neighbours' states; no control law, no physics).",
+            "two ring neighbours' states; no control law, no physics), once placed by the OS "
+            "as the shared script runs it, once with all its processes on one CPU.",
+            "- placement: every fleet runs as `fleet up` places it: agents in one agentd "
+            "(N = 3, 10 here) with simd on the first CPU, router, recorder and viewers on "
+            "the others; several agent processes (N = 3 one per agent, 30, 100) not placed "
+            "(docs/architecture.md, 'Placement').",
             "- memory per hosted agent: RSS of an agentd hosting 50 agents minus one hosting "
             "1, over 49, both configured and idle.",
             "- dashboard: CPU time of `fleet dash` in a 150x45 pseudo-terminal watching a "
@@ -814,6 +868,8 @@ def main() -> int:
         return echo_main(sys.argv[2])
     if len(sys.argv) == 6 and sys.argv[1] == "load":
         return load_main(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
+    if len(sys.argv) == 6 and sys.argv[1] == "floor-sim":
+        return floor_sim(*map(int, sys.argv[2:]))
     if len(sys.argv) == 5 and sys.argv[1] == "floor-agent":
         return floor_agent(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
     print("usage: python -m fleetform.tools.bench echo|load|floor-agent ... "

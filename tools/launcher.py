@@ -74,6 +74,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="agents hosted by each agentd process (default: at most one process "
                         f"per core, each hosting up to {AGENTS_PER_HOST} agents; 1 = one "
                         "process per agent)")
+    u.add_argument("--placement", choices=["auto", "none"], default="auto",
+                   help="which CPUs the processes run on. auto (default): agents in one "
+                        f"agentd (up to {AGENTS_PER_HOST} by default), on a machine of two or "
+                        "more CPUs: simd and the agents on the first CPU, the router, "
+                        "recorder and viewers on the others (docs/architecture.md, "
+                        "'Placement'); none: wherever the OS puts them")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
     u.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the fleet to Foxglove while flying (fleet foxglove on "
@@ -114,6 +120,31 @@ def host_groups(n: int, per_process: int | None = None, cores: int | None = None
         procs = min(cores, -(-n // AGENTS_PER_HOST))
         k = -(-n // procs)
     return [list(range(i, min(i + k, n))) for i in range(0, n, k)]
+
+
+def placement(processes: int, cpus: set[int], mode: str = "auto"
+              ) -> tuple[set[int] | None, set[int] | None]:
+    """Where ``fleet up`` runs its processes: (the fleet's CPUs, for simd and every agentd;
+    the observers' CPUs, for the router, the recorder, the viewers and the launcher itself).
+    None: wherever the OS puts them.
+
+    ``auto``, with two CPUs or more and every agent in one agentd (``processes`` == 1: the
+    default up to AGENTS_PER_HOST agents): the fleet on the first CPU, the observers on the
+    others. Its tick is a chain (simd -> the host -> simd) that one core runs as fast as two,
+    and a hand-off between two threads of one core does not wait for another, idle, CPU to
+    wake: on this project's 2-core VM lockstep went from 5.5x to 9-11x real time at N = 3 and
+    from 3.7x to 7.1x at N = 10, and the sensor-to-command p50 of a realtime N = 3 from 1.9
+    to 1.5 ms. Several agent processes step in parallel, on every core: not placed (one
+    process per agent on one core measured 2.1 ms against 1.6 ms unplaced)."""
+    if mode == "none" or len(cpus) < 2 or processes != 1:
+        return None, None
+    first = min(cpus)
+    return {first}, set(cpus) - {first}
+
+
+def cpus_arg(cpus: set[int] | None) -> list[str]:
+    """The ``--cpus`` flag of a daemon placed on ``cpus`` (none if not placed)."""
+    return ["--cpus", ",".join(map(str, sorted(cpus)))] if cpus else []
 
 
 def endpoint_port(endpoint: str) -> tuple[str, int]:
@@ -267,6 +298,15 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
     """Start everything, fly, and stop everything: (exit status, the views heard)."""
     log = setup_logging("fleet", "warning" if args.quiet else "info")
     stopper = Stopper()
+    on_fleet, on_observers = placement(len(plan.groups) if not plan.hosts else 0,
+                                       os.sched_getaffinity(0), args.placement)
+    if on_observers:
+        # this process, and every process it starts without --cpus, observes: the router,
+        # the recorder, the Foxglove bridge, the dashboard (--dash runs here)
+        os.sched_setaffinity(0, on_observers)
+        log.info("placement: simd and the agents on CPU %s, the router, recorder and viewers "
+                 "on CPU %s", ",".join(map(str, sorted(on_fleet))),
+                 ",".join(map(str, sorted(on_observers))))
     meeting = "tls/" + args.meeting[4:] if args.secure and args.meeting.startswith("tcp/") \
         else args.meeting
     first = plan.hosts[0] if plan.hosts else None
@@ -298,7 +338,8 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             # the launcher serves the timeline too: agents that start fetch it from here
             _queryables = serve_configs(session, lambda kind: [
                 m for m in plan.msgs if config_kind(m).name == kind])
-            agent_args = ["--control-hz", str(plan.scenario.control_hz), *plan.gain_args]
+            agent_args = ["--control-hz", str(plan.scenario.control_hz), *plan.gain_args,
+                          *cpus_arg(on_fleet)]
             if plan.hosts:
                 for h in plan.hosts:
                     fleet.start_agents(h.groups, *agent_args, via=h.via)
@@ -314,7 +355,7 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             seed = () if args.seed is None else ("--seed", str(args.seed))
             fleet.simd("-n", str(plan.n), "--scenario", plan.scenario_arg, "--clock",
                        args.clock, "--duration", str(plan.duration), *seed,
-                       via=first.via if first else None)
+                       *cpus_arg(on_fleet), via=first.via if first else None)
             if args.dash:
                 completed = _watch_dash(session, args.meeting, kids, stopper)
             else:

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import sys
 import time
@@ -53,6 +54,7 @@ IDLE = 0.005  # s the loop sleeps when nothing was waiting
 QUIET = 0.2  # s without a sample after a stop request: what was in flight has arrived
 DRAIN_MAX = 1.0  # s at most of draining after a stop request (a flood never goes quiet)
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
+NICE = 10  # scheduling niceness added by default: an observer yields to the control loops
 
 
 class _Pose(msgspec.Struct):
@@ -339,6 +341,11 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                           "FILE_0.mcap, FILE_1.mcap, ..., each a complete MCAP")
     rec.add_argument("--split-duration", type=float, default=None, metavar="S",
                      help="start a new file every S seconds (numbered as --split-size)")
+    rec.add_argument("--nice", type=int, default=NICE, metavar="N",
+                     help=f"run N steps nicer than the caller (default {NICE}, 0 = as the "
+                          "caller): the recorder yields the CPU to the fleet it records, "
+                          "whose control loops it must not delay; it stays lossless by "
+                          "pushing back on publishers, not by priority")
     rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record, gains_json=None)
@@ -349,6 +356,10 @@ def run_record(args: argparse.Namespace) -> int:
     from rich.live import Live
     from rich.text import Text
 
+    if not 0 <= args.nice <= 19:
+        raise ValueError(f"--nice must be 0..19, got {args.nice}")
+    if args.nice:
+        os.nice(args.nice)  # before the session: zenoh's threads inherit it
     stopper = Stopper()
     meta = {"fleetform_version": version("fleetform"), "command_line": " ".join(sys.argv),
             "zenoh_version": version("eclipse-zenoh"), "scenario": args.scenario or "",
