@@ -1,0 +1,39 @@
+"""bus/session.py: the process flags every daemon shares (--cpus)."""
+
+import argparse
+import os
+
+import pytest
+
+from fleetform.bus.node import cli_main
+from fleetform.bus.session import add_zenoh_args, cpu_list, pin_cpus
+
+
+@pytest.mark.parametrize("text, cpus", [("0", {0}), ("0,2", {0, 2}), ("1-3", {1, 2, 3}),
+                                        (" 0 , 4-5", {0, 4, 5})])
+def test_cpu_list(text, cpus):
+    assert cpu_list(text) == cpus
+
+
+@pytest.mark.parametrize("text", ["", "x", "3-1", "-1", "0,,1"])
+def test_cpu_list_refuses_in_one_line(text):
+    with pytest.raises(argparse.ArgumentTypeError, match="a CPU list looks like"):
+        cpu_list(text)
+
+
+def test_pin_cpus_refuses_a_cpu_that_is_not_there():
+    with pytest.raises(ValueError, match="not CPUs this process may run on"):
+        pin_cpus({(os.cpu_count() or 1) + 7})
+
+
+def test_cli_main_places_the_process_before_it_runs():
+    parser = argparse.ArgumentParser(prog="probe")
+    add_zenoh_args(parser)
+    mine = os.sched_getaffinity(0)
+    first = min(mine)
+    try:
+        assert cli_main(lambda _args: len(os.sched_getaffinity(0)), parser,
+                        ["--cpus", str(first)]) == 1
+        assert os.sched_getaffinity(0) == {first}
+    finally:
+        os.sched_setaffinity(0, mine)
