@@ -138,19 +138,19 @@ def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_di
                        config_file=str(secure / "operator.json5") if secure else None)
     # placed as fleet up places it: this process and what it starts on the observers' CPUs
     mine = os.sched_getaffinity(0)
-    on_fleet, on_observers = placement(len(groups), mine)
-    out["placed"] = on_fleet is not None
-    if on_observers:
-        os.sched_setaffinity(0, on_observers)
+    place = placement(groups, mine)
+    out["placed"] = any(place.hosts)
+    if place.observers:
+        os.sched_setaffinity(0, place.observers)
     try:
         return _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf,
-                    cpus_arg(on_fleet), record, during, secure)
+                    place, record, during, secure)
     finally:
         os.sched_setaffinity(0, mine)
 
 
-def _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf, cpus, record,
-         during, secure) -> dict:
+def _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf, place,
+          record, during, secure) -> dict:
     with Supervisor(log_dir) as kids, zenoh.open(conf) as session:
         fleet = Fleet(kids, session, ep, timeout=120, secure=str(secure) if secure else None)
         try:
@@ -158,14 +158,15 @@ def _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf, 
             if record is not None:
                 fleet.recorder(str(record))
             watch = StatusWatch(session)
-            hosts = fleet.start_agents(groups, *cpus)
+            hosts = [h for g, c in zip(groups, place.hosts, strict=True)
+                     for h in fleet.start_agents([g], *cpus_arg(c))]
             fleet.wait_agents(range(n))
             client = FleetClient(session)
             fleet.confirm(lambda: client.publish(msgs), {m.version for m in msgs}, range(n))
             pids = [kids.procs[h].pid for h in hosts]
             cpu0, wall0 = sum(_cpu_s(p) for p in pids), time.monotonic()
             fleet.simd("-n", str(n), "--scenario", scenario, "--clock", clock, "--duration",
-                       str(sim_seconds), *cpus)
+                       str(sim_seconds), *cpus_arg(place.simd))
             extra = during(session, kids) if during else None
             rss = [_rss_mb(p) for p in pids]
             if kids.procs["simd"].wait(max(600.0, sim_seconds * 30)) != 0:
@@ -851,8 +852,8 @@ def render(res: dict, rt_s: float) -> str:
             "as the shared script runs it, once with all its processes on one CPU.",
             "- placement: every fleet runs as `fleet up` places it: agents in one agentd "
             "(N = 3, 10 here) with simd on the first CPU, router, recorder and viewers on "
-            "the others; several agent processes (N = 3 one per agent, 30, 100) not placed "
-            "(docs/architecture.md, 'Placement').",
+            "the others; several hosts (N = 30, 100) one per CPU; one process per agent "
+            "(the latency row) not placed (docs/architecture.md, 'Placement').",
             "- memory per hosted agent: RSS of an agentd hosting 50 agents minus one hosting "
             "1, over 49, both configured and idle.",
             "- dashboard: CPU time of `fleet dash` in a 150x45 pseudo-terminal watching a "

@@ -75,11 +75,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         f"per core, each hosting up to {AGENTS_PER_HOST} agents; 1 = one "
                         "process per agent)")
     u.add_argument("--placement", choices=["auto", "none"], default="auto",
-                   help="which CPUs the processes run on. auto (default): agents in one "
-                        f"agentd (up to {AGENTS_PER_HOST} by default), on a machine of two or "
-                        "more CPUs: simd and the agents on the first CPU, the router, "
-                        "recorder and viewers on the others (docs/architecture.md, "
-                        "'Placement'); none: wherever the OS puts them")
+                   help="which CPUs the processes run on. auto (default), on a machine of "
+                        f"two or more CPUs: agents in one agentd (up to {AGENTS_PER_HOST} by "
+                        "default) run with simd on the first CPU, the router, recorder and "
+                        "viewers on the others; several hosts run one per CPU, round robin "
+                        "(docs/architecture.md, 'Placement'); none: wherever the OS puts "
+                        "them")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
     u.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the fleet to Foxglove while flying (fleet foxglove on "
@@ -122,24 +123,38 @@ def host_groups(n: int, per_process: int | None = None, cores: int | None = None
     return [list(range(i, min(i + k, n))) for i in range(0, n, k)]
 
 
-def placement(processes: int, cpus: set[int], mode: str = "auto"
-              ) -> tuple[set[int] | None, set[int] | None]:
-    """Where ``fleet up`` runs its processes: (the fleet's CPUs, for simd and every agentd;
-    the observers' CPUs, for the router, the recorder, the viewers and the launcher itself).
-    None: wherever the OS puts them.
+@dataclass(frozen=True)
+class Placement:
+    """Which CPUs each process of a fleet runs on (None: wherever the OS puts it)."""
 
-    ``auto``, with two CPUs or more and every agent in one agentd (``processes`` == 1: the
-    default up to AGENTS_PER_HOST agents): the fleet on the first CPU, the observers on the
-    others. Its tick is a chain (simd -> the host -> simd) that one core runs as fast as two,
-    and a hand-off between two threads of one core does not wait for another, idle, CPU to
-    wake: on this project's 2-core VM lockstep went from 5.5x to 9-11x real time at N = 3 and
-    from 3.7x to 7.1x at N = 10, and the sensor-to-command p50 of a realtime N = 3 from 1.9
-    to 1.5 ms. Several agent processes step in parallel, on every core: not placed (one
-    process per agent on one core measured 2.1 ms against 1.6 ms unplaced)."""
-    if mode == "none" or len(cpus) < 2 or processes != 1:
-        return None, None
-    first = min(cpus)
-    return {first}, set(cpus) - {first}
+    hosts: list[set[int] | None]  # per agentd, in the order of the groups
+    simd: set[int] | None = None
+    observers: set[int] | None = None  # router, recorder, viewers, the launcher itself
+
+
+def placement(groups: list[list[int]], cpus: set[int], mode: str = "auto") -> Placement:
+    """Where ``fleet up`` runs the processes of ``groups`` (one agentd per group) on a
+    machine whose CPUs this process may use are ``cpus``. ``auto``, with two CPUs or more:
+
+    - every agent in one agentd (the default up to AGENTS_PER_HOST agents): simd and that
+      host on the first CPU, the observers on the others. Its tick is a chain (simd -> the
+      host -> simd) that one core runs as fast as two, and a hand-off between two threads of
+      one core does not wait for another, idle, CPU to wake: on this project's 2-core VM
+      lockstep went from 5.5x to 9-11x real time at N = 3 and from 3.7x to 7.1x at N = 10;
+    - several hosts of several agents: host k on CPU k (round robin), simd and the observers
+      where the OS puts them: two hosts of 50 no longer share one core now and then (realtime
+      N = 100: 3.0-3.8 % of state intervals late, against 4.5-6.9 % unplaced);
+    - processes of one agent each are not placed (all on one CPU they answered in 2.1 ms,
+      against 1.6 ms unplaced)."""
+    none = Placement([None] * len(groups))
+    if mode == "none" or len(cpus) < 2 or not groups:
+        return none
+    order = sorted(cpus)
+    if len(groups) == 1:
+        return Placement([{order[0]}], {order[0]}, set(order[1:]))
+    if all(len(g) > 1 for g in groups):
+        return Placement([{order[k % len(order)]} for k in range(len(groups))])
+    return none
 
 
 def cpus_arg(cpus: set[int] | None) -> list[str]:
@@ -298,15 +313,18 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
     """Start everything, fly, and stop everything: (exit status, the views heard)."""
     log = setup_logging("fleet", "warning" if args.quiet else "info")
     stopper = Stopper()
-    on_fleet, on_observers = placement(len(plan.groups) if not plan.hosts else 0,
-                                       os.sched_getaffinity(0), args.placement)
-    if on_observers:
+    place = placement([] if plan.hosts else plan.groups, os.sched_getaffinity(0),
+                      args.placement)
+    if place.observers:
         # this process, and every process it starts without --cpus, observes: the router,
         # the recorder, the Foxglove bridge, the dashboard (--dash runs here)
-        os.sched_setaffinity(0, on_observers)
+        os.sched_setaffinity(0, place.observers)
         log.info("placement: simd and the agents on CPU %s, the router, recorder and viewers "
-                 "on CPU %s", ",".join(map(str, sorted(on_fleet))),
-                 ",".join(map(str, sorted(on_observers))))
+                 "on CPU %s", ",".join(map(str, sorted(place.simd or ()))),
+                 ",".join(map(str, sorted(place.observers))))
+    elif any(place.hosts):
+        log.info("placement: agent host k on CPU %s", ", ".join(
+            ",".join(map(str, sorted(c))) for c in place.hosts if c))
     meeting = "tls/" + args.meeting[4:] if args.secure and args.meeting.startswith("tcp/") \
         else args.meeting
     first = plan.hosts[0] if plan.hosts else None
@@ -338,13 +356,13 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             # the launcher serves the timeline too: agents that start fetch it from here
             _queryables = serve_configs(session, lambda kind: [
                 m for m in plan.msgs if config_kind(m).name == kind])
-            agent_args = ["--control-hz", str(plan.scenario.control_hz), *plan.gain_args,
-                          *cpus_arg(on_fleet)]
+            agent_args = ["--control-hz", str(plan.scenario.control_hz), *plan.gain_args]
             if plan.hosts:
                 for h in plan.hosts:
                     fleet.start_agents(h.groups, *agent_args, via=h.via)
             else:
-                fleet.start_agents(plan.groups, *agent_args)
+                for group, cpus in zip(plan.groups, place.hosts, strict=True):
+                    fleet.start_agents([group], *agent_args, *cpus_arg(cpus))
             fleet.wait_agents(range(plan.n))
             client = FleetClient(session)
             fleet.confirm(lambda: client.publish(plan.msgs), {m.version for m in plan.msgs},
@@ -355,7 +373,7 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             seed = () if args.seed is None else ("--seed", str(args.seed))
             fleet.simd("-n", str(plan.n), "--scenario", plan.scenario_arg, "--clock",
                        args.clock, "--duration", str(plan.duration), *seed,
-                       *cpus_arg(on_fleet), via=first.via if first else None)
+                       *cpus_arg(place.simd), via=first.via if first else None)
             if args.dash:
                 completed = _watch_dash(session, args.meeting, kids, stopper)
             else:

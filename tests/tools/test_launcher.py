@@ -2,23 +2,37 @@
 
 import pytest
 
-from fleetform.tools.launcher import AGENTS_PER_HOST, cpus_arg, host_groups, placement
+from fleetform.tools.launcher import (
+    AGENTS_PER_HOST,
+    Placement,
+    cpus_arg,
+    host_groups,
+    placement,
+)
 
 
-def test_one_host_is_placed_on_the_first_cpu_and_observers_on_the_rest():
-    assert placement(1, {0, 1}) == ({0}, {1})
-    assert placement(1, {2, 3, 5}) == ({2}, {3, 5})  # the CPUs this process may use
+def test_one_host_is_placed_with_simd_on_the_first_cpu_and_observers_on_the_rest():
+    assert placement([[0, 1, 2]], {0, 1}) == Placement([{0}], {0}, {1})
+    # the CPUs this process may use, not the machine's
+    assert placement([[0, 1, 2]], {2, 3, 5}) == Placement([{2}], {2}, {3, 5})
 
 
-@pytest.mark.parametrize("processes, cpus, mode", [
-    (2, {0, 1}, "auto"),  # several hosts step in parallel: every core for them
-    (3, {0, 1}, "auto"),  # one process per agent
-    (1, {0}, "auto"),  # one CPU: nothing to separate
-    (1, {0, 1}, "none"),  # asked not to
-    (0, {0, 1}, "auto"),  # --hosts: simulated hosts are not placed
+def test_several_hosts_run_one_per_cpu_round_robin():
+    assert placement([[0, 1], [2, 3], [4, 5]], {0, 1}) == Placement([{0}, {1}, {0}])
+
+
+@pytest.mark.parametrize("groups, cpus, mode", [
+    ([[0], [1], [2]], {0, 1}, "auto"),  # one process per agent
+    ([[0, 1, 2]], {0}, "auto"),  # one CPU: nothing to separate
+    ([[0, 1], [2, 3]], {0}, "auto"),
+    ([[0, 1, 2]], {0, 1}, "none"),  # asked not to
 ])
-def test_not_placed(processes, cpus, mode):
-    assert placement(processes, cpus, mode) == (None, None)
+def test_not_placed(groups, cpus, mode):
+    assert placement(groups, cpus, mode) == Placement([None] * len(groups))
+
+
+def test_simulated_hosts_are_not_placed():
+    assert placement([], {0, 1}) == Placement([])
 
 
 def test_the_default_grouping_puts_a_small_fleet_in_one_host():
