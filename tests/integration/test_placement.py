@@ -67,6 +67,9 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path):
             time.sleep(0.2)
         assert got == want, (got, procs.log("fleet"))
         assert f"placement: simd and the agents on CPU {first}" in procs.log("fleet")
+        # the recorder also yields by priority: nice 10 above the fleet
+        assert os.getpriority(os.PRIO_PROCESS, seen["recorder"]) == \
+            min(os.getpriority(os.PRIO_PROCESS, seen["simd"]) + 10, 19)
     finally:
         procs.stop(["fleet"], timeout=30)
         for pid in seen.values():  # never left behind, whatever happened above

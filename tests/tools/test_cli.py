@@ -31,6 +31,8 @@ def run(module, *args, timeout=30):
     ("fleetform.tools.cli", ["topology", "hypercube"], "unknown topology 'hypercube'"),
     ("fleetform.tools.cli", ["reference", "circle", "speed=3"], "no parameter 'speed'"),
     ("fleetform.tools.cli", ["up", "--meeting", "udp/x"], "meeting point must look like"),
+    ("fleetform.agentd.daemon", ["--id", "1", "--cpus", "4095"], "not CPUs this process may"),
+    ("fleetform.tools.cli", ["record", "-o", "x.mcap", "--nice", "30"], "--nice must be 0..19"),
 ])
 def test_bad_input_is_one_line_and_nonzero(module, args, why):
     r = run(module, *args)
