@@ -25,7 +25,7 @@ from fleetform.bus.messages import (
     decode,
     encode,
 )
-from fleetform.bus.session import pin_cpus
+from fleetform.bus.session import place_process
 
 T = TypeVar("T")
 
@@ -97,9 +97,10 @@ def ask_all(session: zenoh.Session, key_expr: str, kind: type[T], timeout: float
             if on_reject is not None:
                 on_reject(key, str(exc))
             continue
-        if own_key is not None and key != own_key(msg):
+        own = own_key(msg) if own_key is not None else key
+        if key != own:
             if on_reject is not None:  # an answer on another's key is not its word
-                on_reject(key, f"answer for another key ({own_key(msg)})")
+                on_reject(key, f"answer for another key ({own})")
             continue
         out.append(msg)
     return out
@@ -177,11 +178,11 @@ def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
 
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
-    """Parse, place the process (``--cpus``), run, and turn expected errors into one line on
-    stderr and exit status 2."""
+    """Parse, place the process (``--cpus``, ``--nice``), run, and turn expected errors into
+    one line on stderr and exit status 2."""
     args = parser.parse_args(argv)
     try:
-        pin_cpus(getattr(args, "cpus", None))
+        place_process(getattr(args, "cpus", None), getattr(args, "nice", 0))
         return run(args)
     except (ValueError, OSError, zenoh.ZError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)

@@ -65,16 +65,20 @@ def cpu_list(text: str) -> set[int]:
     return cpus
 
 
-def pin_cpus(cpus: set[int] | None) -> None:
-    """Run this process on ``cpus`` only (None: leave it). Called before the session opens,
-    so every thread Zenoh starts inherits it."""
-    if not cpus:
-        return
-    try:
-        os.sched_setaffinity(0, cpus)
-    except OSError:
-        raise ValueError(f"--cpus {','.join(map(str, sorted(cpus)))}: not CPUs this process "
-                         f"may run on (this machine has {os.cpu_count()})") from None
+def place_process(cpus: set[int] | None, nice: int = 0) -> None:
+    """Run this process on ``cpus`` only (None: leave it) and ``nice`` steps nicer. Called
+    before the session opens, so every thread Zenoh starts inherits both."""
+    if not 0 <= nice <= 19:
+        raise ValueError(f"--nice must be 0..19, got {nice}")
+    if cpus:
+        try:
+            os.sched_setaffinity(0, cpus)
+        except OSError:
+            raise ValueError(f"--cpus {','.join(map(str, sorted(cpus)))}: not CPUs this "
+                             f"process may run on (this machine has {os.cpu_count()})"
+                             ) from None
+    if nice:
+        os.nice(nice)
 
 
 def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,

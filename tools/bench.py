@@ -26,7 +26,6 @@ import platform
 import signal
 import subprocess
 import sys
-import tempfile
 import threading
 import time
 from importlib.metadata import version
@@ -45,8 +44,8 @@ from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import timeline
 from fleetform.simd.physics import Physics, spawn_from
 from fleetform.tools.client import FleetClient
-from fleetform.tools.harness import Fleet, Supervisor, module_argv
-from fleetform.tools.launcher import cpus_arg, host_groups, placement
+from fleetform.tools.harness import Fleet, Supervisor, module_argv, on_cpus
+from fleetform.tools.launcher import host_groups, placement
 from fleetform.tools.mcapio import records, vehicle_messages
 
 ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
@@ -137,36 +136,23 @@ def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_di
     conf = make_config(connect=[ep], tls=bool(secure),
                        config_file=str(secure / "operator.json5") if secure else None)
     # placed as fleet up places it: this process and what it starts on the observers' CPUs
-    mine = os.sched_getaffinity(0)
-    place = placement(groups, mine)
+    place = placement(groups, os.sched_getaffinity(0))
     out["placed"] = any(place.hosts)
-    if place.observers:
-        os.sched_setaffinity(0, place.observers)
-    try:
-        return _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf,
-                    place, record, during, secure)
-    finally:
-        os.sched_setaffinity(0, mine)
-
-
-def _fly(ep, n, scenario, clock, sim_seconds, log_dir, groups, msgs, out, conf, place,
-          record, during, secure) -> dict:
-    with Supervisor(log_dir) as kids, zenoh.open(conf) as session:
+    with on_cpus(place.observers), Supervisor(log_dir) as kids, zenoh.open(conf) as session:
         fleet = Fleet(kids, session, ep, timeout=120, secure=str(secure) if secure else None)
         try:
             fleet.router()
             if record is not None:
                 fleet.recorder(str(record))
             watch = StatusWatch(session)
-            hosts = [h for g, c in zip(groups, place.hosts, strict=True)
-                     for h in fleet.start_agents([g], *cpus_arg(c))]
+            hosts = fleet.start_agents(groups, cpus=place.hosts)
             fleet.wait_agents(range(n))
             client = FleetClient(session)
             fleet.confirm(lambda: client.publish(msgs), {m.version for m in msgs}, range(n))
             pids = [kids.procs[h].pid for h in hosts]
             cpu0, wall0 = sum(_cpu_s(p) for p in pids), time.monotonic()
             fleet.simd("-n", str(n), "--scenario", scenario, "--clock", clock, "--duration",
-                       str(sim_seconds), *cpus_arg(place.simd))
+                       str(sim_seconds), cpus=place.simd)
             extra = during(session, kids) if during else None
             rss = [_rss_mb(p) for p in pids]
             if kids.procs["simd"].wait(max(600.0, sim_seconds * 30)) != 0:
@@ -257,27 +243,28 @@ def floor_rtf(port: int, n: int, ticks: int, log_dir: Path, cpu: int | None = No
     ``lockstep_floor.py``, which the project was given to compare against). Its sim is a
     process of its own that starts the agents, as the script's is (not this one, whose
     other threads would share its CPU). ``cpu``: every process of it on that CPU."""
+    logs = log_dir / f"floor{n}{'' if cpu is None else '-cpu'}"
+    logs.mkdir(parents=True, exist_ok=True)
     argv = module_argv("tools.bench", "floor-sim", str(n), str(ticks), str(port),
-                       str(-1 if cpu is None else cpu))
+                       str(-1 if cpu is None else cpu), str(logs))
     done = subprocess.run(argv, capture_output=True, text=True, timeout=120 + ticks / 10)
-    (log_dir / f"floor{n}").mkdir(parents=True, exist_ok=True)
-    (log_dir / f"floor{n}" / f"sim{'' if cpu is None else '-cpu'}.log").write_text(done.stderr)
+    (logs / "sim.log").write_text(done.stderr)
     if done.returncode != 0:
-        raise RuntimeError(f"the floor N={n} failed, see {log_dir}/floor{n}")
+        raise RuntimeError(f"the floor N={n} failed, see {logs}")
     return float(done.stdout.split()[-1])
 
 
-def floor_sim(n: int, ticks: int, port: int, cpu: int) -> int:
+def floor_sim(n: int, ticks: int, port: int, cpu: int, log_dir: str) -> int:
     """The floor's sim (``floor_rtf``): prints its real-time factor as its last word."""
     if cpu >= 0:
         os.sched_setaffinity(0, {cpu})  # before its session and its agents: they inherit it
-    print(f"{_floor_rtf(port, n, ticks, Path(tempfile.mkdtemp(prefix='floor-'))):.3f}")
+    print(f"{_floor_rtf(port, n, ticks, Path(log_dir)):.3f}")
     return 0
 
 
 def _floor_rtf(port: int, n: int, ticks: int, log_dir: Path) -> float:
     ep = f"tcp/127.0.0.1:{port}"
-    with Supervisor(log_dir / f"floor{n}") as kids, \
+    with Supervisor(log_dir) as kids, \
             zenoh.open(make_config(connect=[], listen=[ep])) as s:
         for i in range(n):
             kids.module(f"floor{i}", "tools.bench", "floor-agent", str(i), str(n), ep)
@@ -641,15 +628,17 @@ def run_bench(args: argparse.Namespace) -> int:
             jobs.append((f"lockstep N={n}, recorder on", lambda n=n, k=k, s=sim_s: res.setdefault(
                 "lockstep", {}).__setitem__(str(n), lockstep_scale(port + 20 + k, n, s,
                                                                    log_dir))))
-        first_cpu = min(os.sched_getaffinity(0))
+        # the CPU fleet up gives simd and a one-host fleet (None on a one-CPU machine)
+        fleet_cpu = placement([[0, 1]], os.sched_getaffinity(0)).simd
         for k, n in enumerate((3, 10)):
             jobs.append((f"bare zenoh lockstep floor N={n}", lambda n=n, k=k: res.setdefault(
                 "floor", {}).__setitem__(str(n), floor_rtf(port + 30 + k, n,
                                                            1500 if quick else 3000, log_dir))))
-            jobs.append((f"bare zenoh lockstep floor N={n}, on one CPU",
-                         lambda n=n, k=k: res.setdefault("floor_placed", {}).__setitem__(
-                             str(n), floor_rtf(port + 32 + k, n, 1500 if quick else 3000,
-                                               log_dir, cpu=first_cpu))))
+            if fleet_cpu:
+                jobs.append((f"bare zenoh lockstep floor N={n}, on one CPU",
+                             lambda n=n, k=k: res.setdefault("floor_placed", {}).__setitem__(
+                                 str(n), floor_rtf(port + 32 + k, n, 1500 if quick else 3000,
+                                                   log_dir, cpu=min(fleet_cpu)))))
     if "memory" in parts:
         jobs.append(("memory per hosted agent", lambda: res.__setitem__(
             "memory", memory_per_hosted_agent(port + 40, log_dir))))
@@ -869,8 +858,8 @@ def main() -> int:
         return echo_main(sys.argv[2])
     if len(sys.argv) == 6 and sys.argv[1] == "load":
         return load_main(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
-    if len(sys.argv) == 6 and sys.argv[1] == "floor-sim":
-        return floor_sim(*map(int, sys.argv[2:]))
+    if len(sys.argv) == 7 and sys.argv[1] == "floor-sim":
+        return floor_sim(*map(int, sys.argv[2:6]), sys.argv[6])
     if len(sys.argv) == 5 and sys.argv[1] == "floor-agent":
         return floor_agent(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
     print("usage: python -m fleetform.tools.bench echo|load|floor-agent ... "

@@ -21,10 +21,29 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
 from pathlib import Path
 
 import zenoh
+
+
+def cpus_arg(cpus: set[int] | None) -> list[str]:
+    """The ``--cpus`` flag of a daemon placed on ``cpus`` (none if not placed)."""
+    return ["--cpus", ",".join(map(str, sorted(cpus)))] if cpus else []
+
+
+@contextmanager
+def on_cpus(cpus: set[int] | None) -> Iterator[None]:
+    """This process (and what it starts, and the threads of a session it opens) on
+    ``cpus`` while inside; as before afterwards. None: left where it is."""
+    before = os.sched_getaffinity(0)
+    if cpus:
+        os.sched_setaffinity(0, cpus)
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
 
 
 def module_argv(module: str, *args: str) -> list[str]:
@@ -291,16 +310,18 @@ class Fleet:
                         *(via or ["-e", self.meeting]), *self.profile)
 
     def start_agents(self, groups: list[list[int]], *args: str,
-                     via: list[str] | None = None) -> list[str]:
+                     via: list[str] | None = None,
+                     cpus: list[set[int] | None] | None = None) -> list[str]:
         """One agentd per group of ids (a lone agent or a host of several): their names.
-        ``via``: session flags instead of ``-e MEETING`` (a simulated host's router)."""
+        ``via``: session flags instead of ``-e MEETING`` (a simulated host's router);
+        ``cpus``: per group, the CPUs it runs on (launcher.placement)."""
         from fleetform.bus import keys
 
         names = []
-        for group in groups:
+        for group, on in zip(groups, cpus or [None] * len(groups), strict=True):
             name = f"agent{group[0]}" if len(group) == 1 else f"agents{keys.ids_spec(group)}"
             self.sup.module(name, "agentd.daemon", "--id", keys.ids_spec(group), *args,
-                            *(via or ["-e", self.meeting]), *self.profile)
+                            *cpus_arg(on), *(via or ["-e", self.meeting]), *self.profile)
             names.append(name)
         self.hosts += names
         return names
@@ -321,9 +342,10 @@ class Fleet:
             return all(versions <= got.get(i, set()) for i in ids)
         self._wait(held, f"agents {ids} to confirm the configuration")
 
-    def simd(self, *args: str, via: list[str] | None = None) -> None:
-        self.sup.module("simd", "simd.daemon", *args, *(via or ["-e", self.meeting]),
-                        *self.profile)
+    def simd(self, *args: str, via: list[str] | None = None,
+             cpus: set[int] | None = None) -> None:
+        self.sup.module("simd", "simd.daemon", *args, *cpus_arg(cpus),
+                        *(via or ["-e", self.meeting]), *self.profile)
 
     def stop(self) -> None:
         """The fleet first, the recorder once it has drained what they sent, the router

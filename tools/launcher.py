@@ -11,6 +11,7 @@ Children run under the fleet harness (tools/harness.py): own process groups, sto
 from __future__ import annotations
 
 import argparse
+import logging
 import os
 import socket
 import tempfile
@@ -30,7 +31,7 @@ from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import nonneg, probability
 from fleetform.tools.client import FleetClient, StateLog
-from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor
+from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
 from fleetform.tools.mcapio import load_run
 
 
@@ -155,11 +156,6 @@ def placement(groups: list[list[int]], cpus: set[int], mode: str = "auto") -> Pl
     if all(len(g) > 1 for g in groups):
         return Placement([{order[k % len(order)]} for k in range(len(groups))])
     return none
-
-
-def cpus_arg(cpus: set[int] | None) -> list[str]:
-    """The ``--cpus`` flag of a daemon placed on ``cpus`` (none if not placed)."""
-    return ["--cpus", ",".join(map(str, sorted(cpus)))] if cpus else []
 
 
 def endpoint_port(endpoint: str) -> tuple[str, int]:
@@ -316,15 +312,21 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
     place = placement([] if plan.hosts else plan.groups, os.sched_getaffinity(0),
                       args.placement)
     if place.observers:
-        # this process, and every process it starts without --cpus, observes: the router,
-        # the recorder, the Foxglove bridge, the dashboard (--dash runs here)
-        os.sched_setaffinity(0, place.observers)
         log.info("placement: simd and the agents on CPU %s, the router, recorder and viewers "
                  "on CPU %s", ",".join(map(str, sorted(place.simd or ()))),
                  ",".join(map(str, sorted(place.observers))))
     elif any(place.hosts):
         log.info("placement: agent host k on CPU %s", ", ".join(
             ",".join(map(str, sorted(c))) for c in place.hosts if c))
+    # this process, and every process it starts without --cpus, observes: the router, the
+    # recorder, the Foxglove bridge, the dashboard (--dash runs here)
+    with on_cpus(place.observers):
+        return _fly_placed(plan, args, kids, console, log, stopper, place)
+
+
+def _fly_placed(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Console,
+                log: logging.Logger, stopper: Stopper, place: Placement
+                ) -> tuple[int, StateLog | None]:
     meeting = "tls/" + args.meeting[4:] if args.secure and args.meeting.startswith("tcp/") \
         else args.meeting
     first = plan.hosts[0] if plan.hosts else None
@@ -361,8 +363,7 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
                 for h in plan.hosts:
                     fleet.start_agents(h.groups, *agent_args, via=h.via)
             else:
-                for group, cpus in zip(plan.groups, place.hosts, strict=True):
-                    fleet.start_agents([group], *agent_args, *cpus_arg(cpus))
+                fleet.start_agents(plan.groups, *agent_args, cpus=place.hosts)
             fleet.wait_agents(range(plan.n))
             client = FleetClient(session)
             fleet.confirm(lambda: client.publish(plan.msgs), {m.version for m in plan.msgs},
@@ -373,7 +374,7 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
             seed = () if args.seed is None else ("--seed", str(args.seed))
             fleet.simd("-n", str(plan.n), "--scenario", plan.scenario_arg, "--clock",
                        args.clock, "--duration", str(plan.duration), *seed,
-                       *cpus_arg(place.simd), via=first.via if first else None)
+                       via=first.via if first else None, cpus=place.simd)
             if args.dash:
                 completed = _watch_dash(session, args.meeting, kids, stopper)
             else:

@@ -15,7 +15,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import queue
 import sys
 import time
@@ -345,7 +344,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                      help=f"run N steps nicer than the caller (default {NICE}, 0 = as the "
                           "caller): the recorder yields the CPU to the fleet it records, "
                           "whose control loops it must not delay; it stays lossless by "
-                          "pushing back on publishers, not by priority")
+                          "pushing back on publishers, not by priority (applied with --cpus, "
+                          "before the session opens)")
     rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record, gains_json=None)
@@ -356,10 +356,6 @@ def run_record(args: argparse.Namespace) -> int:
     from rich.live import Live
     from rich.text import Text
 
-    if not 0 <= args.nice <= 19:
-        raise ValueError(f"--nice must be 0..19, got {args.nice}")
-    if args.nice:
-        os.nice(args.nice)  # before the session: zenoh's threads inherit it
     stopper = Stopper()
     meta = {"fleetform_version": version("fleetform"), "command_line": " ".join(sys.argv),
             "zenoh_version": version("eclipse-zenoh"), "scenario": args.scenario or "",

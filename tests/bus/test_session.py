@@ -6,7 +6,7 @@ import os
 import pytest
 
 from fleetform.bus.node import cli_main
-from fleetform.bus.session import add_zenoh_args, cpu_list, pin_cpus
+from fleetform.bus.session import add_zenoh_args, cpu_list, place_process
 
 
 @pytest.mark.parametrize("text, cpus", [("0", {0}), ("0,2", {0, 2}), ("1-3", {1, 2, 3}),
@@ -21,9 +21,9 @@ def test_cpu_list_refuses_in_one_line(text):
         cpu_list(text)
 
 
-def test_pin_cpus_refuses_a_cpu_that_is_not_there():
+def test_place_process_refuses_a_cpu_that_is_not_there():
     with pytest.raises(ValueError, match="not CPUs this process may run on"):
-        pin_cpus({(os.cpu_count() or 1) + 7})
+        place_process({(os.cpu_count() or 1) + 7})
 
 
 def test_cli_main_places_the_process_before_it_runs():

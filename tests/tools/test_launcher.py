@@ -2,13 +2,8 @@
 
 import pytest
 
-from fleetform.tools.launcher import (
-    AGENTS_PER_HOST,
-    Placement,
-    cpus_arg,
-    host_groups,
-    placement,
-)
+from fleetform.tools.harness import cpus_arg
+from fleetform.tools.launcher import AGENTS_PER_HOST, Placement, host_groups, placement
 
 
 def test_one_host_is_placed_with_simd_on_the_first_cpu_and_observers_on_the_rest():
