@@ -36,6 +36,11 @@ class StepInfo:
     error: str = ""  # why the controller failed this tick ("" if it did not)
 
 
+def _finite4(u: tuple[float, float, float, float]) -> bool:
+    isfinite = math.isfinite
+    return isfinite(u[0]) and isfinite(u[1]) and isfinite(u[2]) and isfinite(u[3])
+
+
 class AgentCore:
     """Agent ``agent_id``'s controller and per-tick step (pure: no I/O, no clock).
 
@@ -64,12 +69,19 @@ class AgentCore:
     def situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo
                   ) -> Situation | None:
         """What the controller gets this tick (None: no formation yet)."""
+        return self._situation(sensor, neighbours, info, *self._in_force(sensor.t))
+
+    def _in_force(self, t: float) -> tuple[Any, Any, Any]:
+        """(formation, topology, reference) in force at t, looked up once per step."""
+        book = self.book
+        return book.active("formation", t), book.active("topology", t), \
+            book.active("reference", t)
+
+    def _situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo,
+                   form: Any, topo: Any, ref: Any) -> Situation | None:
         t = sensor.t
-        form = self.book.active("formation", t)
         if form is None:
             return None
-        topo = self.book.active("topology", t)
-        ref = self.book.active("reference", t)
         reference = evaluate(ref.kind, ref.params, t) if ref is not None else None
         delta_i = form.offsets.get(self.id)
         r = reference[0] if reference is not None else (0.0, 0.0)
@@ -101,11 +113,15 @@ class AgentCore:
         """The controller's decision, or a level hover if it fails (reported, never fatal)."""
         try:
             d = self.controller.step(s)
-            u = tuple(float(c) for c in d.u)
-            if len(u) != 4 or not all(math.isfinite(c) for c in u):
+            if len(d.u) != 4:
                 raise ValueError(f"non-finite or malformed inputs {d.u!r}")
+            u1, u2, u3, u4 = d.u
+            u = (float(u1), float(u2), float(u3), float(u4))
+            if not _finite4(u):
+                raise ValueError(f"non-finite or malformed inputs {d.u!r}")
+            ax, ay = d.acc_d
             return Decision(u=u, mode=d.mode if d.mode in ("flying", "holding") else "flying",
-                            acc_d=tuple(float(a) for a in d.acc_d))
+                            acc_d=(float(ax), float(ay)))
         except Exception as exc:  # noqa: BLE001 - a user's controller may fail in any way
             self.controller_errors += 1
             info.error = f"{type(exc).__name__}: {exc}"[:200]
@@ -120,7 +136,8 @@ class AgentCore:
         previous tick in lockstep, latest in realtime)."""
         info = StepInfo()
         t = sensor.t
-        s = self.situation(sensor, neighbours, info)
+        form, topo, ref = self._in_force(t)
+        s = self._situation(sensor, neighbours, info, form, topo, ref)
         prm = self.params
         if s is None:
             info.mode = "waiting"
@@ -137,7 +154,7 @@ class AgentCore:
                 u = (0.0, 0.0, 0.0, 0.0)
             elif sensor.landed and info.mode == "flying":
                 info.mode = "takeoff"
-        if not all(math.isfinite(c) for c in u):
+        if not _finite4(u):
             # Defence in depth: decoders bound every input, but never let NaN reach U.
             self.nonfinite_count += 1
             info.nonfinite = True
@@ -145,9 +162,6 @@ class AgentCore:
         self.info = info
         self._cmd_seq += 1
         self._state_seq += 1
-        topo = self.book.active("topology", t)
-        form = self.book.active("formation", t)
-        ref = self.book.active("reference", t)
         cmd = Command(seq=self._cmd_seq, t=t, stamp=stamp, id=self.id, sensor_seq=sensor.seq,
                       tick=sensor.tick, u=u)
         state = State(seq=self._state_seq, t=t, stamp=stamp, id=self.id, tick=sensor.tick,

@@ -89,5 +89,9 @@ class FaultyLink:
             out.append(heapq.heappop(q)[2])
         return out
 
+    def pending(self) -> bool:
+        """Whether messages wait in the link (offered, not yet due)."""
+        return bool(self._queue)
+
     def clear(self) -> None:
         self._queue.clear()

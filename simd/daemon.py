@@ -261,11 +261,9 @@ class Sim:
             fed = self.clock.start_tick(range(p.n), time.monotonic())
             faults = self.book.active("faults", p.t)
             host_of = dict(self.host_of)
-        fresh = []
-        for v in fed:
-            s = p.sensor(v, stamp)
+        fresh = p.sensors(fed, stamp)
+        for s in fresh:
             s.lockstep = self.cfg.lockstep
-            fresh.append(s)
         batches: dict[str, list[Sensor]] = {}
         due = self.sensor_links.send(fresh, faults, p.t)
         with self.lock:

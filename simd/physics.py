@@ -50,7 +50,7 @@ class Physics:
         self.last_cmd_tick = np.full(self.n, -10**9)
         self.failsafe = np.zeros(self.n, dtype=np.bool_)
         self._failsafe = failsafe
-        self._seq = np.zeros(self.n, dtype=np.int64)  # per-vehicle sensor seq (per key)
+        self._seq = [0] * self.n  # per-vehicle sensor seq (per key)
 
     @property
     def t(self) -> float:
@@ -99,14 +99,25 @@ class Physics:
 
     def sensor(self, v: int, stamp: int = 0) -> Sensor:
         """Vehicle v's measured state at the current tick."""
-        s = self.states[v].tolist()  # plain floats: msgspec encodes them exactly
-        a = self.acc[v].tolist()
-        self._seq[v] += 1
-        return Sensor(seq=int(self._seq[v]), t=self.t, stamp=stamp, id=v, tick=self.tick,
-                      pos=(s[0], s[1], s[2]), vel=(s[3], s[4], s[5]),
-                      acc=(a[0], a[1], a[2]),
-                      att=(s[6], s[7], s[8]), rate=(s[9], s[10], s[11]),
-                      landed=bool(self.landed[v]), failsafe=bool(self.failsafe[v]))
+        return self.sensors([v], stamp)[0]
+
+    def sensors(self, vehicles: Iterable[int], stamp: int = 0) -> list[Sensor]:
+        """The measured state of each of ``vehicles`` at the current tick, in that order
+        (the arrays are turned into plain floats once for all: msgspec encodes them
+        exactly)."""
+        states, acc = self.states.tolist(), self.acc.tolist()
+        landed, failsafe = self.landed.tolist(), self.failsafe.tolist()
+        t, tick, seqs = self.t, self.tick, self._seq
+        out = []
+        for v in vehicles:
+            s, a = states[v], acc[v]
+            seqs[v] += 1
+            out.append(Sensor(seq=seqs[v], t=t, stamp=stamp, id=v, tick=tick,
+                              pos=(s[0], s[1], s[2]), vel=(s[3], s[4], s[5]),
+                              acc=(a[0], a[1], a[2]),
+                              att=(s[6], s[7], s[8]), rate=(s[9], s[10], s[11]),
+                              landed=landed[v], failsafe=failsafe[v]))
+        return out
 
     def positions(self) -> np.ndarray:
         return self.states[:, X:Z + 1].copy()
@@ -139,17 +150,26 @@ class CommandLinks:
     def __init__(self, n: int, control_hz: float) -> None:
         self.links = [FaultyLink("cmd", v, None) for v in range(n)]
         self.dt = 1.0 / control_hz
+        # links offered to or still holding a delayed command: simd asks for what is due
+        # several times a tick, and asking all N links each time cost more than the rest
+        self._busy: set[int] = set()
 
     def offer(self, cmd: Command, faults: Faults | None) -> None:
         if 0 <= cmd.id < len(self.links):
             self.links[cmd.id].offer(cmd, cmd.seq, cmd.t, faults)
+            self._busy.add(cmd.id)
 
     def due(self, t: float) -> list[Command]:
         """Commands to hold from sim time t on (a command answers the tick it was computed
-        for: without faults it is due at once)."""
+        for: without faults it is due at once), vehicle by vehicle."""
         out: list[Command] = []
-        for link in self.links:
+        idle = []
+        for v in sorted(self._busy):
+            link = self.links[v]
             out.extend(link.due(t))
+            if not link.pending():
+                idle.append(v)
+        self._busy.difference_update(idle)
         return out
 
     def lost(self) -> dict[int, int]:

@@ -80,7 +80,7 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
     for k in range(ticks):
         states: dict[int, State] = {}
         sim_faults = agents[0].book.active("faults", phys.t)  # simd's copy is the same
-        fresh = [phys.sensor(v) for v in clock.start_tick(range(n), 0.0)]
+        fresh = phys.sensors(clock.start_tick(range(n), 0.0))
         for s in sensor_links.send(fresh, sim_faults, phys.t):
             clock.sent(s.id, s.seq)
             if s.seq <= last_seq[s.id]:

@@ -57,13 +57,16 @@ NICE = 10  # scheduling niceness added by default: an observer yields to the con
 
 
 class _Pose(msgspec.Struct):
-    """The part of a State the Foxglove channel needs (decoding less is faster)."""
+    """The part of a State the recorder needs: its header and what the Foxglove poses
+    channel shows (one decode of a state, of only these fields)."""
 
     id: int
     tick: int
     t: float
     pos: tuple[float, float, float]
     att: tuple[float, float, float]
+    seq: int = 0
+    stamp: int = 0
 
 
 @dataclass
@@ -128,9 +131,17 @@ class McapSink:
         if self.first_log_time is None:
             self.first_log_time = log_time
         ch = self.channel(key)
+        pose = None
         try:
-            h = self._header.decode(data)
-            stamp, seq = h.stamp, h.seq
+            if key.endswith("/state"):
+                try:
+                    pose = self._pose.decode(data)
+                    stamp, seq = pose.stamp, pose.seq
+                except (msgspec.DecodeError, msgspec.ValidationError):
+                    pose = None  # not a whole state: its header, if it has one
+            if pose is None:
+                h = self._header.decode(data)
+                stamp, seq = h.stamp, h.seq
         except (msgspec.DecodeError, msgspec.ValidationError):
             stamp, seq = log_time, 0  # hostile or foreign payload: keep it, bytes as received
         if not 0 < stamp < 1 << 63:
@@ -146,8 +157,10 @@ class McapSink:
             st.gaps += seq - last - 1
         if seq > 0:
             self._last_seq[key] = seq
-        if key.endswith("/state"):
-            self._foxglove(data, log_time)
+        if pose is not None:
+            self._foxglove(pose, log_time)
+        elif key.endswith("/state"):
+            pass  # a state that does not decode: recorded as it came, not drawn
         elif not key.endswith(("/sensor", "/cmd")):  # views, configuration, status, tokens
             drawn = self.scene.take(key, data, log_time / 1e9)
             if drawn is not None:
@@ -168,12 +181,8 @@ class McapSink:
                                 publish_time=log_time, sequence=self._scene_seq)
         self._scene_seq += 1
 
-    def _foxglove(self, data: bytes, log_time: int) -> None:
+    def _foxglove(self, s: _Pose, log_time: int) -> None:
         """One foxglove.PosesInFrame per tick with every agent's latest pose."""
-        try:
-            s = self._pose.decode(data)
-        except (msgspec.DecodeError, msgspec.ValidationError):
-            return
         if self._poses and s.tick > self._poses_max_tick:
             sec, nsec = divmod(int(round(max(p.t for p in self._poses.values()) * 1e9)), 10**9)
             msg = FoxglovePosesInFrame(
