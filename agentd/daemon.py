@@ -63,7 +63,7 @@ from fleetform.control.vehicle import VehicleParams
 LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-tick state
 # (a dead one leaves the live set within ms; one that missed a tick is not waited for again)
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
-CMD_CHUNK = 16  # a host sends its commands in messages of at most this many agents
+CMD_CHUNK = 16  # realtime: a host sends its commands in messages of at most this many agents
 REFETCH = 0.25  # s between asks for configuration the fleet has and this host lacks
 
 
@@ -423,9 +423,11 @@ class Host:
             self.lock.wait(0.0002)
 
     def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool) -> None:
-        """One tick of every agent that got a sensor: step each, publish the commands (one
-        message per CMD_CHUNK agents, so the first vehicles need not wait for the last
-        agent's step), then the states; hosted neighbours get them in-process."""
+        """One tick of every agent that got a sensor: step each, publish the commands, then
+        the states; hosted neighbours get them in-process. Realtime: one command message per
+        CMD_CHUNK agents, so the first vehicles need not wait for the last agent's step.
+        Lockstep: one for all (simd waits for every command anyway, and each message more
+        is one more wake-up of simd on the tick's critical path)."""
         stamp = time.time_ns()
         nodes = [self.nodes[s.id] for s in sensors]
         out: list[tuple[Command, State]] = []
@@ -438,10 +440,11 @@ class Host:
             else:
                 for n in nodes:
                     n.drain()
-        for k in range(0, len(nodes), CMD_CHUNK):
+        size = len(nodes) if lockstep else CMD_CHUNK
+        for k in range(0, len(nodes), size):
             with self.lock:
-                chunk = [n.step(s, stamp) for n, s in zip(nodes[k:k + CMD_CHUNK],
-                                                          sensors[k:k + CMD_CHUNK], strict=True)]
+                chunk = [n.step(s, stamp) for n, s in zip(nodes[k:k + size],
+                                                          sensors[k:k + size], strict=True)]
             # commands first: they close the vehicles' loops; neighbours wait for states
             if self.single:
                 self.pub_cmd.put(encode(chunk[0][0]))

@@ -89,10 +89,13 @@ class NeighbourTracker:
         One subscribed a moment ago may have published it before the subscription reached it:
         not waited for until heard."""
         out = set()
-        for j, seq in answered.items():
-            if j not in self.since or j not in self.live:
+        # its own few subscriptions, not every agent that answered (a host asks this of
+        # each of its agents at every poll of a lockstep tick)
+        for j, since in self.since.items():
+            seq = answered.get(j)
+            if seq is None or j not in self.live:
                 continue
-            if j not in self.heard and now - self.since[j] <= SUB_SETTLE:
+            if j not in self.heard and now - since <= SUB_SETTLE:
                 continue
             if self.seq.get(j, 0) < seq:
                 out.add(j)

@@ -10,6 +10,7 @@ only when the lockstep clock (simd/clock.py) says every live agent answered tick
 from __future__ import annotations
 
 import argparse
+import itertools
 import threading
 import time
 from collections import deque
@@ -325,7 +326,9 @@ class Sim:
 
     def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
         """p50, p99 of the last ``last`` sensor-to-command latencies, ms."""
-        recent = list(self.latency_us)[-last:]
+        # the newest ``last`` from the right end: copying all 100 000 first cost ms, 10 times
+        # a second
+        recent = list(itertools.islice(reversed(self.latency_us), last))
         if not recent:
             return 0.0, 0.0
         p50, p99 = np.percentile(recent, [50, 99]) / 1e3
