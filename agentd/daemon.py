@@ -414,11 +414,15 @@ class Host:
         """Lockstep: wait (bounded) until every live remote in-neighbour's state of the
         previous tick is in (simd says which seq each answered with). Lock held."""
         deadline = time.monotonic() + LOCKSTEP_WAIT
+        waiting = nodes
         while True:
-            for n in nodes:
+            for n in waiting:
                 n.drain()
             now = time.monotonic()
-            if now >= deadline or not any(n.neighbours.missing(answered, now) for n in nodes):
+            # only the agents still missing a state are drained and asked again: the others
+            # have what this tick uses (what they drain later is kept for later ticks)
+            waiting = [n for n in waiting if n.neighbours.missing(answered, now)]
+            if not waiting or now >= deadline:
                 return
             self.lock.wait(0.0002)
 

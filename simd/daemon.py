@@ -446,6 +446,7 @@ class Sim:
         self.log.info("%d vehicles, %s clock, control %.0f Hz, physics %.0f Hz, meeting point %s",
                       p.n, "lockstep" if cfg.lockstep else "realtime", p.control_hz,
                       p.physics_hz, cfg.meeting)
+        p.warm_up()  # not in the first tick's time (the real-time factor counts from it)
         self._wait_ready()
         end_tick = round(cfg.duration * p.control_hz) if cfg.duration else None
         period = 1.0 / p.control_hz

@@ -83,8 +83,18 @@ class Physics:
             accelerations(self.states, self.inputs, self._prm, self.landed, self.acc)
         return sorted(done)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the numba kernels now, on scratch copies of the fleet: the first
+        call costs about half a second here, which must not land in a run's first tick."""
+        states, acc, landed = self.states.copy(), self.acc.copy(), self.landed.copy()
+        rk4_hold(states, self.inputs.copy(), self._prm, self.dt, 1, landed)
+        accelerations(states, self.inputs, self._prm, landed, acc)
+
     def _run_failsafe(self) -> None:
-        silent = (self.tick - self.last_cmd_tick) > FAILSAFE_AFTER * self.control_hz
+        limit = FAILSAFE_AFTER * self.control_hz
+        if not self.n or self.tick - self.last_cmd_tick.min() <= limit:
+            return  # every vehicle heard a command lately (the usual tick: one reduction)
+        silent = (self.tick - self.last_cmd_tick) > limit
         for v in np.flatnonzero(silent):
             self.failsafe[v] = True
             if self._failsafe is not None:
