@@ -334,6 +334,28 @@ def _echo(session: zenoh.Session, kids: Supervisor, ep: str, seconds: float) -> 
     return rtts
 
 
+def wakeup_cpu_us(samples: int = 300, period: float = 0.01) -> float:
+    """CPU time a thread spends per sample blocked in a zenoh FIFO receive, fed one empty
+    sample every ``period`` s by another thread of the same session: the price of waking an
+    idle thread, which every realtime tick pays several times over (one per process and hop)
+    and a busy lockstep loop mostly does not."""
+    with zenoh.open(make_config(connect=[], listen=[])) as s:
+        sub = s.declare_subscriber("bench/wake", zenoh.handlers.FifoChannel(64))
+
+        def feed() -> None:
+            for _ in range(samples):
+                time.sleep(period)
+                s.put("bench/wake", b"x", allowed_destination=zenoh.Locality.SESSION_LOCAL)
+        feeder = threading.Thread(target=feed, daemon=True)
+        t0 = time.thread_time()
+        feeder.start()
+        for _ in range(samples):
+            sub.recv()
+        used = time.thread_time() - t0
+        feeder.join()
+    return used / samples * 1e6
+
+
 def realtime_latency(port: int, seconds: float, log_dir: Path) -> dict:
     """N = 3, one process per agent, realtime paper: simd's latency beside the echo."""
     ep = f"tcp/127.0.0.1:{port}"
@@ -346,7 +368,7 @@ def realtime_latency(port: int, seconds: float, log_dir: Path) -> dict:
               per_process=1, during=during)
     echo50, echo99 = np.percentile(box["rtts"], [50, 99]) / 1e3
     res.update(echo_p50_ms=float(echo50), echo_p99_ms=float(echo99),
-               echo_samples=len(box["rtts"]))
+               echo_samples=len(box["rtts"]), wakeup_cpu_us=wakeup_cpu_us())
     return res
 
 
@@ -729,6 +751,9 @@ def render(res: dict, rt_s: float) -> str:
             ("plain zenoh echo round trip, same run, 100 Hz, p50 / p99",
              f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
             ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
+            *([("CPU of one wake-up: a thread blocked in a zenoh receive, fed at 100 Hz",
+                f"{lt['wakeup_cpu_us']:.0f} us per sample", "", "")]
+              if "wakeup_cpu_us" in lt else []),
             ("resident memory per agent process (N=3, one each)",
              f"{max(lt['rss_mb']):.1f} MB", "<= 40 MB", _mark(max(lt["rss_mb"]) <= 40)),
         ]
