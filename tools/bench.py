@@ -610,6 +610,19 @@ def foxglove_cpu(port: int, seconds: float, log_dir: Path) -> dict[str, float]:
 
 
 # -- the run -------------------------------------------------------------------------------
+def speed_probe_s(n: int = 5_000_000) -> float:
+    """Seconds of a fixed pure-Python loop (the best of three): how fast this machine runs
+    Python right now. A shared virtual machine's speed drifts by half from hour to hour,
+    more than any change measured here; the probe says which runs are comparable."""
+    best = float("inf")
+    for _ in range(3):
+        t0, x = time.perf_counter(), 0
+        for i in range(n):
+            x += i
+        best = min(best, time.perf_counter() - t0)
+    return best
+
+
 def _machine() -> str:
     cpu = "unknown CPU"
     try:
@@ -678,6 +691,7 @@ def run_bench(args: argparse.Namespace) -> int:
     if "foxglove" in parts:
         jobs.append(("fleet foxglove CPU, 10 agents", lambda: res.__setitem__(
             "foxglove", foxglove_cpu(port + 80, 5.0 if quick else 10.0, log_dir))))
+    probe = [speed_probe_s()]
     with Progress(console=console, transient=True) as prog:
         task = prog.add_task("benchmarks", total=len(jobs))
         for what, job in jobs:
@@ -685,6 +699,9 @@ def run_bench(args: argparse.Namespace) -> int:
             job()
             prog.advance(task)
             out_json.write_text(json.dumps(res, indent=1))
+    probe.append(speed_probe_s())
+    # with --only the figures kept from the earlier run keep that run's probe
+    res["probe_only" if args.only else "probe"] = probe
     res["machine"] = _machine()
     res["date"] = time.strftime("%Y-%m-%d")
     out_json.write_text(json.dumps(res, indent=1))
@@ -730,6 +747,15 @@ def plot_scale(res: dict, path: Path) -> None:
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def _probe_text(res: dict) -> str:
+    probe = res.get("probe")
+    text = f"{probe[0]:.2f} s / {probe[1]:.2f} s" if probe else "(not measured)"
+    if "probe_only" in res:
+        text += f" (the parts re-measured with --only: {res['probe_only'][0]:.2f} s / " \
+                f"{res['probe_only'][1]:.2f} s)"
+    return text
 
 
 def _mark(ok: bool) -> str:
@@ -841,7 +867,10 @@ def render(res: dict, rt_s: float) -> str:
            f"Realtime runs {rt_s:.0f} sim s at 100 Hz. Re-run `fleet bench` after changing "
            "anything on the hot path; run it alone (two fleets on two cores measure each "
            "other). Every figure is what this machine measured in that run; they vary by "
-           "10-20 % from run to run.", "",
+           "10-20 % from run to run, and with the machine's speed: the speed probe (a fixed "
+           "5 M-step pure-Python loop, best of three, timed at the start and at the end of "
+           f"the run) took {_probe_text(res)}.",
+           "",
            "| figure | measured | target | |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]
     out += ["", "![real-time factor and misses against N](docs/scale.png)", "",

@@ -1,0 +1,32 @@
+"""fleet bench's report: what it prints from a run's figures (the figures themselves are
+measured, never asserted: they belong to the machine)."""
+
+from fleetform.tools import bench
+
+
+def _latency() -> dict:
+    return {"latency_p50_ms": 1.8, "latency_p99_ms": 4.0, "echo_p50_ms": 1.2,
+            "echo_p99_ms": 2.0, "rss_mb": [30.0, 31.0, 29.0], "wakeup_cpu_us": 65.0}
+
+
+def test_report_names_the_machine_speed_of_its_run():
+    text = bench.render({"probe": [0.25, 0.31], "latency": _latency()}, 20.0)
+    assert "took 0.25 s / 0.31 s" in text
+    assert "| CPU of one wake-up" in text and "65 us per sample" in text
+    assert "| latency / echo at p50 | 1.50 | <= 1.5 | met |" in text
+
+
+def test_kept_figures_keep_their_probe_and_the_new_parts_say_theirs():
+    text = bench.render({"probe": [0.25, 0.31], "probe_only": [0.4, 0.42]}, 20.0)
+    assert "0.25 s / 0.31 s (the parts re-measured with --only: 0.40 s / 0.42 s)" in text
+    assert "(not measured)" in bench.render({}, 20.0)
+
+
+def test_an_old_run_without_the_wake_up_figure_still_renders():
+    lat = _latency()
+    del lat["wakeup_cpu_us"]
+    assert "wake-up" not in bench.render({"latency": lat}, 20.0)
+
+
+def test_speed_probe_measures_something():
+    assert 0.0 < bench.speed_probe_s(20_000) < 5.0
