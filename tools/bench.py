@@ -42,7 +42,6 @@ from fleetform.bus.messages import DecodeError, SimStatus, State, decode
 from fleetform.bus.session import make_config
 from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import timeline
-from fleetform.simd.physics import Physics, spawn_from
 from fleetform.tools.client import FleetClient
 from fleetform.tools.harness import Fleet, Supervisor, module_argv, on_cpus
 from fleetform.tools.launcher import host_groups, placement
@@ -74,6 +73,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 # -- small measures ------------------------------------------------------------------------
 def control_step_us(ticks: int = 3000) -> tuple[float, float]:
     """p50, p99 of AgentCore.step over the paper scenario (3 agents), microseconds."""
+    # here, not at the top: numba's import costs every fleet command 0.3 s at start-up
+    from fleetform.simd.physics import Physics, spawn_from
+
     sc = scenarios.load("paper")
     phys = Physics(spawn_from(None, 3, sc.fleet.seed, sc.fleet.area))
     agents = [AgentCore(i) for i in range(3)]

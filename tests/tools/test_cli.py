@@ -96,3 +96,14 @@ def test_dash_plain_mode_says_it_waits_for_the_fleet():
     r = run("fleetform.tools.cli", "dash", "--plain", "--plain-every", "0.5", "--duration", "1.5",
             "-e", ep)
     assert r.returncode == 0 and f"waiting for fleet at {ep}" in r.stdout
+
+
+def test_the_fleet_command_starts_without_the_physics_kernels():
+    """numba costs 0.3 s to import: only simd and the commands that integrate physics pay it,
+    not every `fleet` command at start-up."""
+    probe = ("import sys, fleetform.tools.cli; print(sorted(m for m in sys.modules "
+             "if m == 'numba' or m.startswith('fleetform.simd')))")
+    done = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True,
+                          timeout=60, start_new_session=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == "[]"
