@@ -881,7 +881,9 @@ def render(res: dict, rt_s: float) -> str:
             "- realtime N=3: simd stamps each sensor as it publishes it and measures when the "
             "command answering it arrives, over the whole run; the echo runs at the same "
             "time, this process pinging another over the same router at 100 Hz with a "
-            "280-byte payload.",
+            "280-byte payload. The wake-up row: a thread of a bare session blocked in a zenoh "
+            "FIFO receive, fed one empty session-local sample every 10 ms by another thread; "
+            "its CPU time (thread_time) per sample.",
             "- realtime N=10/30/100: the ring scenario flown by agentd processes as `fleet up` "
             "hosts them, recorder on; state intervals are the differences between each "
             "agent's consecutive state stamps (its own wall clock when it stepped), read "
