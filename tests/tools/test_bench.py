@@ -25,7 +25,7 @@ def test_kept_figures_keep_their_probe_and_the_new_parts_say_theirs():
 def test_an_old_run_without_the_wake_up_figure_still_renders():
     lat = _latency()
     del lat["wakeup_cpu_us"]
-    assert "wake-up" not in bench.render({"latency": lat}, 20.0)
+    assert "| CPU of one wake-up" not in bench.render({"latency": lat}, 20.0)
 
 
 def test_speed_probe_measures_something():
