@@ -14,7 +14,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-from fleetform.bus.messages import Command, Mode, NeighbourUse, Sensor, State
+from fleetform.bus.messages import (
+    Command,
+    Formation,
+    Mode,
+    NeighbourUse,
+    Reference,
+    Sensor,
+    State,
+    Topology,
+)
 from fleetform.control.backstepping import Gains
 from fleetform.control.contract import Decision, Neighbour, Situation, hover
 from fleetform.control.controllers import BacksteppingConsensus
@@ -66,19 +75,17 @@ class AgentCore:
         self.controller_errors = 0
         self.info = StepInfo()
 
-    def situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo
-                  ) -> Situation | None:
-        """What the controller gets this tick (None: no formation yet)."""
-        return self._situation(sensor, neighbours, info, *self._in_force(sensor.t))
-
-    def _in_force(self, t: float) -> tuple[Any, Any, Any]:
+    def _in_force(self, t: float) -> tuple[Formation | None, Topology | None, Reference | None]:
         """(formation, topology, reference) in force at t, looked up once per step."""
         book = self.book
         return book.active("formation", t), book.active("topology", t), \
             book.active("reference", t)
 
-    def _situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo,
-                   form: Any, topo: Any, ref: Any) -> Situation | None:
+    def situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo,
+                  form: Formation | None, topo: Topology | None, ref: Reference | None
+                  ) -> Situation | None:
+        """What the controller gets this tick, under the configuration in force (None: no
+        formation yet)."""
         t = sensor.t
         if form is None:
             return None
@@ -113,11 +120,8 @@ class AgentCore:
         """The controller's decision, or a level hover if it fails (reported, never fatal)."""
         try:
             d = self.controller.step(s)
-            if len(d.u) != 4:
-                raise ValueError(f"non-finite or malformed inputs {d.u!r}")
-            u1, u2, u3, u4 = d.u
-            u = (float(u1), float(u2), float(u3), float(u4))
-            if not _finite4(u):
+            u = tuple(map(float, d.u))
+            if len(u) != 4 or not _finite4(u):
                 raise ValueError(f"non-finite or malformed inputs {d.u!r}")
             ax, ay = d.acc_d
             return Decision(u=u, mode=d.mode if d.mode in ("flying", "holding") else "flying",
@@ -137,7 +141,7 @@ class AgentCore:
         info = StepInfo()
         t = sensor.t
         form, topo, ref = self._in_force(t)
-        s = self._situation(sensor, neighbours, info, form, topo, ref)
+        s = self.situation(sensor, neighbours, info, form, topo, ref)
         prm = self.params
         if s is None:
             info.mode = "waiting"

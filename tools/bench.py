@@ -39,7 +39,7 @@ from rich.progress import Progress
 from fleetform.agentd.core import AgentCore
 from fleetform.bus import keys
 from fleetform.bus.messages import DecodeError, SimStatus, State, decode
-from fleetform.bus.session import make_config
+from fleetform.bus.session import make_config, place_process
 from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import timeline
 from fleetform.tools.client import FleetClient
@@ -258,8 +258,7 @@ def floor_rtf(port: int, n: int, ticks: int, log_dir: Path, cpu: int | None = No
 
 def floor_sim(n: int, ticks: int, port: int, cpu: int, log_dir: str) -> int:
     """The floor's sim (``floor_rtf``): prints its real-time factor as its last word."""
-    if cpu >= 0:
-        os.sched_setaffinity(0, {cpu})  # before its session and its agents: they inherit it
+    place_process({cpu} if cpu >= 0 else None)  # before its session and agents: inherited
     print(f"{_floor_rtf(port, n, ticks, Path(log_dir)):.3f}")
     return 0
 
@@ -920,7 +919,7 @@ def main() -> int:
         return floor_sim(*map(int, sys.argv[2:6]), sys.argv[6])
     if len(sys.argv) == 5 and sys.argv[1] == "floor-agent":
         return floor_agent(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
-    print("usage: python -m fleetform.tools.bench echo|load|floor-agent ... "
+    print("usage: python -m fleetform.tools.bench echo|load|floor-sim|floor-agent ... "
           "(use 'fleet bench' to benchmark)")
     return 2
 

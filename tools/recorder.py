@@ -131,17 +131,11 @@ class McapSink:
         if self.first_log_time is None:
             self.first_log_time = log_time
         ch = self.channel(key)
-        pose = None
+        state = key.endswith("/state")
+        pose = self._decode_pose(data) if state else None
         try:
-            if key.endswith("/state"):
-                try:
-                    pose = self._pose.decode(data)
-                    stamp, seq = pose.stamp, pose.seq
-                except (msgspec.DecodeError, msgspec.ValidationError):
-                    pose = None  # not a whole state: its header, if it has one
-            if pose is None:
-                h = self._header.decode(data)
-                stamp, seq = h.stamp, h.seq
+            h = pose if pose is not None else self._header.decode(data)
+            stamp, seq = h.stamp, h.seq
         except (msgspec.DecodeError, msgspec.ValidationError):
             stamp, seq = log_time, 0  # hostile or foreign payload: keep it, bytes as received
         if not 0 < stamp < 1 << 63:
@@ -157,10 +151,9 @@ class McapSink:
             st.gaps += seq - last - 1
         if seq > 0:
             self._last_seq[key] = seq
-        if pose is not None:
-            self._foxglove(pose, log_time)
-        elif key.endswith("/state"):
-            pass  # a state that does not decode: recorded as it came, not drawn
+        if state:
+            if pose is not None:  # one that does not decode is recorded as it came, not drawn
+                self._foxglove(pose, log_time)
         elif not key.endswith(("/sensor", "/cmd")):  # views, configuration, status, tokens
             drawn = self.scene.take(key, data, log_time / 1e9)
             if drawn is not None:
@@ -180,6 +173,12 @@ class McapSink:
         self.writer.add_message(ch, log_time=log_time, data=encode(metrics),
                                 publish_time=log_time, sequence=self._scene_seq)
         self._scene_seq += 1
+
+    def _decode_pose(self, data: bytes) -> _Pose | None:
+        try:
+            return self._pose.decode(data)
+        except (msgspec.DecodeError, msgspec.ValidationError):
+            return None
 
     def _foxglove(self, s: _Pose, log_time: int) -> None:
         """One foxglove.PosesInFrame per tick with every agent's latest pose."""
