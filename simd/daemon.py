@@ -327,8 +327,10 @@ class Sim:
     def latency_percentiles(self, last: int = 1000) -> tuple[float, float]:
         """p50, p99 of the last ``last`` sensor-to-command latencies, ms."""
         # the newest ``last`` from the right end: copying all 100 000 first cost ms, 10 times
-        # a second
-        recent = list(itertools.islice(reversed(self.latency_us), last))
+        # a second. Under the lock: realtime commands append from Zenoh's threads, and a
+        # deque that grows while iterated raises (it stopped simd once at N = 100)
+        with self.lock:
+            recent = list(itertools.islice(reversed(self.latency_us), last))
         if not recent:
             return 0.0, 0.0
         p50, p99 = np.percentile(recent, [50, 99]) / 1e3

@@ -1,0 +1,29 @@
+"""simd's daemon object on a session of its own (no fleet): what its threads share."""
+
+import threading
+
+import zenoh
+
+from fleetform.bus.node import Stopper
+from fleetform.bus.session import make_config
+from fleetform.simd.daemon import Sim, SimSettings, build_parser
+
+
+def test_latency_read_waits_for_the_lock_the_commands_hold():
+    """Realtime commands append latency samples on Zenoh's threads, under ``Sim.lock``,
+    while the loop reads the newest of them for sim/status. The read takes the same lock:
+    iterated while it grew, the deque raised 'deque mutated during iteration' and stopped
+    simd once (the race itself is too rare to provoke in a test; its exclusion is not)."""
+    cfg = SimSettings.from_args(build_parser().parse_args(["-n", "1", "--clock", "realtime"]))
+    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
+    with zenoh.open(cfg.zenoh) as session:
+        sim = Sim(session, cfg, Stopper())
+        sim.latency_us.extend([1000.0, 2000.0, 3000.0])
+        got = []
+        reader = threading.Thread(target=lambda: got.append(sim.latency_percentiles(10)))
+        with sim.lock:  # as a command being received holds it
+            reader.start()
+            reader.join(0.3)
+            assert reader.is_alive() and not got  # waits, does not read under the appender
+        reader.join(5.0)
+        assert got and got[0][0] == 2.0  # ms, the median of the three
