@@ -191,6 +191,32 @@ def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.Argument
         return 130
 
 
+class KeyRoutes:
+    """Declares each key a wildcard subscription receives on, the first time a sample
+    arrives on it (at most ``limit`` keys: a peer inventing keys cannot grow it further).
+
+    Zenoh (1.10) routes a sample whose key its session holds no resource for by matching
+    that key against every resource it knows, sample after sample; the queryables of 100
+    agents made that about 35 us of CPU per sample here, on Zenoh's receive threads. For a
+    declared key the route is computed once and kept until the declarations change."""
+
+    def __init__(self, session: zenoh.Session, limit: int = 4096) -> None:
+        self._session = session
+        self._limit = limit
+        self._keys: dict[str, zenoh.KeyExpr | None] = {}
+
+    def seen(self, key: str) -> None:
+        if key in self._keys or len(self._keys) >= self._limit:
+            return
+        try:
+            self._keys[key] = self._session.declare_keyexpr(key)
+        except zenoh.ZError:
+            self._keys[key] = None  # not a key Zenoh declares (or closing): routed as before
+
+    def __len__(self) -> int:
+        return len(self._keys)
+
+
 class Inbox:
     """A FIFO subscription received on the calling thread: no hand-off from a callback
     thread to the loop that acts (a thread wake-up costs more than the control step).

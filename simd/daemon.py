@@ -35,6 +35,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.bus.node import (
     Inbox,
+    KeyRoutes,
     Rejects,
     Stopper,
     ask_all,
@@ -141,6 +142,7 @@ class Sim:
     # -- zenoh entities ------------------------------------------------------------------
     def _declare(self) -> None:
         sess = self.session
+        self.routes = KeyRoutes(sess)
         self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
         if self.cfg.lockstep:
             # received on the loop's own thread: no hand-off on the lockstep's critical path
@@ -169,6 +171,7 @@ class Sim:
         """A command, or a host's batch of them: each checked, timed, counted by the clock
         and put through its link."""
         key = str(sample.key_expr)
+        self.routes.seen(key)  # fleet/*/cmd is a wildcard: each key declared once
         part = key.split("/")[1]
         now = time.perf_counter_ns()
         try:

@@ -19,6 +19,7 @@ from fleetform.bus.messages import (
     decode,
     encode,
 )
+from fleetform.bus.node import KeyRoutes
 from fleetform.tools.mcapio import Run
 
 
@@ -68,9 +69,8 @@ class StateLog:
     """Collects every agent's view (every 10th state: ``fleet/<id>/view``) for the progress
     line and the end-of-run summary.
 
-    Views, not states: receiving costs zenoh-python about 70 us of CPU per message here, so
-    a hundred agents' 100 Hz states would take most of a core. Only the raw bytes are kept
-    (decoding happens when asked)."""
+    Views, not states: a hundred agents' 100 Hz states would cost the launcher a large part
+    of a core. Only the raw bytes are kept (decoding happens when asked)."""
 
     def __init__(self, session: zenoh.Session, n: int) -> None:
         self.n = n
@@ -82,6 +82,7 @@ class StateLog:
         self._closed = False
         self._sub = session.declare_subscriber(keys.ALL_VIEWS,
                                                zenoh.handlers.RingChannel(100_000))
+        self._routes = KeyRoutes(session)
 
     def poll(self) -> None:
         if self._closed:
@@ -90,7 +91,9 @@ class StateLog:
             while (sample := self._sub.try_recv()) is not None:
                 b = sample.payload.to_bytes()
                 self._raw.append(b)
-                self._latest_raw[str(sample.key_expr)] = b
+                key = str(sample.key_expr)
+                self._routes.seen(key)
+                self._latest_raw[key] = b
 
     @property
     def latest(self) -> dict[int, State]:

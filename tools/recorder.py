@@ -43,7 +43,7 @@ from fleetform.bus.messages import (
     json_schema,
     message_type,
 )
-from fleetform.bus.node import Stopper
+from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
@@ -290,8 +290,12 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     last_flush = last_status = start
     last_count = 0
 
+    routes = KeyRoutes(session)
+
     def take(sample: zenoh.Sample) -> None:
-        sink.write(str(sample.key_expr), sample.payload.to_bytes(), time.time_ns())
+        key = str(sample.key_expr)
+        routes.seen(key)
+        sink.write(key, sample.payload.to_bytes(), time.time_ns())
 
     def drain_all(limit: int) -> int:
         n = 0

@@ -1,4 +1,5 @@
-"""bus/node.py: asking every queryable (ask_all) keeps each sender's own word only."""
+"""bus/node.py: asking every queryable (ask_all) keeps each sender's own word only; keys
+received through a wildcard are declared once each, up to a bound."""
 
 import time
 
@@ -6,7 +7,7 @@ import zenoh
 
 from fleetform.bus import keys
 from fleetform.bus.messages import ConfigHeld, encode
-from fleetform.bus.node import ask_all, wait_queryable
+from fleetform.bus.node import KeyRoutes, ask_all, wait_queryable
 from fleetform.bus.session import make_config
 from tests.conftest import free_port
 
@@ -52,3 +53,23 @@ def test_wait_queryable_waits_for_every_key_and_gives_up_when_one_is_missing():
         assert not wait_queryable(asker, [keys.vehicle(0), keys.vehicle(1)], 0.5)
         assert time.monotonic() - t0 >= 0.5
         q.undeclare()
+
+
+def test_key_routes_declares_each_key_once_up_to_its_limit():
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as session:
+        sub = session.declare_subscriber("fleet/*/state", zenoh.handlers.FifoChannel(64))
+        routes = KeyRoutes(session, limit=3)
+        for i in (0, 1, 0, 1, 0):
+            routes.seen(keys.state(i))
+        assert len(routes) == 2  # a key seen again is not declared again
+        routes.seen("fleet//bad")  # a string Zenoh refuses as a key: no exception
+        assert len(routes) == 3  # (remembered, so it is not tried again)
+        routes.seen(keys.state(2))  # past the limit: left undeclared
+        assert len(routes) == 3
+        # declared keys still deliver as before
+        session.put(keys.state(1), b"x")
+        deadline = time.monotonic() + 2.0
+        while (sample := sub.try_recv()) is None and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert sample is not None and str(sample.key_expr) == keys.state(1)

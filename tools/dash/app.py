@@ -20,7 +20,7 @@ from rich.live import Live
 
 from fleetform.bus import keys
 from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, State, decode
-from fleetform.bus.node import Stopper, fetch_configs
+from fleetform.bus.node import KeyRoutes, Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.tools.dash.model import Event, FleetModel
 from fleetform.tools.dash.render import fleet_table, render, sim_line
@@ -51,6 +51,7 @@ class DashFeed:
             prefix + keys.AGENT_ALIVE, lambda s: self.alive_q.put(
                 (keys.id_of(str(s.key_expr)), s.kind == zenoh.SampleKind.PUT)), history=True)
         self.session = session
+        self.routes = KeyRoutes(session)  # the state and view keys, each declared once
         self._fetched = 0.0
 
     def _fetch(self, now: float) -> None:
@@ -63,6 +64,7 @@ class DashFeed:
     def _drain_states(self, sub: zenoh.Subscriber, now: float) -> int:
         m, n = self.model, 0
         while (s := sub.try_recv()) is not None:
+            self.routes.seen(str(s.key_expr))
             try:
                 m.on_state(decode(s.payload.to_bytes(), State), now)
                 n += 1
