@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from fleetform.bus.faults import FaultyLink
+from fleetform.bus.faults import FaultyLink, faults_on
 from fleetform.bus.messages import Faults, State
 
 SUB_SETTLE = 0.25  # s for a new subscription to reach its publisher (wall time)
@@ -107,6 +107,7 @@ class NeighbourTracker:
         deliver by one tick ago."""
         if self.held:
             keep = []
+            clear = not faults_on(faults, "state")
             for st in self.held:
                 if st.t > t - self.dt + 1e-9:
                     keep.append(st)  # sent at this tick or later: from the next tick on
@@ -114,14 +115,23 @@ class NeighbourTracker:
                 link = self.links.get(st.id)
                 if link is None:
                     link = self.links[st.id] = FaultyLink("state", st.id, self.id)
-                link.offer(st, st.seq, st.t, faults)
+                if clear and not link.pending():
+                    # no fault on state links, none delayed on this one: the link would give
+                    # it back at once (held states of one neighbour are in seq order)
+                    self._take(st)
+                else:
+                    link.offer(st, st.seq, st.t, faults)
             self.held = keep
-        for j, link in self.links.items():
-            for st in link.due(t - self.dt):
-                cur = self.newest.get(j)
-                if cur is None or st.tick > cur.tick or st.seq < cur.seq:  # newer, or restarted
-                    self.newest[j] = st
+        for link in self.links.values():
+            if link.pending():
+                for st in link.due(t - self.dt):
+                    self._take(st)
         return self.newest
+
+    def _take(self, st: State) -> None:
+        cur = self.newest.get(st.id)
+        if cur is None or st.tick > cur.tick or st.seq < cur.seq:  # newer, or restarted
+            self.newest[st.id] = st
 
     def lost(self) -> dict[int, int]:
         """States lost on each incoming link so far (the link layer's count)."""

@@ -27,6 +27,13 @@ def matching_rule(rules: Iterable[FaultRule], kind: str, src: int | None, dst: i
     return found
 
 
+def faults_on(faults: Faults | None, kind: str) -> bool:
+    """Whether a rule of ``faults`` is for links of ``kind``. Without one every such link
+    passes its messages on as sent, with no draw: what ``FaultyLink`` would do, which the hot
+    paths then skip (its heap costs more than the step it feeds)."""
+    return faults is not None and any(r.link == kind for r in faults.rules)
+
+
 class FaultyLink:
     """One directed link: messages go in with their seq and send time, come out when due."""
 

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from fleetform.bus.faults import FaultyLink
+from fleetform.bus.faults import FaultyLink, faults_on
 from fleetform.bus.messages import Command, Faults, Sensor, VehicleSnapshot
 from fleetform.control.vehicle import STATE_SIZE, VehicleParams, X, Z
 from fleetform.simd.model import accelerations, rk4_hold
@@ -133,20 +133,31 @@ class Physics:
         return self.states[:, X:Z + 1].copy()
 
 
+def _by_id(msg: Sensor | Command) -> int:
+    return msg.id
+
+
 class SensorLinks:
     """The sensor links simd -> agent v through the link layer: a lost sensor never reaches
     its agent, a delayed one is published when it falls due (with its own, older tick)."""
 
     def __init__(self, n: int) -> None:
         self.links = [FaultyLink("sensor", None, v) for v in range(n)]
+        self._pending = False  # a link holds a delayed sensor
 
     def send(self, sensors: list[Sensor], faults: Faults | None, t: float) -> list[Sensor]:
         """Offer this tick's sensors; return every sensor due now, vehicle by vehicle."""
+        if not self._pending and not faults_on(faults, "sensor") and \
+                all(s.t <= t + 1e-9 for s in sensors):
+            # no fault on sensor links and nothing delayed: each link would give its sensor
+            # back at once
+            return sorted(sensors, key=_by_id)
         out: list[Sensor] = []
         for s in sensors:
             self.links[s.id].offer(s, s.seq, s.t, faults)
         for link in self.links:
             out.extend(link.due(t))
+        self._pending = any(link.pending() for link in self.links)
         return out
 
     def lost(self) -> dict[int, int]:
@@ -164,8 +175,15 @@ class CommandLinks:
         # several times a tick, and asking all N links each time cost more than the rest
         self._busy: set[int] = set()
 
+        # offered with no fault on command links to an idle link: what that link would give
+        # back once due, without its heap
+        self._clear: list[Command] = []
+
     def offer(self, cmd: Command, faults: Faults | None) -> None:
         if 0 <= cmd.id < len(self.links):
+            if cmd.id not in self._busy and not faults_on(faults, "cmd"):
+                self._clear.append(cmd)
+                return
             self.links[cmd.id].offer(cmd, cmd.seq, cmd.t, faults)
             self._busy.add(cmd.id)
 
@@ -173,6 +191,17 @@ class CommandLinks:
         """Commands to hold from sim time t on (a command answers the tick it was computed
         for: without faults it is due at once), vehicle by vehicle."""
         out: list[Command] = []
+        if self._clear:
+            clear, self._clear = self._clear, []
+            for c in clear:
+                if c.t <= t + 1e-9:
+                    out.append(c)
+                else:  # not due yet (a restarted simd's clock): into its link
+                    self.links[c.id].offer(c, c.seq, c.t, None)
+                    self._busy.add(c.id)
+            if not self._busy:
+                return sorted(out, key=_by_id)
+        merge = bool(out)  # a vehicle's clear commands are older than any its link holds
         idle = []
         for v in sorted(self._busy):
             link = self.links[v]
@@ -180,7 +209,7 @@ class CommandLinks:
             if not link.pending():
                 idle.append(v)
         self._busy.difference_update(idle)
-        return out
+        return sorted(out, key=_by_id) if merge else out
 
     def lost(self) -> dict[int, int]:
         return {v: link.lost for v, link in enumerate(self.links) if link.lost}
