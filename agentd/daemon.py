@@ -318,8 +318,9 @@ class Host:
         ]
         self._queryables = serve_configs(sess, self._known)
         cmd_key = keys.cmd(self.ids[0]) if self.single else keys.host_cmd(self.ids)
-        self.pub_cmd = sess.declare_publisher(cmd_key, express=True,
-                                              priority=zenoh.Priority.REAL_TIME,
+        # not express: measured, lockstep N = 3 ran 13 % faster with the same realtime
+        # latency (docs/architecture.md, "Threads")
+        self.pub_cmd = sess.declare_publisher(cmd_key, priority=zenoh.Priority.REAL_TIME,
                                               congestion_control=zenoh.CongestionControl.BLOCK)
         for node in self.nodes.values():
             node.declare(sess)

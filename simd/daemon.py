@@ -162,8 +162,8 @@ class Sim:
         self.status_pub = sess.declare_publisher(keys.SIM_STATUS)
 
     def _sensor_publisher(self, key: str) -> zenoh.Publisher:
-        return self.session.declare_publisher(key, express=True,
-                                              priority=zenoh.Priority.REAL_TIME,
+        # not express, as commands (docs/architecture.md, "Threads")
+        return self.session.declare_publisher(key, priority=zenoh.Priority.REAL_TIME,
                                               congestion_control=zenoh.CongestionControl.BLOCK)
 
     # -- what arrives (zenoh callbacks, or the lockstep loop's inbox) -----------------------
