@@ -174,7 +174,6 @@ class CommandLinks:
         # links offered to or still holding a delayed command: simd asks for what is due
         # several times a tick, and asking all N links each time cost more than the rest
         self._busy: set[int] = set()
-
         # offered with no fault on command links to an idle link: what that link would give
         # back once due, without its heap
         self._clear: list[Command] = []

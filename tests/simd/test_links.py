@@ -54,6 +54,19 @@ def test_command_links_as_plain_links(plan):
     assert fast.lost() == {v: link.lost for v, link in enumerate(plain) if link.lost}
 
 
+def test_a_command_from_ahead_of_the_clock_waits_as_in_a_plain_link():
+    """A restarted simd's clock can be behind a command (computed for a later tick): it is
+    held until then, whether it came by the shortcut or not."""
+    links = CommandLinks(2, 1 / DT)
+    ahead = Command(seq=1, t=0.5, stamp=0, id=1, sensor_seq=1, tick=50, u=(1.0, 0, 0, 0))
+    now = Command(seq=1, t=0.1, stamp=0, id=0, sensor_seq=1, tick=10, u=(2.0, 0, 0, 0))
+    links.offer(ahead, None)
+    links.offer(now, None)
+    assert ids(links.due(0.1)) == [(0, 1)]
+    assert ids(links.due(0.4)) == []
+    assert ids(links.due(0.5)) == [(1, 1)]
+
+
 @settings(max_examples=150, deadline=None)
 @given(ticks)
 def test_sensor_links_as_plain_links(plan):
