@@ -196,9 +196,10 @@ class KeyRoutes:
     arrives on it (at most ``limit`` keys: a peer inventing keys cannot grow it further).
 
     Zenoh (1.10) routes a sample whose key its session holds no resource for by matching
-    that key against every resource it knows, sample after sample; the queryables of 100
-    agents made that about 35 us of CPU per sample here, on Zenoh's receive threads. For a
-    declared key the route is computed once and kept until the declarations change."""
+    that key against every resource it knows, sample after sample, on its receive threads
+    (a bare session with 300 queryables: 40-50 us of CPU per sample here, 6 us with the key
+    declared). For a declared key the route is computed once and kept until the
+    declarations change."""
 
     def __init__(self, session: zenoh.Session, limit: int = 4096) -> None:
         self._session = session
