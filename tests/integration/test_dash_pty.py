@@ -13,6 +13,7 @@ import time
 
 import pytest
 
+from fleetform.tools.mcapio import records
 from tests.conftest import FLEET, free_port
 
 pytestmark = pytest.mark.integration
@@ -100,11 +101,15 @@ def test_dash_on_a_replay(lockstep_recording, procs):
     try:
         # its first frame: its subscriptions are declared (and the replay waits for one)
         read_for(master, 30.0, until=lambda s: frame_width(s) > 0)
-        # at real speed: 45 s of replay, more than the checks below take even on a loaded
-        # machine (at twice the speed, under load, the replay could end, and its agents be
-        # shown lost, before the resized frame was read)
+        # replayed over about 45 s of wall time, more than the checks below take even on a
+        # loaded machine. A replay keeps the recorded (wall) timing, and a lockstep flight
+        # of 45 sim s is recorded in a few seconds (fewer, the faster lockstep runs): at its
+        # own speed the replay could end, and its agents be shown gone, before the resized
+        # frame was read
+        logged = [r.log_time for r in records(lockstep_recording)]
+        rate = min(1.0, (logged[-1] - logged[0]) / 1e9 / 45.0)
         procs.module("replay", "tools.cli", "replay", str(lockstep_recording),
-                     "--prefix", "replay/", "-q", "-e", ep)
+                     "--prefix", "replay/", "--rate", f"{rate:.4f}", "-q", "-e", ep)
         seen = read_for(master, 40.0, until=all_flying)
         seen += read_for(master, 2.0)
         assert all_flying(seen[-20000:]), seen[-3000:]
