@@ -123,9 +123,8 @@ class NeighbourTracker:
                     link.offer(st, st.seq, st.t, faults)
             self.held = keep
         for link in self.links.values():
-            if link.pending():
-                for st in link.due(t - self.dt):
-                    self._take(st)
+            for st in link.due(t - self.dt):
+                self._take(st)
         return self.newest
 
     def _take(self, st: State) -> None:

@@ -198,9 +198,6 @@ class CommandLinks:
                 else:  # not due yet (a restarted simd's clock): into its link
                     self.links[c.id].offer(c, c.seq, c.t, None)
                     self._busy.add(c.id)
-            if not self._busy:
-                return sorted(out, key=_by_id)
-        merge = bool(out)  # a vehicle's clear commands are older than any its link holds
         idle = []
         for v in sorted(self._busy):
             link = self.links[v]
@@ -208,7 +205,9 @@ class CommandLinks:
             if not link.pending():
                 idle.append(v)
         self._busy.difference_update(idle)
-        return sorted(out, key=_by_id) if merge else out
+        # vehicle by vehicle; stable, and a vehicle's clear commands are older than any its
+        # link holds
+        return sorted(out, key=_by_id)
 
     def lost(self) -> dict[int, int]:
         return {v: link.lost for v, link in enumerate(self.links) if link.lost}

@@ -14,8 +14,17 @@ from fleetform.bus.messages import DecodeError, SimStatus, State, decode
 from fleetform.bus.session import make_config
 from fleetform.tools.harness import Supervisor, module_argv
 from fleetform.tools.harness import free_port as free_port  # re-exported for the tests
+from fleetform.tools.mcapio import records
 
 FLEET = module_argv("tools.cli")  # the fleet command, as this interpreter runs it
+
+
+def replay_rate(recording, seconds: float, fastest: float) -> str:
+    """The ``fleet replay --rate`` that spreads a recording over about ``seconds`` of wall
+    time (at most ``fastest``). A replay keeps the recorded wall timing, and a lockstep
+    flight is recorded in a few seconds, fewer the faster lockstep runs."""
+    logged = [r.log_time for r in records(recording)]
+    return f"{min(fastest, (logged[-1] - logged[0]) / 1e9 / seconds):.4f}"
 
 class Procs(Supervisor):
     """Processes started by a test, under the fleet harness: own session (process group),

@@ -13,8 +13,7 @@ import time
 
 import pytest
 
-from fleetform.tools.mcapio import records
-from tests.conftest import FLEET, free_port
+from tests.conftest import FLEET, free_port, replay_rate
 
 pytestmark = pytest.mark.integration
 ANSI = re.compile(rb"\x1b\[[0-9;?]*[ -/]*[@-~]|\x1b[()][0-9A-Za-z]|\x1b[=>]")
@@ -102,14 +101,11 @@ def test_dash_on_a_replay(lockstep_recording, procs):
         # its first frame: its subscriptions are declared (and the replay waits for one)
         read_for(master, 30.0, until=lambda s: frame_width(s) > 0)
         # replayed over about 45 s of wall time, more than the checks below take even on a
-        # loaded machine. A replay keeps the recorded (wall) timing, and a lockstep flight
-        # of 45 sim s is recorded in a few seconds (fewer, the faster lockstep runs): at its
-        # own speed the replay could end, and its agents be shown gone, before the resized
-        # frame was read
-        logged = [r.log_time for r in records(lockstep_recording)]
-        rate = min(1.0, (logged[-1] - logged[0]) / 1e9 / 45.0)
-        procs.module("replay", "tools.cli", "replay", str(lockstep_recording),
-                     "--prefix", "replay/", "--rate", f"{rate:.4f}", "-q", "-e", ep)
+        # loaded machine: at its recorded speed the replay could end, and its agents be
+        # shown gone, before the resized frame was read
+        procs.module("replay", "tools.cli", "replay", str(lockstep_recording), "--prefix",
+                     "replay/", "--rate", replay_rate(lockstep_recording, 45.0, 1.0), "-q",
+                     "-e", ep)
         seen = read_for(master, 40.0, until=all_flying)
         seen += read_for(master, 2.0)
         assert all_flying(seen[-20000:]), seen[-3000:]

@@ -10,7 +10,7 @@ from fleetform.bus.messages import State, decode
 from fleetform.bus.session import make_config
 from fleetform.tools.harness import Tokens, wait_until
 from fleetform.tools.mcapio import check, records
-from tests.conftest import Procs, free_port
+from tests.conftest import Procs, free_port, replay_rate
 from tests.foxglove_client import FoxgloveClient
 
 pytestmark = pytest.mark.integration
@@ -131,12 +131,9 @@ def test_the_bridge_serves_a_replay(lockstep_recording, tmp_path):
         client = FoxgloveClient(f"ws://127.0.0.1:{port}")
         client.wait_for(lambda: "fleet/foxglove/scene" in client.topics(), 20, "the scene")
         client.subscribe("fleet/foxglove/scene")
-        # about 10 s of replay whatever the recording's span (a lockstep flight is recorded
-        # in a few seconds of wall time, and a replay keeps that timing)
-        logged = [r.log_time for r in records(lockstep_recording)]
-        rate = min(5.0, (logged[-1] - logged[0]) / 1e9 / 10.0)
         ps.module("replay", "tools.cli", "replay", str(lockstep_recording), "--rate",
-                  f"{rate:.4f}", "--prefix", "replay/", "-q", "-e", meeting)
+                  replay_rate(lockstep_recording, 10.0, 5.0), "--prefix", "replay/", "-q",
+                  "-e", meeting)
         client.wait_for(lambda: "fleet/1/state" in client.topics(), 60, "replayed agents")
         client.subscribe("fleet/1/state")
         client.wait_for(lambda: len(client.received.get("fleet/1/state", [])) >= 50
