@@ -86,6 +86,27 @@ def test_link_not_used_is_marked_lost():
     assert m.agents[1].link_loss(2) == 1.0 and m.agents[0].link_loss(1) == 0.0
 
 
+def test_a_row_is_judged_on_the_graph_its_agent_used():
+    """Just after a switch, the states showing it arrive one by one: an agent whose last
+    state is still on L1 has its row drawn on L1 (not a just-added L2 edge as LOST)."""
+    m = model()
+    feed(m)  # every state on L1 (v1), up to t = 5.29
+    l2 = Topology(seq=2, t=0, stamp=0, version=4, name="L2", n=3,
+                  edges=[(2, 0), (0, 1), (1, 2)], pinned={0: 1.0}, t_apply=5.25)
+    m.on_config(l2, NOW)
+    assert m.active("topology").version == 4  # simd's clock (5.3 s) is past the switch
+    text = screen(m)
+    assert "L2 v4" in text and "LOST" not in text
+    assert sum("on v1" in ln for ln in text.splitlines()) == 3
+    # agent 0 reports the new graph but has nothing from its new in-neighbour 2 yet
+    st = m.agents[0].state
+    m.on_state(msgspec.structs.replace(st, seq=st.seq + 1, tick=st.tick + 1, t=5.3,
+                                       topology_version=4, neighbours={}), NOW)
+    assert m.row_topology(0) is l2 and m.row_topology(1).version == 1
+    rows = [ln for ln in screen(m).splitlines() if "LOST" in ln]
+    assert len(rows) == 1 and rows[0].split("│")[1].split()[0] == "0*", rows
+
+
 def test_active_faults_shown():
     m = model()
     feed(m)

@@ -247,6 +247,17 @@ class FleetModel:
         self._errors = (self._updates, out)
         return out
 
+    def row_topology(self, i: int) -> Topology | None:
+        """The graph agent i's last state was computed on: the version it reports using,
+        else the one in force at its sim time. The fleet's switch happens at one tick, but
+        the states showing it arrive one by one (the view stream thins them), so judging a
+        row by the newest graph would show a just-added edge as LOST until i's next view."""
+        a = self.agents.get(i)
+        if a is None or a.state is None:
+            return self.active("topology")
+        used = self.topologies.get(a.state.topology_version)
+        return used if used is not None else self.active("topology", a.state.t)
+
     def link(self, j: int, i: int) -> tuple[float | None, float]:
         """(age of j's data as i used it last tick, recent loss rate) for edge j -> i."""
         a = self.agents.get(i)

@@ -56,7 +56,9 @@ def fleet_table(m: FleetModel, now: float) -> Text:
 
 def link_matrix(m: FleetModel, width: int = 80) -> Text:
     """Receivers i down, senders j across; each edge shows the age of the data i used.
-    Cells narrow (ages without the unit) when the fleet is too wide for ``width``."""
+    A row's edges are those of the graph agent i last used (``FleetModel.row_topology``);
+    a row still on another version than the one in force says so at its end. Cells narrow
+    (ages without the unit) when the fleet is too wide for ``width``."""
     topo = m.active("topology")
     ids = sorted(m.agents)
     cell = max(3, min(6, (width - 5) // max(len(ids), 1)))
@@ -66,9 +68,10 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
     out.append(f"links j->i ({topo.name} v{topo.version})" if topo else "no topology yet",
                "bold")
     out.append("\n i\\j" + "".join(f"{j:>{cell}}" for j in ids), "bold")
-    edges = set(topo.edges) if topo else set()
     for i in ids:
-        pin = topo.pinned.get(i) if topo else None
+        row_topo = m.row_topology(i)
+        edges = set(row_topo.edges) if row_topo else set()
+        pin = row_topo.pinned.get(i) if row_topo else None
         out.append(f"\n{i:>3}{'*' if pin else ' '} ")
         for j in ids:
             if (j, i) not in edges:
@@ -83,6 +86,8 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
                 out.append(text, "bold yellow")
             else:
                 out.append(text, "yellow" if loss == loss and loss > 0.05 else "green")
+        if topo is not None and row_topo is not None and row_topo.version != topo.version:
+            out.append(f" on v{row_topo.version}", "dim")
     if not unit:
         out.append(f"\nages in ms, {lost} = nothing to use", "dim")
     return out
