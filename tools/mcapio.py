@@ -29,6 +29,10 @@ from fleetform.bus.messages import (
     decode,
 )
 
+# metadata of a later part of a split recording (tools.recorder.SplitSink): its messages
+# logged before this log time (ns) are configuration repeated from the parts before it
+REPEATS_UNTIL = "config_repeats_until"
+
 
 class RecordingError(ValueError):
     """A file that is not a readable MCAP recording; one-line reason."""
@@ -161,6 +165,11 @@ def metadata(path: str | Path) -> dict[str, dict[str, str]]:
     with open(path, "rb") as f:
         reader = make_reader(f)
         return {m.name: dict(m.metadata) for m in reader.iter_metadata()}
+
+
+def repeats_until(path: str | Path) -> int:
+    """The log time before which ``path``'s messages are repeated configuration (0: none)."""
+    return int(metadata(path).get("fleetform", {}).get(REPEATS_UNTIL, 0))
 
 
 @dataclass

@@ -31,6 +31,7 @@ from mcap.writer import CompressionType, Writer
 
 from fleetform.bus import keys
 from fleetform.bus.messages import (
+    DecodeError,
     FleetMetrics,
     FoxglovePose,
     FoxglovePosesInFrame,
@@ -39,12 +40,16 @@ from fleetform.bus.messages import (
     FoxgloveVector3,
     Header,
     Liveliness,
+    config_kind_of_key,
+    decode,
     encode,
     json_schema,
     message_type,
 )
 from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
+from fleetform.scenarios.book import KEEP_PER_KIND
+from fleetform.tools.mcapio import REPEATS_UNTIL
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
 
@@ -174,6 +179,12 @@ class McapSink:
                                 publish_time=log_time, sequence=self._scene_seq)
         self._scene_seq += 1
 
+    def repeat(self, key: str, data: bytes, stamp: int, seq: int, log_time: int) -> None:
+        """A configuration message received before this file began, written again at its
+        start (not counted: it was counted when it arrived)."""
+        self.writer.add_message(self.channel(key), log_time=log_time, data=data,
+                                publish_time=stamp, sequence=seq & 0xFFFFFFFF)
+
     def _decode_pose(self, data: bytes) -> _Pose | None:
         try:
             return self._pose.decode(data)
@@ -212,7 +223,13 @@ def split_name(path: str, index: int) -> str:
 class SplitSink:
     """Numbered files, each a complete MCAP (its own schemas, channels, summary and
     metadata): a new one once the current file holds ``split_size`` bytes or spans
-    ``split_duration`` s of log time. Counts, sequence gaps and the scene carry across."""
+    ``split_duration`` s of log time. Counts, sequence gaps and the scene carry across.
+
+    Configuration is state, not an event: each later file begins with the configuration
+    messages received so far (the newest KEEP_PER_KIND of each key, as an agent keeps
+    them), logged just before its first message and marked by REPEATS_UNTIL in its
+    metadata, so a later part alone knows the graph and formation its states fly on (as
+    rosbag2 repeats transient-local topics in each split file)."""
 
     CHECK_EVERY = 256  # writes between size checks (a tell() per message is not free)
 
@@ -226,17 +243,40 @@ class SplitSink:
         self.stats = RecorderStats()
         self._last_seq: dict[str, int] = {}
         self._scene = SceneFromMessages()
+        # (configuration key, version) -> (payload, stamp, seq), in the order received
+        self._config: dict[tuple[str, int], tuple[bytes, int, int]] = {}
         self.files: list[str] = []
         self._writes = 0
         self._open()
 
-    def _open(self) -> None:
+    def _open(self, first_log_time: int | None = None) -> None:
         name = split_name(self.path, len(self.files))
         self.files.append(name)
+        meta = {**self.metadata, "split_index": str(len(self.files) - 1)}
+        repeats = [(key, *m) for (key, _), m in self._config.items()]
+        if repeats and first_log_time is not None:
+            meta[REPEATS_UNTIL] = str(first_log_time)
         self._stream = open(name, "wb")  # noqa: SIM115 - closed in _close
-        self.sink = McapSink(self._stream, {**self.metadata, "split_index":
-                                            str(len(self.files) - 1)}, self.chunk_size,
-                             self._scene, self.stats, self._last_seq)
+        self.sink = McapSink(self._stream, meta, self.chunk_size, self._scene, self.stats,
+                             self._last_seq)
+        if REPEATS_UNTIL in meta:
+            for key, data, stamp, seq in repeats:
+                self.sink.repeat(key, data, stamp, seq, first_log_time - 1)
+
+    def _remember(self, key: str, data: bytes) -> None:
+        kind = config_kind_of_key(key)
+        if kind is None:
+            return
+        try:
+            msg = decode(data, kind.type)
+        except DecodeError:
+            return  # what no agent would hold is not repeated (it is recorded as it came)
+        if (key, msg.version) in self._config:
+            return  # republished (or forged with other content): the first is what agents hold
+        self._config[key, msg.version] = (data, msg.stamp, msg.seq)
+        versions = [v for k, v in self._config if k == key]
+        if len(versions) > KEEP_PER_KIND:
+            del self._config[key, min(versions)]
 
     def _close(self) -> None:
         self.sink.finish()
@@ -256,8 +296,9 @@ class SplitSink:
     def write(self, key: str, data: bytes, log_time: int) -> None:
         if self._full(log_time):
             self._close()
-            self._open()
+            self._open(log_time)
         self.sink.write(key, data, log_time)
+        self._remember(key, data)
 
     def flush(self) -> None:
         self.sink.flush()

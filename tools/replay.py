@@ -27,17 +27,22 @@ from fleetform.bus import keys
 from fleetform.bus.messages import Liveliness
 from fleetform.bus.node import Stopper
 from fleetform.bus.session import add_zenoh_args, config_holding_meeting_point, meeting_point
-from fleetform.tools.mcapio import Record, records
+from fleetform.tools.mcapio import Record, records, repeats_until
 
 
 def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float
                    ) -> list[Record]:
     """The records to replay: of one file, or of several in the order given (a split
-    recording's FILE_0.mcap, FILE_1.mcap, ...), which must follow each other in time."""
+    recording's FILE_0.mcap, FILE_1.mcap, ...), which must follow each other in time. A
+    later part's repeated configuration (tools.recorder.SplitSink) is replayed when the
+    part is played alone, not after the part it repeats."""
     recs: list[Record] = []
     prev = ""
     for path in [paths] if isinstance(paths, str) else paths:
         these = [r for r in records(path) if r.topic not in keys.DERIVED]
+        if recs:
+            until = repeats_until(path)
+            these = [r for r in these if r.log_time >= until]
         if recs and these and these[0].log_time < recs[-1].log_time:
             raise ValueError(f"{path} starts before {prev} ends: give the files in the order "
                              "they were recorded")

@@ -9,7 +9,8 @@ from fleetform.bus import keys
 from fleetform.bus.messages import State, decode
 from fleetform.bus.session import make_config
 from fleetform.tools.harness import Tokens, wait_until
-from fleetform.tools.mcapio import check, records
+from fleetform.tools.mcapio import check, load_run, records
+from fleetform.tools.replay import select_records
 from tests.conftest import Procs, free_port, replay_rate
 from tests.foxglove_client import FoxgloveClient
 
@@ -104,17 +105,22 @@ def test_a_split_recording_adds_up_to_an_unsplit_one_of_the_same_run(tmp_path):
 
     def fleet_messages(paths):
         """What the fleet published, per key in arrival order (not the recorders' own
-        liveliness stamps nor the scene and poses they draw)."""
+        liveliness stamps nor the scene and poses they draw), as the files are replayed in
+        order: a later part's repeated configuration is not counted twice."""
         out = {}
-        for p in paths:
-            for r in records(p):
-                if not r.topic.startswith(("fleet/alive/", "fleet/foxglove/")):
-                    out.setdefault(r.topic, []).append(r.data)
+        for r in select_records([str(p) for p in paths], None, 0.0):
+            if not r.topic.startswith(("fleet/alive/", "fleet/foxglove/")):
+                out.setdefault(r.topic, []).append(r.data)
         return out
 
     split, unsplit = fleet_messages(files), fleet_messages([whole])
     assert split == unsplit
     assert sum(len(v) for v in unsplit.values()) > 10_000
+    # and each later part alone knows every graph and formation the run was given
+    run = load_run(whole)
+    for f in files[1:]:
+        alone = load_run(f)
+        assert alone.topologies == run.topologies and alone.formations == run.formations
 
 
 def test_the_bridge_serves_a_replay(lockstep_recording, tmp_path):

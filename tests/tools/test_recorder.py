@@ -171,3 +171,52 @@ def test_split_by_duration_and_sizes_parse(tmp_path):
     for bad in ("abc", "10", "1K"):
         with pytest.raises(argparse.ArgumentTypeError):
             byte_size(bad)
+
+
+def test_each_later_part_begins_with_the_configuration_received_before_it(tmp_path):
+    from fleetform.scenarios.scenario import load, timeline
+    from fleetform.tools.mcapio import check, load_run, records, repeats_until
+    from fleetform.tools.recorder import SplitSink
+    from fleetform.tools.replay import select_records
+
+    msgs = timeline(load("paper"), 3)  # the paper's graphs, formations and references
+    sink = SplitSink(str(tmp_path / "run.mcap"), {}, 1 << 20, None, 1.0)
+    sent = []
+    log_time = 10**18
+    for m in msgs:
+        key, data = f"fleet/{type(m).__name__.lower()}", encode(m)
+        sink.write(key, data, log_time)
+        sent.append((key, data))
+        log_time += 1000
+    sink.write("fleet/topology", b"{not a topology", log_time)  # recorded, never repeated
+    sent.append(("fleet/topology", b"{not a topology"))
+    for k in range(25):  # 2.4 s of states: three files
+        key, data = "fleet/0/state", encode(state(0, k + 1, k))
+        log_time = 10**18 + 10**6 + k * 10**8
+        sink.write(key, data, log_time)
+        sent.append((key, data))
+    sink.write("fleet/formation", encode(msgs[1]), log_time + 1)  # republished: once
+    sent.append(("fleet/formation", encode(msgs[1])))
+    sink.finish()
+    assert len(sink.files) == 3
+    assert sink.stats.messages == len(sent) and sink.stats.per_key["fleet/topology"] == 4
+    whole = load_run(sink.files[0])
+    for f in sink.files:
+        assert check(f) == []
+    for f in sink.files[1:]:
+        until = repeats_until(f)
+        recs = [r for r in records(f) if not r.topic.startswith("fleet/foxglove")]
+        repeated = [(r.topic, r.data) for r in recs if r.log_time < until]
+        # every configuration message decoded before the part began, each once, in order
+        assert repeated == sent[:len(msgs)]
+        assert all(r.log_time >= until for r in recs[len(repeated):])
+        alone = load_run(f)  # a later part alone knows the graphs and formations in force
+        assert alone.topologies == whole.topologies and len(alone.topologies) == 3
+        assert alone.formations == whole.formations and alone.references == whole.references
+    assert repeats_until(sink.files[0]) == 0
+    # played in order, the parts give what was received, each message once
+    joined = [(r.topic, r.data) for r in select_records(sink.files, None, 0.0)]
+    assert joined == sent
+    # a later part played alone begins with the configuration
+    alone = select_records(sink.files[2], None, 0.0)
+    assert [(r.topic, r.data) for r in alone[:len(msgs)]] == sent[:len(msgs)]
