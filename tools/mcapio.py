@@ -117,7 +117,10 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
     if checked:
         damage = check(path)
         if damage:
-            t0 = _first_log_time(path)
+            try:
+                t0 = first_log_time(path)
+            except RecordingError:  # no summary to read it from: time from the damage
+                t0 = damage[0].start
             more = f" (and {len(damage) - 1} more)" if len(damage) > 1 else ""
             raise RecordingError(f"{path}: {damage[0].describe(t0)}{more}; 'fleet mcap "
                                  f"recover {path} -o FIXED.mcap' keeps every intact chunk")
@@ -136,10 +139,18 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
                                  "'fleet mcap recover'") from None
 
 
-def _first_log_time(path: str | Path) -> int:
-    with open(path, "rb") as f:
-        stats = make_reader(f).get_summary().statistics
-        return stats.message_start_time if stats else 0
+def first_log_time(path: str | Path) -> int:
+    """The log time of a recording's first message, from its summary (0: none)."""
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except OSError as exc:
+        raise RecordingError(f"cannot open {path}: {exc.strerror}") from None
+    except (McapError, ValueError, EOFError) as exc:
+        raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try "
+                             "'fleet mcap recover'") from None
+    stats = summary.statistics if summary is not None else None
+    return stats.message_start_time if stats else 0
 
 
 def vehicle_messages(recs: Iterable[Record], what: str) -> Iterator[Sensor | Command]:

@@ -27,25 +27,29 @@ from fleetform.bus import keys
 from fleetform.bus.messages import Liveliness
 from fleetform.bus.node import Stopper
 from fleetform.bus.session import add_zenoh_args, config_holding_meeting_point, meeting_point
-from fleetform.tools.mcapio import Record, records, repeats_until
+from fleetform.tools.mcapio import Record, first_log_time, records, repeats_until
 
 
 def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float
                    ) -> list[Record]:
-    """The records to replay: of one file, or of several in the order given (a split
-    recording's FILE_0.mcap, FILE_1.mcap, ...), which must follow each other in time. A
+    """The records to replay: of one file, or of several that follow each other in time (a
+    split recording's FILE_0.mcap, FILE_1.mcap, ...), played in the order they were
+    recorded whatever the order given (a shell sorts FILE_10.mcap before FILE_2.mcap). A
     later part's repeated configuration (tools.recorder.SplitSink) is replayed when the
     part is played alone, not after the part it repeats."""
     recs: list[Record] = []
     prev = ""
-    for path in [paths] if isinstance(paths, str) else paths:
+    paths = [paths] if isinstance(paths, str) else paths
+    if len(paths) > 1:
+        paths = sorted(paths, key=first_log_time)
+    for path in paths:
         these = [r for r in records(path) if r.topic not in keys.DERIVED]
         if recs:
             until = repeats_until(path)
             these = [r for r in these if r.log_time >= until]
         if recs and these and these[0].log_time < recs[-1].log_time:
-            raise ValueError(f"{path} starts before {prev} ends: give the files in the order "
-                             "they were recorded")
+            raise ValueError(f"{path} starts before {prev} ends: these are not parts of "
+                             "one recording that follow each other")
         recs += these
         prev = path
     if topics:
@@ -164,7 +168,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         description="Re-publish a recording's payloads byte for byte on their "
                                     "keys with the recorded timing; space pauses on a TTY.")
     rp.add_argument("file", metavar="FILE.mcap", nargs="+",
-                    help="a recording, or several in order (a split one: FILE_0.mcap ...)")
+                    help="a recording, or the parts of a split one (FILE_*.mcap: played in "
+                         "the order recorded, whatever the order given)")
     rp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
     rp.add_argument("--loop", action="store_true", help="start again at the end")
     rp.add_argument("--start-offset", type=float, default=0.0, metavar="S",

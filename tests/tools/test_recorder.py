@@ -220,3 +220,34 @@ def test_each_later_part_begins_with_the_configuration_received_before_it(tmp_pa
     # a later part played alone begins with the configuration
     alone = select_records(sink.files[2], None, 0.0)
     assert [(r.topic, r.data) for r in alone[:len(msgs)]] == sent[:len(msgs)]
+
+
+def test_parts_replay_in_recorded_order_whatever_the_order_given(tmp_path):
+    """A shell sorts run_10.mcap before run_2.mcap: the parts still play as recorded."""
+    import pytest
+
+    from fleetform.tools.mcapio import RecordingError
+    from fleetform.tools.recorder import SplitSink
+    from fleetform.tools.replay import select_records
+
+    sink = SplitSink(str(tmp_path / "run.mcap"), {}, 1 << 20, None, 1.0)
+    sent = []
+    for k in range(120):  # 11.9 s of log time: 12 files
+        data = encode(state(0, k + 1, k))
+        sink.write("fleet/0/state", data, 10**18 + k * 10**8)
+        sent.append(data)
+    sink.finish()
+    assert len(sink.files) == 12
+    shell_order = sorted(sink.files)  # ..._0, _1, _10, _11, _2, ...
+    assert shell_order != sink.files
+    assert [r.data for r in select_records(shell_order, None, 0.0)] == sent
+    # two files that overlap in time are not parts of one recording
+    other = SplitSink(str(tmp_path / "other.mcap"), {}, 1 << 20, None, None)
+    other.write("fleet/0/state", sent[0], 10**18 + 5 * 10**8)
+    other.finish()
+    with pytest.raises(ValueError, match="starts before"):
+        select_records([sink.files[0], other.files[0]], None, 0.0)
+    bad = tmp_path / "bad.mcap"
+    bad.write_bytes(b"not an mcap file")
+    with pytest.raises(RecordingError, match="bad.mcap"):
+        select_records([sink.files[0], str(bad)], None, 0.0)
