@@ -20,13 +20,19 @@ SIMD_ALIVE = "fleet/alive/simd"
 
 
 ALIVE_PREFIX = "fleet/alive"
-RECORDER_ALIVE = "fleet/alive/recorder"  # held by fleet record while it records
+RECORDER_ALIVE = "fleet/alive/recorder"  # fleet record holds RECORDER_ALIVE/<name> while recording
+ALL_RECORDERS = "fleet/alive/recorder/**"  # every recorder's token (and a bare one)
 FOXGLOVE_POSES = "fleet/foxglove/poses"  # written by the recorder only
 FOXGLOVE_SCENE = "fleet/foxglove/scene"  # the 3D scene: recorded, and fleet foxglove's
 FOXGLOVE_METRICS = "fleet/foxglove/metrics"  # FleetMetrics beside the scene
 DERIVED = (FOXGLOVE_POSES, FOXGLOVE_SCENE, FOXGLOVE_METRICS)  # drawn from the fleet's
 # messages by the recorder and the bridge, never published on the bus
 
+
+
+def recorder_alive(name: str) -> str:
+    """The token of the recorder called ``name`` (``fleet record --name``)."""
+    return f"{RECORDER_ALIVE}/{name}"
 
 
 def sensor(agent_id: int) -> str:

@@ -388,7 +388,7 @@ class Sim:
         # an agent's (or a recorder's) subscriptions travel ahead of its token: once the
         # token is seen, wait (bounded) until they have reached us, so each sees tick 0
         recorder = any(r.ok is not None for r in self.session.liveliness().get(
-            keys.RECORDER_ALIVE, timeout=0.3))
+            keys.ALL_RECORDERS, timeout=0.3))
         deadline = time.monotonic() + READY_WAIT
         while not self.stopper.stopped and time.monotonic() < deadline:
             want = range(p.n) if recorder else sorted(self._live_agents())

@@ -292,14 +292,19 @@ class Fleet:
     def recorder(self, path: str, *args: str, via: list[str] | None = None) -> None:
         """Start ``fleet record`` and wait for its token (declared after its
         subscriptions, so once seen here they are known to the fleet too)."""
+        import secrets
+
         from fleetform.bus import keys
 
-        self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q", *args,
+        # its own name: another recorder already running must not pass for it
+        token = keys.recorder_alive(secrets.token_hex(4))
+        self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q",
+                        "--name", token.rsplit("/", 1)[-1], *args,
                         *(via or ["-e", self.meeting]), *self.profile)
         self.vital.append("recorder")
-        tokens = Tokens(self.session, keys.RECORDER_ALIVE)
+        tokens = Tokens(self.session, token)
         try:
-            self._wait(lambda: keys.RECORDER_ALIVE in tokens, "the recorder to come up")
+            self._wait(lambda: token in tokens, "the recorder to come up")
         finally:
             tokens.close()
 

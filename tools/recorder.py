@@ -16,6 +16,8 @@ from __future__ import annotations
 import argparse
 import json
 import queue
+import re
+import secrets
 import sys
 import time
 from collections.abc import Callable
@@ -310,8 +312,11 @@ class SplitSink:
 def record(session: zenoh.Session, sink: McapSink | SplitSink,
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
            | None = None, flush_period: float = 1.0, duration: float | None = None,
-           on_ready: Callable[[], None] | None = None) -> RecorderStats:
+           on_ready: Callable[[], None] | None = None, name: str | None = None
+           ) -> RecorderStats:
     """Record into ``sink`` until ``should_stop()`` (or ``duration`` s); returns the counts.
+    Its token, ``fleet/alive/recorder/<name>`` (default a random name), is declared once
+    its subscriptions are.
 
     The loop takes everything waiting, then sleeps IDLE s when there was nothing: waking
     for each message (blocking on the channel) or every half millisecond cost a third more
@@ -323,7 +328,7 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     alive_sub = session.liveliness().declare_subscriber(
         "fleet/alive/**", lambda s: alive_q.put(
             (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
-    token = session.liveliness().declare_token(keys.RECORDER_ALIVE)
+    token = session.liveliness().declare_token(keys.recorder_alive(name or random_name()))
     if on_ready is not None:
         on_ready()
     alive_seq = 0
@@ -387,6 +392,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                      "cleanly on Ctrl-C/SIGTERM; flushed every second.")
     rec.add_argument("-o", "--output", required=True, metavar="FILE.mcap")
     rec.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
+    rec.add_argument("--name", type=recorder_name, default=None,
+                     help="this recorder's liveliness token is fleet/alive/recorder/NAME "
+                          "(default a random name): a launcher waits for its own recorder, "
+                          "not for another one already running")
     rec.add_argument("--scenario", default=None, help="scenario name for the metadata")
     rec.add_argument("--split-size", type=byte_size, default=None, metavar="SIZE",
                      help="start a new file once one holds SIZE bytes (e.g. 500K, 100M, 2G): "
@@ -437,7 +446,8 @@ def run_record(args: argparse.Namespace) -> int:
         if live:
             live.start()
         try:
-            st = record(session, sink, lambda: stopper.stopped, status, duration=args.duration,
+            st = record(session, sink, lambda: stopper.stopped, status, name=args.name,
+                        duration=args.duration,
                         on_ready=None if args.quiet else lambda: print(
                             f"fleet record: recording to {args.output}"
                             f"{' (split)' if split else ''}; Ctrl-C stops", file=sys.stderr,
@@ -450,6 +460,17 @@ def run_record(args: argparse.Namespace) -> int:
     print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
           f"({st.gaps} missing by seq)", file=sys.stderr)
     return 0
+
+
+def random_name() -> str:
+    return secrets.token_hex(4)
+
+
+def recorder_name(text: str) -> str:
+    if not re.fullmatch(r"[A-Za-z0-9_-]{1,64}", text):
+        raise argparse.ArgumentTypeError(f"a recorder name is 1-64 letters, digits, _ or -; "
+                                         f"got {text!r}")
+    return text
 
 
 def byte_size(text: str) -> int:

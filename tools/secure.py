@@ -101,7 +101,7 @@ def roles(n: int, groups: list[list[int]]) -> list[Role]:
              serve=CONFIG_KEYS, ask=[*CONFIG_KEYS, keys.ALL_CONFIG_HELD, ALIVE]),
         Role("viewer", sub=EVERYTHING,
              ask=[*CONFIG_KEYS, keys.ALL_CONFIG_HELD, ALIVE, "replay/**"],
-             tokens=[keys.RECORDER_ALIVE]),
+             tokens=[keys.ALL_RECORDERS]),
     ]
     out += [agent_role([i]) for i in range(n)]
     out += [agent_role(g) for g in groups if len(g) > 1]

@@ -80,17 +80,16 @@ def test_a_split_recording_adds_up_to_an_unsplit_one_of_the_same_run(tmp_path):
     ps = Procs(tmp_path)
     try:
         ps.module("router", "tools.cli", "router", "-l", meeting)
-        # both recorders on the same run, started before it (fleet up's own recorder would
-        # take the other's liveliness token for its own)
+        # both recorders on the same run, started before it
         with zenoh.open(make_config(connect=[meeting])) as s:
-            tokens = Tokens(s, keys.RECORDER_ALIVE)
+            tokens = Tokens(s, keys.ALL_RECORDERS)
             for name, argv in (("whole", ["-o", str(whole)]),
                                ("split", ["-o", str(parts), "--split-size", "256K"])):
-                ps.module(name, "tools.cli", "record", *argv, "-e", meeting)
-                # "recording to": its subscriptions and token are declared; the token seen
-                # here (the first recorder's): they have reached the router
-                assert wait_until(lambda n=name: "recording to" in ps.log(n) and
-                                  keys.RECORDER_ALIVE in tokens, 30, f"recorder {name}")
+                ps.module(name, "tools.cli", "record", *argv, "--name", name, "-e", meeting)
+                # its token seen here: its subscriptions, declared before it, have reached
+                # the router
+                assert wait_until(lambda n=name: keys.recorder_alive(n) in tokens, 30,
+                                  f"recorder {name}")
             tokens.close()
         up = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--no-router",
                        "--meeting", meeting, "--duration", "20")

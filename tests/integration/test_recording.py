@@ -189,3 +189,30 @@ def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp
     assert not published, published[:5]
     n_alive = sum(1 for r in full_before if r.topic.startswith("fleet/alive/"))
     assert sum(1 for r in kept if r.topic.startswith("fleet/alive/")) >= n_alive
+
+
+def test_a_launcher_waits_for_its_own_recorder_not_another(tmp_path):
+    """Another recorder already on the bus must not pass for the one fleet up starts: it
+    waits for its own token, and a recorder of its own that fails is an error."""
+    from fleetform.bus import keys
+    from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, Tokens, wait_until
+
+    meeting = f"tcp/127.0.0.1:{free_port()}"
+    ps = Procs(tmp_path)
+    try:
+        ps.module("router", "tools.cli", "router", "-l", meeting)
+        ps.module("other", "tools.cli", "record", "-o", str(tmp_path / "other.mcap"), "-q",
+                  "--name", "other", "-e", meeting)
+        with zenoh.open(make_config(connect=[meeting])) as s, \
+                Supervisor(tmp_path / "own") as kids:
+            tokens = Tokens(s, keys.ALL_RECORDERS)
+            assert wait_until(lambda: keys.recorder_alive("other") in tokens, 30, "other")
+            fleet = Fleet(kids, s, meeting, timeout=30)
+            with pytest.raises(ChildDiedError, match="recorder exited"):
+                fleet.recorder(str(tmp_path / "no such dir" / "run.mcap"))
+            fleet.recorder(str(tmp_path / "own.mcap"))  # a working one: its own token seen
+            assert wait_until(lambda: len(tokens.keys - {keys.recorder_alive("other")}) == 1,
+                              30, "its own token")
+            tokens.close()
+    finally:
+        ps.stop()
