@@ -28,6 +28,7 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from importlib.metadata import version
 from pathlib import Path
 
@@ -202,6 +203,18 @@ def realtime_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
     res.update(recording_figures(rec, n))
     rec.unlink(missing_ok=True)
     return res
+
+
+def median_run(runs: int, measure: Callable[[], dict], key: str = "rtf") -> dict:
+    """``measure()`` run ``runs`` times one after another: the run of median ``key``, with
+    every run's ``key`` as ``<key>_runs`` (a lockstep run of a few wall seconds moves by
+    10-20 % from one to the next on a shared 2-core VM; the median of three is steadier than
+    any one, and the range says how steady)."""
+    done = [measure() for _ in range(runs)]
+    done.sort(key=lambda r: r[key])
+    out = dict(done[len(done) // 2])
+    out[f"{key}_runs"] = [r[key] for r in done]
+    return out
 
 
 def lockstep_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
@@ -660,21 +673,25 @@ def run_bench(args: argparse.Namespace) -> int:
                 "realtime", {}).__setitem__(str(n), realtime_scale(port + 10 + k, n, rt_s,
                                                                    log_dir))))
     if "lockstep" in parts:
-        for k, (n, sim_s) in enumerate(((3, 45.0), (10, 30.0), (100, 5.0 if quick else 10.0))):
-            jobs.append((f"lockstep N={n}, recorder on", lambda n=n, k=k, s=sim_s: res.setdefault(
-                "lockstep", {}).__setitem__(str(n), lockstep_scale(port + 20 + k, n, s,
-                                                                   log_dir))))
+        # N = 3 and 10 (and the floors) take seconds each: three runs, the median reported
+        repeat = 1 if quick else 3
+        for k, (n, sim_s, runs) in enumerate(((3, 45.0, repeat), (10, 30.0, repeat),
+                                              (100, 5.0 if quick else 10.0, 1))):
+            jobs.append((f"lockstep N={n}, recorder on", lambda n=n, k=k, s=sim_s, r=runs:
+                         res.setdefault("lockstep", {}).__setitem__(str(n), median_run(
+                             r, lambda: lockstep_scale(port + 20 + k, n, s, log_dir)))))
         # the CPU fleet up gives simd and a one-host fleet (None on a one-CPU machine)
         fleet_cpu = placement([[0, 1]], os.sched_getaffinity(0)).simd
         for k, n in enumerate((3, 10)):
             jobs.append((f"bare zenoh lockstep floor N={n}", lambda n=n, k=k: res.setdefault(
-                "floor", {}).__setitem__(str(n), floor_rtf(port + 30 + k, n,
-                                                           1500 if quick else 3000, log_dir))))
+                "floor", {}).__setitem__(str(n), median_run(repeat, lambda: {"rtf": floor_rtf(
+                    port + 30 + k, n, 1500 if quick else 3000, log_dir)})["rtf"])))
             if fleet_cpu:
                 jobs.append((f"bare zenoh lockstep floor N={n}, on one CPU",
                              lambda n=n, k=k: res.setdefault("floor_placed", {}).__setitem__(
-                                 str(n), floor_rtf(port + 32 + k, n, 1500 if quick else 3000,
-                                                   log_dir, cpu=min(fleet_cpu)))))
+                                 str(n), median_run(repeat, lambda: {"rtf": floor_rtf(
+                                     port + 32 + k, n, 1500 if quick else 3000, log_dir,
+                                     cpu=min(fleet_cpu))})["rtf"])))
     if "memory" in parts:
         jobs.append(("memory per hosted agent", lambda: res.__setitem__(
             "memory", memory_per_hosted_agent(port + 40, log_dir))))
@@ -763,6 +780,13 @@ def _mark(ok: bool) -> str:
     return "met" if ok else "**not met**"
 
 
+def _runs(values: list[float] | None) -> str:
+    """`` (median of 3: 15.2-18.0x)`` for a figure measured several times."""
+    if not values or len(values) < 2:
+        return ""
+    return f" (median of {len(values)}: {min(values):.1f}-{max(values):.1f}x)"
+
+
 def render(res: dict, rt_s: float) -> str:
     rows: list[tuple[str, str, str, str]] = []
     if "step" in res:
@@ -805,7 +829,8 @@ def render(res: dict, rt_s: float) -> str:
         want = {"3": 20.0, "10": 8.0, "100": 1.0}.get(n)
         rows.append((f"lockstep N={n} ({'paper' if n == '3' else 'ring'}, {r['processes']} "
                      "process" + ("es" if r["processes"] > 1 else "") + ", recorder on)",
-                     f"{r['rtf']:.1f}x real time", f">= {want:g}x" if want else "",
+                     f"{r['rtf']:.1f}x real time{_runs(r.get('rtf_runs'))}",
+                     f">= {want:g}x" if want else "",
                      _mark(r["rtf"] >= want) if want else ""))
         if n in floor:
             ratio = r["rtf"] / floor[n]
@@ -895,7 +920,10 @@ def render(res: dict, rt_s: float) -> str:
             "(one sim process and N agent processes; each tick one 300-byte sensor per agent, "
             "each agent answers in its callback with a command and a state and drains its "
             "two ring neighbours' states; no control law, no physics), once placed by the OS "
-            "as the shared script runs it, once with all its processes on one CPU.",
+            "as the shared script runs it, once with all its processes on one CPU. N = 3 and "
+            "10 and the floors are each run three times in a row and the median reported "
+            "(the fleet's range in brackets): one run lasts a few wall seconds and moves by "
+            "10-20 % from run to run here.",
             "- placement: every fleet runs as `fleet up` places it: agents in one agentd "
             "(N = 3, 10 here) with simd on the first CPU, router, recorder and viewers on "
             "the others; several hosts (N = 30, 100) one per CPU; one process per agent "

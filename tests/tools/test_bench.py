@@ -30,3 +30,14 @@ def test_an_old_run_without_the_wake_up_figure_still_renders():
 
 def test_speed_probe_measures_something():
     assert 0.0 < bench.speed_probe_s(20_000) < 5.0
+
+
+def test_a_repeated_figure_is_the_median_run_and_shows_its_range():
+    runs = iter([{"rtf": 18.0, "n": 1}, {"rtf": 15.2, "n": 2}, {"rtf": 21.5, "n": 3}])
+    r = bench.median_run(3, lambda: next(runs))
+    assert r["n"] == 1 and r["rtf_runs"] == [15.2, 18.0, 21.5]
+    ls = {**r, "processes": 1}
+    text = bench.render({"lockstep": {"3": ls}}, 20.0)
+    assert "| 18.0x real time (median of 3: 15.2-21.5x) | >= 20x | **not met** |" in text
+    one = bench.median_run(1, lambda: {"rtf": 8.5, "processes": 1})
+    assert "| 8.5x real time | >= 8x | met |" in bench.render({"lockstep": {"10": one}}, 20.0)
