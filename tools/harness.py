@@ -297,9 +297,10 @@ class Fleet:
         from fleetform.bus import keys
 
         # its own name: another recorder already running must not pass for it
-        token = keys.recorder_alive(secrets.token_hex(4))
+        name = secrets.token_hex(4)
+        token = keys.recorder_alive(name)
         self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q",
-                        "--name", token.rsplit("/", 1)[-1], *args,
+                        "--name", name, *args,
                         *(via or ["-e", self.meeting]), *self.profile)
         self.vital.append("recorder")
         tokens = Tokens(self.session, token)
