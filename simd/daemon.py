@@ -265,9 +265,7 @@ class Sim:
             fed = self.clock.start_tick(range(p.n), time.monotonic())
             faults = self.book.active("faults", p.t)
             host_of = dict(self.host_of)
-        fresh = p.sensors(fed, stamp)
-        for s in fresh:
-            s.lockstep = self.cfg.lockstep
+        fresh = p.sensors(fed, stamp, self.cfg.lockstep)
         batches: dict[str, list[Sensor]] = {}
         due = self.sensor_links.send(fresh, faults, p.t)
         with self.lock:

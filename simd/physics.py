@@ -112,22 +112,24 @@ class Physics:
         return self._sensor(v, self.states[v].tolist(), self.acc[v].tolist(),
                             bool(self.landed[v]), bool(self.failsafe[v]), stamp)
 
-    def sensors(self, vehicles: Iterable[int], stamp: int = 0) -> list[Sensor]:
+    def sensors(self, vehicles: Iterable[int], stamp: int = 0, lockstep: bool = False
+                ) -> list[Sensor]:
         """The measured state of each of ``vehicles`` at the current tick, in that order
-        (the arrays turned into plain floats once for all, not once per vehicle)."""
+        (the arrays turned into plain floats once for all, not once per vehicle), marked
+        with the clock they are sent under."""
         states, acc = self.states.tolist(), self.acc.tolist()
         landed, failsafe = self.landed.tolist(), self.failsafe.tolist()
-        return [self._sensor(v, states[v], acc[v], landed[v], failsafe[v], stamp)
+        return [self._sensor(v, states[v], acc[v], landed[v], failsafe[v], stamp, lockstep)
                 for v in vehicles]
 
     def _sensor(self, v: int, s: list[float], a: list[float], landed: bool, failsafe: bool,
-                stamp: int) -> Sensor:
+                stamp: int, lockstep: bool = False) -> Sensor:
         # plain floats: msgspec encodes them exactly
         self._seq[v] += 1
         return Sensor(seq=self._seq[v], t=self.t, stamp=stamp, id=v, tick=self.tick,
                       pos=(s[0], s[1], s[2]), vel=(s[3], s[4], s[5]), acc=(a[0], a[1], a[2]),
                       att=(s[6], s[7], s[8]), rate=(s[9], s[10], s[11]), landed=landed,
-                      failsafe=failsafe)
+                      failsafe=failsafe, lockstep=lockstep)
 
     def positions(self) -> np.ndarray:
         return self.states[:, X:Z + 1].copy()

@@ -140,11 +140,13 @@ def placement(groups: list[list[int]], cpus: set[int], mode: str = "auto") -> Pl
     - every agent in one agentd (the default up to AGENTS_PER_HOST agents): simd and that
       host on the first CPU, the observers on the others. Its tick is a chain (simd -> the
       host -> simd) that one core runs as fast as two, and a hand-off between two threads of
-      one core does not wait for another, idle, CPU to wake: on this project's 2-core VM
-      lockstep went from 5.5x to 9-11x real time at N = 3 and from 3.7x to 7.1x at N = 10;
+      one core does not wait for another, idle, CPU to wake (on this project's 2-core VM,
+      measured when placement came in: lockstep from 5.5x to 9-11x real time at N = 3 and
+      from 3.7x to 7.1x at N = 10; today's figures: BENCHMARKS.md);
     - several hosts of several agents: host k on CPU k (round robin), simd and the observers
       where the OS puts them: two hosts of 50 no longer share one core now and then (realtime
-      N = 100: 3.0-3.8 % of state intervals late, against 4.5-6.9 % unplaced);
+      N = 100, when placement came in: 3.0-3.8 % of state intervals late, against 4.5-6.9 %
+      unplaced);
     - processes of one agent each are not placed (all on one CPU they answered in 2.1 ms,
       against 1.6 ms unplaced)."""
     none = Placement([None] * len(groups))
