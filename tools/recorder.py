@@ -355,13 +355,17 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
 
     try:
         while not should_stop() and (duration is None or time.monotonic() - start < duration):
-            if not drain_all(20_000):
-                time.sleep(IDLE)
             while not alive_q.empty():
+                # stamped when it happened, logged when taken, like every other message: log
+                # times then rise with the writes, so a split file never reaches back into
+                # the one before it (a change taken after 20 000 messages was logged up to
+                # half a second before them, and replaying the parts failed)
                 key, alive, t_ns = alive_q.get_nowait()
                 alive_seq += 1
                 ev = Liveliness(seq=alive_seq, t=0.0, stamp=t_ns, key=key, alive=alive)
-                sink.write(key, encode(ev), t_ns)
+                sink.write(key, encode(ev), time.time_ns())
+            if not drain_all(20_000):
+                time.sleep(IDLE)
             now = time.monotonic()
             if now - last_flush >= flush_period:
                 sink.flush()

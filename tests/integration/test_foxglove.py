@@ -4,6 +4,7 @@ scene; a split recording adds up to an unsplit one of the same run."""
 
 import pytest
 import zenoh
+from mcap.reader import make_reader
 
 from fleetform.bus import keys
 from fleetform.bus.messages import State, decode
@@ -99,8 +100,14 @@ def test_a_split_recording_adds_up_to_an_unsplit_one_of_the_same_run(tmp_path):
         ps.stop()
     files = sorted(tmp_path.glob("part_*.mcap"), key=lambda f: int(f.stem.split("_")[1]))
     assert len(files) >= 3, [f.name for f in files]
-    for f in files:
+    for f in [*files, whole]:
         assert check(f) == []  # each file complete: summary, index, CRCs
+        # log times rise in the order written (liveliness changes too), so no part reaches
+        # back into the one before it
+        with open(f, "rb") as fh:
+            times = [m.log_time for _s, _c, m in make_reader(fh).iter_messages(
+                log_time_order=False)]
+        assert times == sorted(times), f
 
     def fleet_messages(paths):
         """What the fleet published, per key in arrival order (not the recorders' own
