@@ -103,6 +103,10 @@ def settled_after(t: np.ndarray, err: np.ndarray, bound: float, t0: float) -> fl
 
 
 STEADY = 5.0  # s: a phase's steady window is its last 5 s (its second half if shorter)
+# s: a phase whose first state came this long after it began was not recorded from its start
+# (a later part of a split recording, a recorder started late): settling by that first state
+# is "at most" then, not "at"
+LATE_DATA = 0.05
 
 
 def phase_rows(run: Run, names: list[str] | None = None
@@ -130,10 +134,16 @@ def phase_rows(run: Run, names: list[str] | None = None
         pe = pe[np.isfinite(pe)]
         le = lead[sel][steady]
         le = le[np.isfinite(le)]
+        first = float(t[0] - ph.start)
+        late = first > LATE_DATA
+        settle = {b: settled_after(t, e, b, ph.start) for b in (0.05, 0.01)}
         rows.append({
             "phase": ph.name, "start": ph.start, "end": ph.end,
-            "settle_5cm": settled_after(t, e, 0.05, ph.start),
-            "settle_1cm": settled_after(t, e, 0.01, ph.start),
+            "data_from": float(t[0]),
+            "settle_5cm": settle[0.05], "settle_1cm": settle[0.01],
+            # settled by the first state of a phase recorded from later than its start
+            "settle_5cm_at_most": late and settle[0.05] is not None and settle[0.05] <= first,
+            "settle_1cm_at_most": late and settle[0.01] is not None and settle[0.01] <= first,
             "steady_rms": float(np.sqrt(np.mean(ee ** 2))) if ee.size else None,
             "steady_max": float(ee.max()) if ee.size else None,
             "steady_pairwise_max": float(pe.max()) if pe.size else None,
@@ -166,8 +176,11 @@ def phase_table(rows: list[dict], title: str):
                 "steady max", "at end", "leader RMS", "max tilt"):
         table.add_column(col, justify="left" if col == "phase" else "right")
     for r in rows:
-        table.add_row(r["phase"], f"{r['start']:.1f} s", fmt_value(r["settle_5cm"], " s", digits=1),
-                      fmt_value(r["settle_1cm"], " s", digits=1),
+        late = r.get("data_from", r["start"]) - r["start"] > LATE_DATA
+        start = f"{r['start']:.1f} s" + (f" (data {r['data_from']:.1f} s)" if late else "")
+        settle = [("<= " if r.get(f"{k}_at_most") else "") + fmt_value(r[k], " s", digits=1)
+                  for k in ("settle_5cm", "settle_1cm")]
+        table.add_row(r["phase"], start, *settle,
                       *(fmt_cm(r[k])
                         for k in ("steady_rms", "steady_max", "end_error", "leader_rms")),
                       f"{r['max_tilt_deg']:.1f} deg")

@@ -52,3 +52,24 @@ def test_the_table_shows_every_row():
     con.print(phase_table(rows, "t"))
     text = con.export_text()
     assert "closing" in text and "settled < 1 cm" in text and "4.3 s" in text
+
+
+def test_a_phase_recorded_from_later_than_its_start_settles_at_most_by_its_first_state():
+    """A later part of a split recording (or a recorder started late) holds a phase from
+    its middle: settled by its first state means settled at most then, and says so."""
+    from rich.console import Console
+    run = synthetic_run()
+    run.states = {k: row for k, row in run.states.items() if k >= 300}  # from t = 3 s
+    _, _, _, (r,) = phase_rows(run, names=["closing"])
+    assert r["start"] == 0.0 and r["data_from"] == 3.0
+    # 0.2 * 0.5^3 = 0.025: below 5 cm from the first state on, so "at most 3 s"
+    assert r["settle_5cm"] == 3.0 and r["settle_5cm_at_most"]
+    # below 1 cm from t = 4.32 s, seen in the data: exact
+    assert 4.3 < r["settle_1cm"] < 4.4 and not r["settle_1cm_at_most"]
+    con = Console(width=200, record=True, file=open("/dev/null", "w"))  # noqa: SIM115
+    con.print(phase_table([r], "t"))
+    text = con.export_text()
+    assert "0.0 s (data 3.0 s)" in text and "<= 3.0 s" in text and "<= 4.3" not in text
+    # recorded from its start: no such marks
+    _, _, _, (whole,) = phase_rows(synthetic_run(), names=["closing"])
+    assert not whole["settle_5cm_at_most"] and not whole["settle_1cm_at_most"]
