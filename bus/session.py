@@ -22,6 +22,10 @@ import zenoh
 
 MEETING_POINT = "tcp/127.0.0.1:7447"
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
+# what a security profile's access control must allow; written by fleet secure init into
+# DIR/fleet.json. 2: each recorder's token is fleet/alive/recorder/<name> (1 allowed only
+# fleet/alive/recorder, so a recorder of today would go unseen and fleet up would wait)
+PROFILE_FORMAT = 2
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -136,7 +140,27 @@ def role_file(args: argparse.Namespace, role: str) -> str | None:
     if not path.is_file():
         raise ValueError(f"no identity for {role!r} in {secure} (create the profile with "
                          f"'fleet secure init {secure} -n N')")
+    check_profile(Path(secure))
     return str(path)
+
+
+def check_profile(secure: Path) -> None:
+    """Refuse, in one line, a profile made by an older fleetform whose access control no
+    longer matches the keys (a profile without ``fleet.json`` was not made by ``fleet
+    secure init`` and is taken as it is)."""
+    try:
+        manifest = json.loads((secure / "fleet.json").read_text())
+    except FileNotFoundError:
+        return
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{secure}/fleet.json cannot be read ({exc})") from None
+    got = manifest.get("format", 1) if isinstance(manifest, dict) else 1
+    if got < PROFILE_FORMAT:
+        n = manifest.get("agents", "N") if isinstance(manifest, dict) else "N"
+        raise ValueError(f"the security profile {secure} is of an older fleetform (format "
+                         f"{got}, this one needs {PROFILE_FORMAT}: its access control lacks "
+                         f"keys in use now); make it again with 'fleet secure init {secure} "
+                         f"-n {n} --force'")
 
 
 def config_from_args(args: argparse.Namespace, role: str = "viewer") -> zenoh.Config:

@@ -46,7 +46,7 @@ from pathlib import Path
 
 from fleetform.bus import keys
 from fleetform.bus.messages import CONFIG_KINDS
-from fleetform.bus.session import MEETING_POINT
+from fleetform.bus.session import MEETING_POINT, PROFILE_FORMAT
 
 CONFIG_KEYS = [k.key for k in CONFIG_KINDS]
 ALIVE = "fleet/alive/**"
@@ -269,7 +269,8 @@ def init(dir_: Path, n: int, groups: list[list[int]], addresses: list[str],
         make_identity(dir_, role, ca_key, ca_cert, addresses)
         _write_private(dir_ / f"{role}.json5", json.dumps(
             role_config(dir_, role, policy, meeting), indent=1).encode())
-    manifest = {"agents": n, "hosts": [keys.ids_spec(g) for g in groups], "roles": names,
+    manifest = {"format": PROFILE_FORMAT, "agents": n,
+                "hosts": [keys.ids_spec(g) for g in groups], "roles": names,
                 "meeting_point": meeting, "addresses": addresses}
     _write_private(dir_ / "fleet.json", json.dumps(manifest, indent=1).encode())
     return names

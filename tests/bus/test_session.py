@@ -37,3 +37,22 @@ def test_cli_main_places_the_process_before_it_runs():
         assert os.sched_getaffinity(0) == {first}
     finally:
         os.sched_setaffinity(0, mine)
+
+
+def test_a_profile_of_an_older_fleetform_is_refused_in_one_line(tmp_path):
+    """A profile whose access control predates the keys in use (format 1: one shared
+    recorder token) would leave a recorder unseen: refused, saying how to remake it."""
+    import argparse
+    import json
+
+    from fleetform.bus.session import PROFILE_FORMAT, role_file
+
+    (tmp_path / "viewer.json5").write_text("{}")
+    args = argparse.Namespace(secure=str(tmp_path), zenoh_config=None)
+    assert role_file(args, "viewer") == str(tmp_path / "viewer.json5")  # no manifest: as is
+    (tmp_path / "fleet.json").write_text(json.dumps({"agents": 3, "roles": ["viewer"]}))
+    with pytest.raises(ValueError, match=rf"format 1, this one needs {PROFILE_FORMAT}.*"
+                       rf"fleet secure init {tmp_path} -n 3 --force"):
+        role_file(args, "viewer")
+    (tmp_path / "fleet.json").write_text(json.dumps({"format": PROFILE_FORMAT, "agents": 3}))
+    assert role_file(args, "viewer") == str(tmp_path / "viewer.json5")
