@@ -5,6 +5,8 @@ listed once, with their kinds, in ``bus.messages.CONFIG_KINDS``."""
 
 from __future__ import annotations
 
+import secrets
+
 PREFIX = "fleet"
 TOPOLOGY = "fleet/topology"
 FORMATION = "fleet/formation"
@@ -33,6 +35,11 @@ DERIVED = (FOXGLOVE_POSES, FOXGLOVE_SCENE, FOXGLOVE_METRICS)  # drawn from the f
 def recorder_alive(name: str) -> str:
     """The token of the recorder called ``name`` (``fleet record --name``)."""
     return f"{RECORDER_ALIVE}/{name}"
+
+
+def new_recorder_name() -> str:
+    """A name no other recorder on the bus has (8 random hex digits)."""
+    return secrets.token_hex(4)
 
 
 def sensor(agent_id: int) -> str:

@@ -154,9 +154,11 @@ def check_profile(secure: Path) -> None:
         return
     except (OSError, ValueError) as exc:
         raise ValueError(f"{secure}/fleet.json cannot be read ({exc})") from None
-    got = manifest.get("format", 1) if isinstance(manifest, dict) else 1
+    if not isinstance(manifest, dict):
+        manifest = {}
+    got = manifest.get("format", 1)
     if got < PROFILE_FORMAT:
-        n = manifest.get("agents", "N") if isinstance(manifest, dict) else "N"
+        n = manifest.get("agents", "N")
         raise ValueError(f"the security profile {secure} is of an older fleetform (format "
                          f"{got}, this one needs {PROFILE_FORMAT}: its access control lacks "
                          f"keys in use now); make it again with 'fleet secure init {secure} "

@@ -107,6 +107,12 @@ STEADY = 5.0  # s: a phase's steady window is its last 5 s (its second half if s
 # (a later part of a split recording, a recorder started late): settling by that first state
 # is "at most" then, not "at"
 LATE_DATA = 0.05
+SETTLE_BOUNDS = (("settle_5cm", 0.05), ("settle_1cm", 0.01))  # m
+
+
+def recorded_late(row: dict) -> bool:
+    """Whether a phase row's data begins after the phase did (LATE_DATA)."""
+    return row["data_from"] - row["start"] > LATE_DATA
 
 
 def phase_rows(run: Run, names: list[str] | None = None
@@ -134,16 +140,14 @@ def phase_rows(run: Run, names: list[str] | None = None
         pe = pe[np.isfinite(pe)]
         le = lead[sel][steady]
         le = le[np.isfinite(le)]
-        first = float(t[0] - ph.start)
-        late = first > LATE_DATA
-        settle = {b: settled_after(t, e, b, ph.start) for b in (0.05, 0.01)}
-        rows.append({
-            "phase": ph.name, "start": ph.start, "end": ph.end,
-            "data_from": float(t[0]),
-            "settle_5cm": settle[0.05], "settle_1cm": settle[0.01],
+        row = {"phase": ph.name, "start": ph.start, "end": ph.end, "data_from": float(t[0])}
+        first, late = float(t[0] - ph.start), recorded_late(row)
+        for name, bound in SETTLE_BOUNDS:
+            s_at = row[name] = settled_after(t, e, bound, ph.start)
             # settled by the first state of a phase recorded from later than its start
-            "settle_5cm_at_most": late and settle[0.05] is not None and settle[0.05] <= first,
-            "settle_1cm_at_most": late and settle[0.01] is not None and settle[0.01] <= first,
+            row[f"{name}_at_most"] = late and s_at is not None and s_at <= first
+        rows.append({
+            **row,
             "steady_rms": float(np.sqrt(np.mean(ee ** 2))) if ee.size else None,
             "steady_max": float(ee.max()) if ee.size else None,
             "steady_pairwise_max": float(pe.max()) if pe.size else None,
@@ -176,10 +180,10 @@ def phase_table(rows: list[dict], title: str):
                 "steady max", "at end", "leader RMS", "max tilt"):
         table.add_column(col, justify="left" if col == "phase" else "right")
     for r in rows:
-        late = r.get("data_from", r["start"]) - r["start"] > LATE_DATA
-        start = f"{r['start']:.1f} s" + (f" (data {r['data_from']:.1f} s)" if late else "")
-        settle = [("<= " if r.get(f"{k}_at_most") else "") + fmt_value(r[k], " s", digits=1)
-                  for k in ("settle_5cm", "settle_1cm")]
+        start = f"{r['start']:.1f} s" + (f" (data {r['data_from']:.1f} s)"
+                                         if recorded_late(r) else "")
+        settle = [("<= " if r[f"{k}_at_most"] else "") + fmt_value(r[k], " s", digits=1)
+                  for k, _ in SETTLE_BOUNDS]
         table.add_row(r["phase"], start, *settle,
                       *(fmt_cm(r[k])
                         for k in ("steady_rms", "steady_max", "end_error", "leader_rms")),

@@ -292,12 +292,10 @@ class Fleet:
     def recorder(self, path: str, *args: str, via: list[str] | None = None) -> None:
         """Start ``fleet record`` and wait for its token (declared after its
         subscriptions, so once seen here they are known to the fleet too)."""
-        import secrets
-
         from fleetform.bus import keys
 
         # its own name: another recorder already running must not pass for it
-        name = secrets.token_hex(4)
+        name = keys.new_recorder_name()
         token = keys.recorder_alive(name)
         self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q",
                         "--name", name, *args,

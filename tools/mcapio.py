@@ -37,6 +37,13 @@ REPEATS_UNTIL = "config_repeats_until"
 class RecordingError(ValueError):
     """A file that is not a readable MCAP recording; one-line reason."""
 
+    @classmethod
+    def unreadable(cls, path: str | Path, exc: Exception) -> RecordingError:
+        """The one line for a file that cannot be opened or is not a complete MCAP."""
+        if isinstance(exc, OSError):
+            return cls(f"cannot open {path}: {exc.strerror}")
+        return cls(f"{path} is not a complete MCAP file ({exc}); try 'fleet mcap recover'")
+
 
 @dataclass
 class Record:
@@ -82,14 +89,13 @@ def check(path: str | Path) -> list[Damage]:
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
-        raise RecordingError(f"cannot open {path}: {exc.strerror}") from None
+        raise RecordingError.unreadable(path, exc) from None
     out: list[Damage] = []
     with f:
         try:
             summary = make_reader(f).get_summary()
         except (McapError, ValueError, EOFError) as exc:
-            raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try 'fleet "
-                                 "mcap recover'") from None
+            raise RecordingError.unreadable(path, exc) from None
         if summary is None:
             raise RecordingError(f"{path} has no summary (cut by a crash?); try 'fleet mcap "
                                  "recover'")
@@ -127,7 +133,7 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
-        raise RecordingError(f"cannot open {path}: {exc.strerror}") from None
+        raise RecordingError.unreadable(path, exc) from None
     with f:
         try:
             reader = make_reader(f)
@@ -135,8 +141,7 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
                 yield Record(channel.topic, msg.log_time, msg.publish_time, msg.sequence,
                              bytes(msg.data))
         except (McapError, ValueError, EOFError) as exc:
-            raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try "
-                                 "'fleet mcap recover'") from None
+            raise RecordingError.unreadable(path, exc) from None
 
 
 def first_log_time(path: str | Path) -> int:
@@ -144,11 +149,8 @@ def first_log_time(path: str | Path) -> int:
     try:
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
-    except OSError as exc:
-        raise RecordingError(f"cannot open {path}: {exc.strerror}") from None
-    except (McapError, ValueError, EOFError) as exc:
-        raise RecordingError(f"{path} is not a complete MCAP file ({exc}); try "
-                             "'fleet mcap recover'") from None
+    except (OSError, McapError, ValueError, EOFError) as exc:
+        raise RecordingError.unreadable(path, exc) from None
     stats = summary.statistics if summary is not None else None
     return stats.message_start_time if stats else 0
 

@@ -17,7 +17,6 @@ import argparse
 import json
 import queue
 import re
-import secrets
 import sys
 import time
 from collections.abc import Callable
@@ -50,7 +49,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
-from fleetform.scenarios.book import KEEP_PER_KIND
+from fleetform.scenarios.book import ConfigBook
 from fleetform.tools.mcapio import REPEATS_UNTIL
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
@@ -228,10 +227,11 @@ class SplitSink:
     ``split_duration`` s of log time. Counts, sequence gaps and the scene carry across.
 
     Configuration is state, not an event: each later file begins with the configuration
-    messages received so far (the newest KEEP_PER_KIND of each key, as an agent keeps
-    them), logged just before its first message and marked by REPEATS_UNTIL in its
-    metadata, so a later part alone knows the graph and formation its states fly on (as
-    rosbag2 repeats transient-local topics in each split file)."""
+    messages received so far that an agent would hold (a ConfigBook of its own decides:
+    valid ones, the newest of each kind, the first of a version), as they came, logged just
+    before its first message and marked by REPEATS_UNTIL in its metadata, so a later part
+    alone knows the graph and formation its states fly on (as rosbag2 repeats
+    transient-local topics in each split file)."""
 
     CHECK_EVERY = 256  # writes between size checks (a tell() per message is not free)
 
@@ -245,7 +245,9 @@ class SplitSink:
         self.stats = RecorderStats()
         self._last_seq: dict[str, int] = {}
         self._scene = SceneFromMessages()
-        # (configuration key, version) -> (payload, stamp, seq), in the order received
+        # the configuration an agent would hold, and each message's bytes as received:
+        # (key, version) -> (payload, stamp, seq), in the order received
+        self._book = ConfigBook()
         self._config: dict[tuple[str, int], tuple[bytes, int, int]] = {}
         self.files: list[str] = []
         self._writes = 0
@@ -273,12 +275,14 @@ class SplitSink:
             msg = decode(data, kind.type)
         except DecodeError:
             return  # what no agent would hold is not repeated (it is recorded as it came)
-        if (key, msg.version) in self._config:
-            return  # republished (or forged with other content): the first is what agents hold
+        before = self._book.changes
+        self._book.add(msg)
+        if self._book.changes == before:
+            return  # known, invalid, or a version held with other content
         self._config[key, msg.version] = (data, msg.stamp, msg.seq)
-        versions = [v for k, v in self._config if k == key]
-        if len(versions) > KEEP_PER_KIND:
-            del self._config[key, min(versions)]
+        held = {m.version for m in self._book.messages[kind.name]}
+        for k, v in [kv for kv in self._config if kv[0] == key and kv[1] not in held]:
+            del self._config[k, v]  # the book let it go (it keeps the newest per kind)
 
     def _close(self) -> None:
         self.sink.finish()
@@ -328,7 +332,8 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     alive_sub = session.liveliness().declare_subscriber(
         "fleet/alive/**", lambda s: alive_q.put(
             (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
-    token = session.liveliness().declare_token(keys.recorder_alive(name or random_name()))
+    token = session.liveliness().declare_token(
+        keys.recorder_alive(name or keys.new_recorder_name()))
     if on_ready is not None:
         on_ready()
     alive_seq = 0
@@ -464,10 +469,6 @@ def run_record(args: argparse.Namespace) -> int:
     print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
           f"({st.gaps} missing by seq)", file=sys.stderr)
     return 0
-
-
-def random_name() -> str:
-    return secrets.token_hex(4)
 
 
 def recorder_name(text: str) -> str:

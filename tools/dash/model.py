@@ -125,17 +125,20 @@ class FleetModel:
         self._in_force: dict[str, int | None] = dict.fromkeys(KIND_NAMES)
         self._stores = {"topology": self.topologies, "formation": self.formations,
                         "reference": self.references, "faults": self.faults}
-        self._in_nbrs: tuple[int, dict[int, set[int]]] = (-1, {})  # (topology version, map)
+        # per topology version: receiver -> its in-neighbours (around a switch, rows and
+        # states are on two versions at once)
+        self._in_nbrs: dict[int, dict[int, set[int]]] = {}
         self._updates = 0  # bumped by every state, status and configuration
         self._errors: tuple[int, dict[int, float]] = (-1, {})  # (updates, formation errors)
 
-    def _in_neighbours(self, topo: Topology) -> dict[int, set[int]]:
-        if self._in_nbrs[0] != topo.version:
-            m: dict[int, set[int]] = {}
+    def in_neighbours(self, topo: Topology) -> dict[int, set[int]]:
+        """Receiver -> the agents it listens to in ``topo`` (built once per version)."""
+        m = self._in_nbrs.get(topo.version)
+        if m is None:
+            m = self._in_nbrs[topo.version] = {}
             for j, i in topo.edges:
                 m.setdefault(i, set()).add(j)
-            self._in_nbrs = (topo.version, m)
-        return self._in_nbrs[1]
+        return m
 
     # -- updates -------------------------------------------------------------------------
     def agent(self, i: int) -> AgentView:
@@ -155,7 +158,7 @@ class FleetModel:
         a.losses.append((st.tick, dict(st.lost)))
         topo = self.active("topology", st.t)
         if topo is not None:
-            a.note_use(self._in_neighbours(topo).get(st.id, set()), set(st.neighbours))
+            a.note_use(self.in_neighbours(topo).get(st.id, set()), set(st.neighbours))
         self._updates += 1
         if prev_mode is not None and prev_mode != st.mode:
             self.events.append(Event(now, f"agent {st.id}: {prev_mode} -> {st.mode}"))

@@ -70,11 +70,11 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
     out.append("\n i\\j" + "".join(f"{j:>{cell}}" for j in ids), "bold")
     for i in ids:
         row_topo = m.row_topology(i)
-        edges = set(row_topo.edges) if row_topo else set()
+        heard = m.in_neighbours(row_topo).get(i, set()) if row_topo else set()
         pin = row_topo.pinned.get(i) if row_topo else None
         out.append(f"\n{i:>3}{'*' if pin else ' '} ")
         for j in ids:
-            if (j, i) not in edges:
+            if j not in heard:
                 out.append(f"{'·':>{cell}}", "dim")
                 continue
             age, loss = m.link(j, i)
