@@ -74,12 +74,35 @@ class AgentCore:
         self.nonfinite_count = 0
         self.controller_errors = 0
         self.info = StepInfo()
+        self._decided: tuple | None = None  # what report() builds the state from
+        self._listening_memo: tuple | None = None
 
     def _in_force(self, t: float) -> tuple[Formation | None, Topology | None, Reference | None]:
         """(formation, topology, reference) in force at t, looked up once per step."""
         book = self.book
         return book.active("formation", t), book.active("topology", t), \
             book.active("reference", t)
+
+    def _listening(self, form: Formation, topo: Topology | None, ref: Reference | None
+                   ) -> tuple[tuple[float, float] | None, float, list[tuple[int, Any]]]:
+        """(delta_i, b_i, [(j, delta_j) for the in-neighbours j in the formation]) under
+        this configuration; the same every tick until it changes, so it is kept."""
+        key = (form, topo, ref is not None)
+        memo = self._listening_memo
+        if memo is not None and memo[0][0] is form and memo[0][1] is topo and \
+                memo[0][2] == key[2]:
+            return memo[1]
+        delta_i = form.offsets.get(self.id)
+        listened: list[tuple[int, Any]] = []
+        pinned = 0.0
+        if topo is not None and delta_i is not None:
+            graph = self.book.graphs[topo.version]
+            pinned = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
+            listened = [(j, form.offsets[j]) for j in graph.in_neighbours(self.id)
+                        if j in form.offsets]
+        value = (delta_i, pinned, listened)
+        self._listening_memo = (key, value)
+        return value
 
     def situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo,
                   form: Formation | None, topo: Topology | None, ref: Reference | None
@@ -90,27 +113,22 @@ class AgentCore:
         if form is None:
             return None
         reference = evaluate(ref.kind, ref.params, t) if ref is not None else None
-        delta_i = form.offsets.get(self.id)
+        delta_i, pinned, listened = self._listening(form, topo, ref)
         r = reference[0] if reference is not None else (0.0, 0.0)
         target = (float(r[0] + delta_i[0]), float(r[1] + delta_i[1])) if delta_i else (0.0, 0.0)
-        in_nb: list[int] = []
         usable: dict[int, Neighbour] = {}
-        pinned = 0.0
-        if topo is not None and delta_i is not None:
-            graph = self.book.graphs[topo.version]
-            pinned = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
-            for j in graph.in_neighbours(self.id):
-                if j not in form.offsets:
-                    continue
-                in_nb.append(j)
-                st = neighbours.get(j)
-                if st is None:
-                    continue
-                age = max(t - st.t, 0.0)
-                if age > self.stale_after:
-                    continue  # stale data leaves the sums (the degree is renormalised)
-                usable[j] = Neighbour(st, age, form.offsets[j])
-                info.used[j] = NeighbourUse(seq=st.seq, age=age)
+        used = info.used
+        stale_after = self.stale_after
+        for j, offset in listened:
+            st = neighbours.get(j)
+            if st is None:
+                continue
+            age = max(t - st.t, 0.0)
+            if age > stale_after:
+                continue  # stale data leaves the sums (the degree is renormalised)
+            usable[j] = Neighbour(st, age, offset)
+            used[j] = NeighbourUse(seq=st.seq, age=age)
+        in_nb = [j for j, _ in listened]
         return Situation(agent=self.id, t=t, control_hz=self.control_hz, sensor=sensor,
                          altitude=form.altitude, offset=delta_i, target=target,
                          reference=reference, reference_msg=ref, pinned=pinned,
@@ -138,6 +156,13 @@ class AgentCore:
 
         ``neighbours`` maps in-neighbour ids to the state to use (the daemon picks it:
         previous tick in lockstep, latest in realtime)."""
+        return self.decide(sensor, neighbours, stamp), self.report()
+
+    def decide(self, sensor: Sensor, neighbours: Mapping[int, State], stamp: int = 0
+               ) -> Command:
+        """The first half of ``step``: the command. ``report`` then gives the state of
+        the same tick; a host puts every command before it builds any state, since the
+        vehicles wait for commands and only neighbours (a tick later) for states."""
         info = StepInfo()
         t = sensor.t
         form, topo, ref = self._in_force(t)
@@ -165,14 +190,22 @@ class AgentCore:
             u = (prm.m * prm.g, 0.0, 0.0, 0.0)
         self.info = info
         self._cmd_seq += 1
+        self._decided = (sensor, stamp, form, topo, ref, target, u)
+        return Command(seq=self._cmd_seq, t=t, stamp=stamp, id=self.id, sensor_seq=sensor.seq,
+                       tick=sensor.tick, u=u)
+
+    def report(self) -> State:
+        """The state of the tick ``decide`` last computed (once per decide)."""
+        if self._decided is None:
+            raise RuntimeError("report() without a decide() before it")
+        sensor, stamp, form, topo, ref, target, u = self._decided
+        self._decided = None
+        info = self.info
         self._state_seq += 1
-        cmd = Command(seq=self._cmd_seq, t=t, stamp=stamp, id=self.id, sensor_seq=sensor.seq,
-                      tick=sensor.tick, u=u)
-        state = State(seq=self._state_seq, t=t, stamp=stamp, id=self.id, tick=sensor.tick,
-                      pos=sensor.pos, vel=sensor.vel, acc=sensor.acc, att=sensor.att,
-                      topology_version=topo.version if topo else 0,
-                      formation_version=form.version if form else 0,
-                      reference_version=ref.version if ref else 0,
-                      neighbours=info.used, mode=info.mode, target=target, u=u,
-                      acc_d=info.acc_d, controller_errors=self.controller_errors)
-        return cmd, state
+        return State(seq=self._state_seq, t=sensor.t, stamp=stamp, id=self.id,
+                     tick=sensor.tick, pos=sensor.pos, vel=sensor.vel, acc=sensor.acc,
+                     att=sensor.att, topology_version=topo.version if topo else 0,
+                     formation_version=form.version if form else 0,
+                     reference_version=ref.version if ref else 0,
+                     neighbours=info.used, mode=info.mode, target=target, u=u,
+                     acc_d=info.acc_d, controller_errors=self.controller_errors)

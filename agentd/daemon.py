@@ -129,6 +129,7 @@ class AgentNode:
         self._view_seq = 0
         self._held_seq = 0
         self._last_tick_wall: float | None = None
+        self._tick_wall = 0.0  # wall clock of the last decide (perf_counter)
         self._period: float | None = None
         self._period_var = 0.0
 
@@ -243,9 +244,9 @@ class AgentNode:
             self.handed.append(st)
 
     # -- the step ------------------------------------------------------------------------
-    def loop_timing(self) -> tuple[float, float]:
-        """EWMA of the loop period and its variance (wall clock), as (Hz, jitter ms)."""
-        now = time.perf_counter()
+    def loop_timing(self, now: float) -> tuple[float, float]:
+        """EWMA of the loop period and its variance (wall clock ``now`` of this tick's
+        step), as (Hz, jitter ms)."""
         last, self._last_tick_wall = self._last_tick_wall, now
         if last is None:
             return 0.0, 0.0
@@ -258,12 +259,21 @@ class AgentNode:
             self._period_var = 0.95 * (self._period_var + 0.05 * d * d)
         return min(1.0 / max(self._period, 1e-6), 1e6), min(self._period_var ** 0.5 * 1e3, 1e6)
 
-    def step(self, s: Sensor, stamp: int) -> tuple[Command, State]:
-        """Tick ``s.tick`` of this agent (lock held; neighbours already drained)."""
-        loop_hz, jitter_ms = self.loop_timing()
+    def decide(self, s: Sensor, stamp: int) -> Command:
+        """Tick ``s.tick`` of this agent: its command (lock held; neighbours already
+        drained). ``report`` gives the tick's state once the host's commands are out."""
+        self._tick_wall = time.perf_counter()
         view = self.neighbours.view(s.t, self.core.book.active("faults", s.t))
-        cmd, st = self.core.step(s, view, stamp=stamp)
+        cmd = self.core.decide(s, view, stamp=stamp)
         self.last_sensor, self.last_u = s, cmd.u
+        return cmd
+
+    def report(self) -> State:
+        """The state of the tick ``decide`` computed, with this node's link and loop
+        figures (lock held)."""
+        loop_hz, jitter_ms = self.loop_timing(self._tick_wall)
+        st = self.core.report()
+        s = self.last_sensor
         errors = self.core.controller_errors
         if errors > self._errors_told and (errors == 1 or errors >= 10 * self._errors_told):
             # 1, 10, 100, ... failures: told, not flooding; State.controller_errors counts
@@ -275,7 +285,7 @@ class AgentNode:
             st.rejected = self.host.rejects.as_dict()
         st.lost = self.neighbours.lost()
         st.loop_hz, st.loop_jitter_ms = loop_hz, jitter_ms
-        return cmd, st
+        return st
 
     def publish(self, st: State, view_every: int) -> None:
         self.pub_state.put(encode(st))
@@ -435,34 +445,35 @@ class Host:
         is one more wake-up of simd on the tick's critical path)."""
         stamp = time.time_ns()
         nodes = [self.nodes[s.id] for s in sensors]
-        out: list[tuple[Command, State]] = []
         with self.lock:
             self.t = max(s.t for s in sensors)
             for n in nodes:
                 n.sync_subscriptions(self.t)
             if lockstep:
                 self._wait_for_neighbours(nodes, answered)
-            else:
-                for n in nodes:
-                    n.drain()
         size = len(nodes) if lockstep else CMD_CHUNK
         for k in range(0, len(nodes), size):
+            part = nodes[k:k + size]
             with self.lock:
-                chunk = [n.step(s, stamp) for n, s in zip(nodes[k:k + size],
-                                                          sensors[k:k + size], strict=True)]
+                if not lockstep:  # realtime: what arrived by now, drained chunk by chunk
+                    for n in part:
+                        n.drain()
+                chunk = [n.decide(s, stamp) for n, s in zip(part, sensors[k:k + size],
+                                                            strict=True)]
             # commands first: they close the vehicles' loops; neighbours wait for states
             if self.single:
-                self.pub_cmd.put(encode(chunk[0][0]))
+                self.pub_cmd.put(encode(chunk[0]))
             else:
                 self._cmd_seq += 1
                 self.pub_cmd.put(encode(CommandBatch(seq=self._cmd_seq, t=self.t, stamp=stamp,
-                                                     commands=[c for c, _ in chunk])))
-            out += chunk
-        for n, (_, st) in zip(nodes, out, strict=True):
+                                                     commands=chunk)))
+        with self.lock:
+            out = [n.report() for n in nodes]
+        for n, st in zip(nodes, out, strict=True):
             n.publish(st, self.cfg.view_every)
         if not self.single:
             with self.lock:
-                for _, st in out:
+                for st in out:
                     for i in self.listeners.get(st.id, ()):
                         self.nodes[i].hand(st)
 

@@ -53,47 +53,57 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
                     a1, a2, use_neighbour_acc, normalize, v_max, e_max)
 
 
-def _sat(z: float, lim: float) -> tuple[float, float]:
-    """lim tanh(z / lim) and its derivative (z and 1 without a limit)."""
-    if not math.isfinite(lim):
-        return z, 1.0
-    th = math.tanh(z / lim)
-    return lim * th, 1.0 - th * th
-
-
 def _bounded(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot, a1,
              a2, use_neighbour_acc, normalize, v_max, e_max):
-    if normalize or math.isfinite(v_max) or math.isfinite(e_max):
+    # Both axes in one pass over the neighbours, written out: this runs for every agent at
+    # every tick, and Python's per-call and per-list costs were most of it. Each axis adds
+    # its terms in the same order as the formula above, so the floats are those of the
+    # plain loop (tests/control/test_consensus.py holds it to that loop).
+    isfinite = math.isfinite
+    if normalize or isfinite(v_max) or isfinite(e_max):
         d = b_i + sum(a_ij)
     else:  # the law as printed sums from b_i: kept, so its reference figures stay bit for bit
         d = b_i
         for a in a_ij:
             d += a
     scale = 1.0 / d if normalize else 1.0
-    w = [a * scale for a in a_ij]
     b = b_i * scale
     dd = d * scale  # 1 when normalised
-    acc: list[float] = []
-    e1s: list[float] = []
-    e2s: list[float] = []
-    for k in (0, 1):
-        xi = x_i[k] - delta_i[k]
-        e1 = b * (r[k] + delta_i[k] - x_i[k])
-        s_v = b * r_dot[k]
-        s_a = b * r_ddot[k]
-        for j, wj in enumerate(w):
-            e1 += wj * ((x_j[j][k] - delta_j[j][k]) - xi)
-            s_v += wj * v_j[j][k]
-            if use_neighbour_acc:
-                s_a += wj * acc_j[j][k]
-        e1_dot = s_v - dd * v_i[k]
-        s, ds = _sat(a1 * e1, v_max)
-        p, _ = _sat(e1, e_max)
-        e2 = v_i[k] - (s_v + s) / dd
-        acc.append((s_a + ds * a1 * e1_dot) / dd + dd * p - a2 * e2)
-        e1s.append(e1)
-        e2s.append(e2)
-    return (acc[0], acc[1]), (e1s[0], e1s[1]), (e2s[0], e2s[1])
+    x0, x1 = x_i
+    d0, d1 = delta_i
+    xi0, xi1 = x0 - d0, x1 - d1
+    e10 = b * (r[0] + d0 - x0)
+    e11 = b * (r[1] + d1 - x1)
+    sv0, sv1 = b * r_dot[0], b * r_dot[1]
+    sa0, sa1 = b * r_ddot[0], b * r_ddot[1]
+    for j, a in enumerate(a_ij):
+        wj = a * scale
+        xj, dj, vj = x_j[j], delta_j[j], v_j[j]
+        e10 += wj * ((xj[0] - dj[0]) - xi0)
+        e11 += wj * ((xj[1] - dj[1]) - xi1)
+        sv0 += wj * vj[0]
+        sv1 += wj * vj[1]
+        if use_neighbour_acc:
+            aj = acc_j[j]
+            sa0 += wj * aj[0]
+            sa1 += wj * aj[1]
+    v0, v1 = v_i
+    # s(a1 e1), s'(a1 e1) and p(e1) of the docstring: identity without a limit
+    if isfinite(v_max):
+        th0, th1 = math.tanh(a1 * e10 / v_max), math.tanh(a1 * e11 / v_max)
+        s0, s1 = v_max * th0, v_max * th1
+        ds0, ds1 = 1.0 - th0 * th0, 1.0 - th1 * th1
+    else:
+        s0, s1, ds0, ds1 = a1 * e10, a1 * e11, 1.0, 1.0
+    if isfinite(e_max):
+        p0, p1 = e_max * math.tanh(e10 / e_max), e_max * math.tanh(e11 / e_max)
+    else:
+        p0, p1 = e10, e11
+    e20 = v0 - (sv0 + s0) / dd
+    e21 = v1 - (sv1 + s1) / dd
+    acc0 = (sa0 + ds0 * a1 * (sv0 - dd * v0)) / dd + dd * p0 - a2 * e20
+    acc1 = (sa1 + ds1 * a1 * (sv1 - dd * v1)) / dd + dd * p1 - a2 * e21
+    return (acc0, acc1), (e10, e11), (e20, e21)
 
 
 def tanh_velocity(x_i: Vec, delta_i: Vec, x_j: Rows, delta_j: Rows, a_ij: Sequence[float],

@@ -44,6 +44,14 @@ class BacksteppingConsensus:
         self._hold: Vec2 | None = None  # xy held while nobody is heard
         self.e1: Vec2 = (0.0, 0.0)
         self.e2: Vec2 = (0.0, 0.0)
+        g = self.gains
+        # per-tick constants, computed once (the same floats as computed in the step)
+        self._fresh_age = g.fresh_acc_ticks / control_hz + 1e-9
+        self._predict_age = g.predict_max_ticks / control_hz + 1e-9
+        self._commanded = g.neighbour_acc_source == "commanded"
+        self._carry_model = g.delay_model == "reference"
+        self._hover_thrust = 0.5 * params.m * params.g
+        self._carry_memo: tuple = (None, None, None)  # (reference, time, r at that time)
 
     def reset(self) -> None:
         """On the ground, waiting for a formation: forget the previous desired angle."""
@@ -69,29 +77,30 @@ class BacksteppingConsensus:
         r, r_dot, r_ddot = s.reference if s.reference is not None else (zero, zero, zero)
         ref = s.reference_msg
         g = self.gains
-        carry = g.delay_model == "reference" and ref is not None
+        carry = self._carry_model and ref is not None
+        commanded = self._commanded
         xj, vj, aj, dj = [], [], [], []
+        neighbours = s.neighbours
         for j in s.in_neighbours:
-            nb = s.neighbours.get(j)
+            nb = neighbours.get(j)
             if nb is None:
                 continue
             st, age = nb.state, nb.age
             p, vel = st.pos, st.vel
-            a = st.acc_d if g.neighbour_acc_source == "commanded" else st.acc
+            a = st.acc_d if commanded else st.acc
             if carry and age > 1e-9:
                 # a rigid formation following r moves with it: carry the neighbour's data of
                 # age tau to now by the reference's own motion over tau (exact in steady state)
-                rp, rv, ra = evaluate(ref.kind, ref.params, s.t - age)
+                rp, rv, ra = self._reference_at(ref, s.t - age)
                 p = (p[0] + r[0] - rp[0], p[1] + r[1] - rp[1])
                 vel = (vel[0] + r_dot[0] - rv[0], vel[1] + r_dot[1] - rv[1])
                 a = (a[0] + r_ddot[0] - ra[0], a[1] + r_ddot[1] - ra[1])
                 xj.append(p)
-            elif g.predict_neighbours and age <= g.predict_max_ticks / self.control_hz + 1e-9:
+            elif g.predict_neighbours and age <= self._predict_age:
                 xj.append((p[0] + vel[0] * age, p[1] + vel[1] * age))
             else:
                 xj.append(p)
-            fresh = age <= g.fresh_acc_ticks / self.control_hz + 1e-9
-            if fresh or not g.latency_compensation:
+            if age <= self._fresh_age or not g.latency_compensation:
                 aj.append(a)
             else:
                 # a delayed acceleration fed forward closes a loop with too little phase
@@ -105,6 +114,15 @@ class BacksteppingConsensus:
             return self._hold_acceleration(x, v), "holding"  # hears nobody, no reference
         self._hold = None
         return self.consensus(x, v, s.offset, xj, vj, aj, dj, b_i, r, r_dot, r_ddot), "flying"
+
+    def _reference_at(self, ref, t: float) -> tuple[Vec2, Vec2, Vec2]:
+        """r, r', r'' at t; neighbours of one age share it, so the last one is kept."""
+        memo_ref, memo_t, value = self._carry_memo
+        if memo_ref is ref and memo_t == t:
+            return value
+        value = evaluate(ref.kind, ref.params, t)
+        self._carry_memo = (ref, t, value)
+        return value
 
     def consensus(self, x, v, delta_i, xj, vj, aj, dj, b_i, r, r_dot, r_ddot) -> Vec2:
         g = self.gains

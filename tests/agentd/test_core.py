@@ -66,3 +66,27 @@ def test_outputs_always_finite():
     big = state_of(1, 0.99, (1e5, -1e5, 1.0))
     cmd, _ = a.step(sensor(), {1: big})
     assert np.all(np.isfinite(cmd.u))
+
+
+def test_decide_then_report_is_step_and_a_configuration_change_is_seen():
+    """A host puts every command before it builds a state (decide, then report): the two
+    halves give what step gives, and the listening kept between ticks follows a switch."""
+    import msgspec
+    import pytest
+
+    cores = [AgentCore(1), AgentCore(1)]
+    for c in cores:
+        c.book.add(topo(1))
+        c.book.add(form(2))
+        # from t = 2: agent 1 listens to agent 0 instead of agent 2
+        c.book.add(topo(3, t_apply=2.0, edges=((0, 1), (1, 2), (2, 0))))
+    nb = {0: state_of(0, 0.99, (0.2, 0.0, 1.0)), 2: state_of(2, 0.99, (2.1, 0.0, 1.0))}
+    for t in (1.0, 2.0):
+        nb = {j: msgspec.structs.replace(st, t=t - 0.01) for j, st in nb.items()}
+        s = sensor(t=t, pos=(0.9, 0.1, 1.0), agent=1)
+        cmd, st = cores[0].step(s, nb)
+        assert cores[1].decide(s, nb) == cmd
+        assert cores[1].report() == st
+        assert list(st.neighbours) == ([2] if t < 2.0 else [0])
+    with pytest.raises(RuntimeError):
+        cores[1].report()  # one state per decided tick

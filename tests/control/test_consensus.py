@@ -72,3 +72,72 @@ def test_tanh_protocol_saturates_and_vanishes_in_formation():
     assert np.all(np.abs(v) <= 0.7 + 1e-12)
     v0 = tanh_velocity(DELTA_I, DELTA_I, DELTA_J, DELTA_J, np.ones(2), 1.0, r, k=0.7)
     assert np.allclose(v0, 0.0)
+
+
+def _plain_loop(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot, a1,
+                a2, use_neighbour_acc, normalize, v_max, e_max):
+    """The law of consensus_acceleration's docstring, axis by axis and term by term as the
+    formula reads (the library's own form is written out for speed): the oracle it must
+    equal bit for bit, since the reference figures and the lockstep parity pin its floats."""
+    import math
+
+    def sat(z, lim):
+        if not math.isfinite(lim):
+            return z, 1.0
+        th = math.tanh(z / lim)
+        return lim * th, 1.0 - th * th
+
+    if normalize or math.isfinite(v_max) or math.isfinite(e_max):
+        d = b_i + sum(a_ij)
+    else:
+        d = b_i
+        for a in a_ij:
+            d += a
+    scale = 1.0 / d if normalize else 1.0
+    w = [a * scale for a in a_ij]
+    b = b_i * scale
+    dd = d * scale
+    acc, e1s, e2s = [], [], []
+    for k in (0, 1):
+        xi = x_i[k] - delta_i[k]
+        e1 = b * (r[k] + delta_i[k] - x_i[k])
+        s_v = b * r_dot[k]
+        s_a = b * r_ddot[k]
+        for j, wj in enumerate(w):
+            e1 += wj * ((x_j[j][k] - delta_j[j][k]) - xi)
+            s_v += wj * v_j[j][k]
+            if use_neighbour_acc:
+                s_a += wj * acc_j[j][k]
+        e1_dot = s_v - dd * v_i[k]
+        s, ds = sat(a1 * e1, v_max)
+        p, _ = sat(e1, e_max)
+        e2 = v_i[k] - (s_v + s) / dd
+        acc.append((s_a + ds * a1 * e1_dot) / dd + dd * p - a2 * e2)
+        e1s.append(e1)
+        e2s.append(e2)
+    return (acc[0], acc[1]), (e1s[0], e1s[1]), (e2s[0], e2s[1])
+
+
+def test_law_is_bit_for_bit_the_plain_loop():
+    from hypothesis import given, settings
+    from hypothesis import strategies as hs
+
+    num = hs.floats(-50.0, 50.0, allow_nan=False)
+    vec = hs.tuples(num, num)
+    limit = hs.sampled_from([float("inf"), 0.5, 2.0])
+
+    @settings(max_examples=400, deadline=None, derandomize=True)
+    @given(x=vec, v=vec, d=vec, r=hs.tuples(vec, vec, vec),
+           nb=hs.lists(hs.tuples(vec, vec, vec, vec, hs.floats(0.1, 2.0)), max_size=4),
+           b_i=hs.sampled_from([0.0, 1.0, 0.7]), a1=hs.floats(0.5, 10.0),
+           a2=hs.floats(0.5, 10.0), use_acc=hs.booleans(), normalize=hs.booleans(),
+           v_max=limit, e_max=limit)
+    def check(x, v, d, r, nb, b_i, a1, a2, use_acc, normalize, v_max, e_max):
+        if b_i == 0.0 and not nb:
+            return  # d = 0: the caller holds position instead
+        xj, vj, aj, dj, a_ij = ([row[k] for row in nb] for k in range(5))
+        args = (x, v, d, xj, vj, aj, dj, a_ij, b_i, *r, a1, a2, use_acc, normalize, v_max,
+                e_max)
+        assert consensus_acceleration(*args) == _plain_loop(*args)
+
+    check()
