@@ -47,18 +47,12 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
     V' = -p(e1) s(a1 e1) - a2 e2^2 <= 0 for any error: an agent far from its place asks for
     at most about v_max approach speed and e_max of coupling, not a1 and 1 times metres.
     """
-    # one computation for both forms: without normalisation or limits it is eq. 38 exactly
-    # (scale 1, s(z) = z, s' = 1, p(z) = z), the same floats as the law as printed
-    return _bounded(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot,
-                    a1, a2, use_neighbour_acc, normalize, v_max, e_max)
-
-
-def _bounded(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot, a1,
-             a2, use_neighbour_acc, normalize, v_max, e_max):
-    # Both axes in one pass over the neighbours, written out: this runs for every agent at
-    # every tick, and Python's per-call and per-list costs were most of it. Each axis adds
-    # its terms in the same order as the formula above, so the floats are those of the
-    # plain loop (tests/control/test_consensus.py holds it to that loop).
+    # One computation for both forms: without normalisation or limits it is eq. 38 exactly
+    # (scale 1, s(z) = z, s' = 1, p(z) = z), the same floats as the law as printed. Both
+    # axes in one pass over the neighbours, written out: this runs for every agent at every
+    # tick, and Python's per-call and per-list costs were most of it. Each axis adds its
+    # terms in the order of the formula, so the floats are those of the plain loop
+    # (tests/control/test_consensus.py holds it to that loop).
     isfinite = math.isfinite
     if normalize or isfinite(v_max) or isfinite(e_max):
         d = b_i + sum(a_ij)
