@@ -52,6 +52,11 @@ ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
 LATE_MS = 15.0  # a state interval above this is a miss (nominal 10 ms at 100 Hz)
 
 
+# what a full run measures, in this order (``--only`` takes any of them)
+PARTS = ["step", "latency", "realtime", "lockstep", "memory", "secure", "recorder", "dash",
+         "foxglove"]
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     b = sub.add_parser("bench", help="measure and write BENCHMARKS.md",
                        description="Benchmarks: control step, sensor-to-command latency vs a "
@@ -64,8 +69,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     b.add_argument("--port-base", type=int, default=17800,
                    help="loopback ports used from here on (default 17800)")
     b.add_argument("--only", nargs="+", metavar="PART", default=None,
-                   choices=["step", "latency", "realtime", "lockstep", "memory", "secure",
-                            "recorder", "dash", "foxglove"],
+                   choices=PARTS,
                    help="measure only these parts (the rest of an earlier run's figures are "
                         "kept from OUTPUT.json)")
     b.set_defaults(func=run_bench)
@@ -659,8 +663,7 @@ def run_bench(args: argparse.Namespace) -> int:
     rt_s = 8.0 if quick else 20.0
     port = args.port_base
     res: dict = json.loads(out_json.read_text()) if args.only and out_json.exists() else {}
-    parts = args.only or ["step", "latency", "realtime", "lockstep", "memory", "secure",
-                          "recorder", "dash", "foxglove"]
+    parts = args.only or PARTS
     jobs = []
     if "step" in parts:
         jobs.append(("control step", lambda: res.__setitem__("step", control_step_us())))
@@ -718,10 +721,17 @@ def run_bench(args: argparse.Namespace) -> int:
             prog.advance(task)
             out_json.write_text(json.dumps(res, indent=1))
     probe.append(speed_probe_s())
-    # with --only the figures kept from the earlier run keep that run's probe
-    res["probe_only" if args.only else "probe"] = probe
+    today = time.strftime("%Y-%m-%d")
+    if args.only:
+        # the figures kept from the earlier run keep that run's date and probe; each part
+        # measured again says its own (several --only runs each leave theirs)
+        res.pop("probe_only", None)  # the one slot of before: replaced by per-part entries
+        for part in parts:
+            res.setdefault("remeasured", {})[part] = {"date": today, "probe": probe}
+    else:
+        res["probe"], res["date"] = probe, today
+        res.pop("remeasured", None)
     res["machine"] = _machine()
-    res["date"] = time.strftime("%Y-%m-%d")
     out_json.write_text(json.dumps(res, indent=1))
     figure = out_md.parent / "docs" / "scale.png"
     if "realtime" in res and "lockstep" in res:
@@ -768,11 +778,18 @@ def plot_scale(res: dict, path: Path) -> None:
 
 
 def _probe_text(res: dict) -> str:
+    """The full run's probe, and each part measured again since (``--only``) with its own
+    date and probe, so every figure can be read against the speed it was measured at."""
     probe = res.get("probe")
     text = f"{probe[0]:.2f} s / {probe[1]:.2f} s" if probe else "(not measured)"
-    if "probe_only" in res:
+    if "probe_only" in res:  # written by an older fleet bench: one slot for every --only
         text += f" (the parts re-measured with --only: {res['probe_only'][0]:.2f} s / " \
                 f"{res['probe_only'][1]:.2f} s)"
+    again = res.get("remeasured", {})
+    if again:
+        text += "; measured again since, with `--only`: " + ", ".join(
+            f"{part} on {m['date']} ({m['probe'][0]:.2f} s / {m['probe'][1]:.2f} s)"
+            for part, m in sorted(again.items()))
     return text
 
 

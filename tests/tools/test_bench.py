@@ -22,6 +22,30 @@ def test_kept_figures_keep_their_probe_and_the_new_parts_say_theirs():
     assert "(not measured)" in bench.render({}, 20.0)
 
 
+def test_each_part_measured_again_keeps_its_own_date_and_probe(tmp_path, monkeypatch):
+    """Two --only runs after a full one: the header names the full run's probe and each
+    re-measured part's date and probe, not only the last run's."""
+    out = tmp_path / "B.md"
+    probes = iter([0.2, 0.21, 0.14, 0.15, 0.3, 0.31])
+    monkeypatch.setattr(bench, "speed_probe_s", lambda *a: next(probes))
+    monkeypatch.setattr(bench, "control_step_us", lambda: (10.0, 20.0))
+    monkeypatch.setattr(bench, "memory_per_hosted_agent", lambda *a: {
+        "one_mb": 30.0, "k": 50, "k_mb": 31.0, "per_agent_mb": 0.02})
+    monkeypatch.setattr(bench, "PARTS", ["step", "memory"])  # a full run of these two
+    parser = bench.argparse.ArgumentParser()
+    sub = parser.add_subparsers()
+    bench.add_parser(sub)
+    for only in (["step", "memory"], ["step"], ["memory"]):
+        args = parser.parse_args(["bench", "-o", str(out), "--only", *only])
+        if only == ["step", "memory"]:
+            args.only = None  # the full run
+        assert bench.run_bench(args) == 0
+    text = out.read_text()
+    assert "took 0.20 s / 0.21 s; measured again since, with `--only`: " in text
+    assert "memory on " in text and "(0.30 s / 0.31 s)" in text
+    assert "step on " in text and "(0.14 s / 0.15 s)" in text
+
+
 def test_an_old_run_without_the_wake_up_figure_still_renders():
     lat = _latency()
     del lat["wakeup_cpu_us"]
