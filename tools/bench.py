@@ -641,6 +641,36 @@ def speed_probe_s(n: int = 5_000_000) -> float:
     return best
 
 
+def wakeup_probe_us(rounds: int = 400, gap_s: float = 0.002) -> float:
+    """Median round trip, in microseconds, of one byte between this process and a child over
+    two pipes, ``gap_s`` apart (both sides asleep in between, as a fleet's processes are
+    between ticks). The speed probe does not see what a busy host costs in waking a
+    virtual CPU, and most fleet figures are wake-ups: this one does."""
+    to_child, from_parent = os.pipe()
+    to_parent, from_child = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # the child: echo every byte until told to stop (no Python beyond this)
+        try:
+            while os.read(to_child, 1) == b"p":
+                os.write(from_child, b"p")
+        finally:
+            os._exit(0)
+    rtts = []
+    try:
+        for _ in range(rounds):
+            time.sleep(gap_s)
+            t0 = time.perf_counter_ns()
+            os.write(from_parent, b"p")
+            os.read(to_parent, 1)
+            rtts.append(time.perf_counter_ns() - t0)
+    finally:
+        os.write(from_parent, b"q")
+        os.waitpid(pid, 0)
+        for fd in (to_child, from_parent, to_parent, from_child):
+            os.close(fd)
+    return float(np.median(rtts)) / 1e3
+
+
 def _machine() -> str:
     cpu = "unknown CPU"
     try:
@@ -712,7 +742,7 @@ def run_bench(args: argparse.Namespace) -> int:
     if "foxglove" in parts:
         jobs.append(("fleet foxglove CPU, 10 agents", lambda: res.__setitem__(
             "foxglove", foxglove_cpu(port + 80, 5.0 if quick else 10.0, log_dir))))
-    probe = [speed_probe_s()]
+    probe, wake = [speed_probe_s()], [wakeup_probe_us()]
     with Progress(console=console, transient=True) as prog:
         task = prog.add_task("benchmarks", total=len(jobs))
         for what, job in jobs:
@@ -721,15 +751,17 @@ def run_bench(args: argparse.Namespace) -> int:
             prog.advance(task)
             out_json.write_text(json.dumps(res, indent=1))
     probe.append(speed_probe_s())
+    wake.append(wakeup_probe_us())
     today = time.strftime("%Y-%m-%d")
     if args.only:
         # the figures kept from the earlier run keep that run's date and probe; each part
         # measured again says its own (several --only runs each leave theirs)
         res.pop("probe_only", None)  # the one slot of before: replaced by per-part entries
         for part in parts:
-            res.setdefault("remeasured", {})[part] = {"date": today, "probe": probe}
+            res.setdefault("remeasured", {})[part] = {"date": today, "probe": probe,
+                                                      "wake_probe": wake}
     else:
-        res["probe"], res["date"] = probe, today
+        res["probe"], res["wake_probe"], res["date"] = probe, wake, today
         res.pop("remeasured", None)
     res["machine"] = _machine()
     out_json.write_text(json.dumps(res, indent=1))
@@ -780,16 +812,22 @@ def plot_scale(res: dict, path: Path) -> None:
 def _probe_text(res: dict) -> str:
     """The full run's probe, and each part measured again since (``--only``) with its own
     date and probe, so every figure can be read against the speed it was measured at."""
-    probe = res.get("probe")
-    text = f"{probe[0]:.2f} s / {probe[1]:.2f} s" if probe else "(not measured)"
+    def probes(m: dict) -> str:
+        text = f"{m['probe'][0]:.2f} s / {m['probe'][1]:.2f} s"
+        if m.get("wake_probe"):
+            text += f", wake-up {m['wake_probe'][0]:.0f} / {m['wake_probe'][1]:.0f} us"
+        else:
+            text += ", no wake-up probe"
+        return text
+
+    text = probes(res) if res.get("probe") else "(not measured)"
     if "probe_only" in res:  # written by an older fleet bench: one slot for every --only
         text += f" (the parts re-measured with --only: {res['probe_only'][0]:.2f} s / " \
                 f"{res['probe_only'][1]:.2f} s)"
     again = res.get("remeasured", {})
     if again:
         text += "; measured again since, with `--only`: " + ", ".join(
-            f"{part} on {m['date']} ({m['probe'][0]:.2f} s / {m['probe'][1]:.2f} s)"
-            for part, m in sorted(again.items()))
+            f"{part} on {m['date']} ({probes(m)})" for part, m in sorted(again.items()))
     return text
 
 
@@ -911,8 +949,11 @@ def render(res: dict, rt_s: float) -> str:
            "anything on the hot path; run it alone (two fleets on two cores measure each "
            "other). Every figure is what this machine measured in that run; they vary by "
            "10-20 % from run to run, and with the machine's speed: the speed probe (a fixed "
-           "5 M-step pure-Python loop, best of three, timed at the start and at the end of "
-           f"the run) took {_probe_text(res)}.",
+           "5 M-step pure-Python loop, best of three) and the wake-up probe (the median "
+           "round trip of a byte between two processes over pipes, 2 ms apart: what a "
+           "fleet's hand-offs cost right now, which the speed probe does not see), each "
+           "timed at the start and at the end of the run, read "
+           f"{_probe_text(res)}.",
            "",
            "| figure | measured | target | |", "|---|---|---|---|"]
     out += [f"| {a} | {b} | {c} | {d} |" for a, b, c, d in rows]

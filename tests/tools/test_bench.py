@@ -11,14 +11,15 @@ def _latency() -> dict:
 
 def test_report_names_the_machine_speed_of_its_run():
     text = bench.render({"probe": [0.25, 0.31], "latency": _latency()}, 20.0)
-    assert "took 0.25 s / 0.31 s" in text
+    assert "read 0.25 s / 0.31 s" in text
     assert "| CPU of one wake-up" in text and "65 us per sample" in text
     assert "| latency / echo at p50 | 1.50 | <= 1.5 | met |" in text
 
 
 def test_kept_figures_keep_their_probe_and_the_new_parts_say_theirs():
     text = bench.render({"probe": [0.25, 0.31], "probe_only": [0.4, 0.42]}, 20.0)
-    assert "0.25 s / 0.31 s (the parts re-measured with --only: 0.40 s / 0.42 s)" in text
+    assert "0.25 s / 0.31 s, no wake-up probe (the parts re-measured with --only: 0.40 s / " \
+           "0.42 s)" in text
     assert "(not measured)" in bench.render({}, 20.0)
 
 
@@ -28,6 +29,8 @@ def test_each_part_measured_again_keeps_its_own_date_and_probe(tmp_path, monkeyp
     out = tmp_path / "B.md"
     probes = iter([0.2, 0.21, 0.14, 0.15, 0.3, 0.31])
     monkeypatch.setattr(bench, "speed_probe_s", lambda *a: next(probes))
+    wakes = iter([50.0, 52.0, 60.0, 61.0, 70.0, 71.0])
+    monkeypatch.setattr(bench, "wakeup_probe_us", lambda *a: next(wakes))
     monkeypatch.setattr(bench, "control_step_us", lambda: (10.0, 20.0))
     monkeypatch.setattr(bench, "memory_per_hosted_agent", lambda *a: {
         "one_mb": 30.0, "k": 50, "k_mb": 31.0, "per_agent_mb": 0.02})
@@ -41,9 +44,15 @@ def test_each_part_measured_again_keeps_its_own_date_and_probe(tmp_path, monkeyp
             args.only = None  # the full run
         assert bench.run_bench(args) == 0
     text = out.read_text()
-    assert "took 0.20 s / 0.21 s; measured again since, with `--only`: " in text
-    assert "memory on " in text and "(0.30 s / 0.31 s)" in text
-    assert "step on " in text and "(0.14 s / 0.15 s)" in text
+    assert "read 0.20 s / 0.21 s, wake-up 50 / 52 us; measured again since, with " \
+           "`--only`: " in text
+    assert "memory on " in text and "(0.30 s / 0.31 s, wake-up 70 / 71 us)" in text
+    assert "step on " in text and "(0.14 s / 0.15 s, wake-up 60 / 61 us)" in text
+
+
+def test_wakeup_probe_measures_a_round_trip():
+    us = bench.wakeup_probe_us(rounds=20, gap_s=0.0005)
+    assert 1.0 < us < 100_000.0  # a real round trip through a second process
 
 
 def test_an_old_run_without_the_wake_up_figure_still_renders():
