@@ -1,0 +1,108 @@
+"""A host's tick (agentd/daemon.py), in-process on a session with no peers: the order in
+which it puts what it computed. Vehicles wait for commands, neighbours (a tick later) for
+states, so every command of a tick leaves before any state is built or put."""
+
+import time
+
+import pytest
+import zenoh
+
+from fleetform.agentd import daemon
+from fleetform.agentd.daemon import AgentSettings, Host, build_parser
+from fleetform.bus.messages import CommandBatch, State, decode
+from fleetform.bus.node import Stopper
+from fleetform.bus.session import make_config
+from fleetform.scenarios import scenario as scenarios
+from fleetform.scenarios.scenario import timeline
+from fleetform.simd.physics import Physics, spawn_from
+
+N = 40  # three command chunks of 16 (16, 16, 8) in realtime
+
+
+class Tape:
+    """Stands in for a publisher: what was put, in order, on one shared tape."""
+
+    def __init__(self, tape: list, what: str) -> None:
+        self.tape, self.what = tape, what
+
+    def put(self, payload: bytes) -> None:
+        self.tape.append((self.what, payload))
+
+
+def _taped(report, tape: list, what: str):
+    def wrapped():
+        tape.append((what, b""))  # when the state is built, not only when it is put
+        return report()
+    return wrapped
+
+
+@pytest.fixture
+def host():
+    args = build_parser().parse_args(["--id", f"0-{N - 1}"])
+    cfg = AgentSettings.from_args(args)
+    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
+    sc = scenarios.load("ring")
+    with zenoh.open(cfg.zenoh) as session:
+        h = Host(session, cfg, Stopper())
+        h._declare()
+        for msg in timeline(sc, N):
+            h._add_config(msg)
+        tape: list = []
+        h.pub_cmd = Tape(tape, "cmd")
+        for node in h.nodes.values():
+            node.pub_state = Tape(tape, f"state {node.id}")
+            node.pub_view = Tape(tape, f"view {node.id}")
+            node.core.report = _taped(node.core.report, tape, f"report {node.id}")
+        phys = Physics(spawn_from(sc.spawn(), N, sc.fleet.seed, sc.fleet.area))
+        try:
+            yield h, phys, tape
+        finally:
+            h.inbox.close()
+
+
+def _tick(h: Host, phys: Physics, lockstep: bool) -> None:
+    sensors = phys.sensors(range(N), time.time_ns(), lockstep)
+    h._tick(sensors, {}, lockstep)
+    phys.advance()
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_every_command_leaves_before_any_state(host, lockstep):
+    h, phys, tape = host
+    for _ in range(3):
+        tape.clear()
+        _tick(h, phys, lockstep)
+        put = list(tape)
+        kinds = [what.split()[0] for what, _ in put]
+        last_cmd = max(k for k, kind in enumerate(kinds) if kind == "cmd")
+        # every command is put before the first state is even built, then put
+        assert last_cmd < kinds.index("report") < kinds.index("state")
+        assert kinds.count("report") == N
+        batches = [decode(p, CommandBatch) for what, p in put if what == "cmd"]
+        # realtime: chunks of CMD_CHUNK in id order; lockstep: one message for all
+        sizes = [len(b.commands) for b in batches]
+        assert sizes == ([N] if lockstep else [16, 16, 8])
+        assert [c.id for b in batches for c in b.commands] == list(range(N))
+        states = [decode(p, State) for what, p in put if what.startswith("state")]
+        assert [s.id for s in states] == list(range(N))
+        assert {s.tick for s in states} == {batches[0].commands[0].tick}
+
+
+def test_hosted_neighbours_get_the_state_of_the_tick_before(host):
+    """In-process delivery goes through each listener's tracker (the link layer): after a
+    tick, agent i holds its ring neighbours' states of that tick, handed, not put."""
+    h, phys, tape = host
+    _tick(h, phys, False)
+    _tick(h, phys, False)
+    node = h.nodes[5]
+    node.drain()
+    got = {st.id: st.tick for st in node.neighbours.held}
+    assert got == {4: 1, 6: 1}  # tick 1's states, handed at the end of tick 1
+
+
+def test_chunk_size_is_the_module_constant(host, monkeypatch):
+    h, phys, tape = host
+    monkeypatch.setattr(daemon, "CMD_CHUNK", 10)
+    _tick(h, phys, False)
+    sizes = [len(decode(p, CommandBatch).commands) for what, p in tape if what == "cmd"]
+    assert sizes == [10, 10, 10, 10]
