@@ -438,8 +438,9 @@ class Host:
             self.lock.wait(0.0002)
 
     def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool) -> None:
-        """One tick of every agent that got a sensor: step each, publish the commands, then
-        the states; hosted neighbours get them in-process. Realtime: one command message per
+        """One tick of every agent that got a sensor, in two passes: each agent's command
+        (decide), put as soon as its chunk is decided; then every state (report), published
+        and handed in-process to hosted neighbours. Realtime: one command message per
         CMD_CHUNK agents, so the first vehicles need not wait for the last agent's step.
         Lockstep: one for all (simd waits for every command anyway, and each message more
         is one more wake-up of simd on the tick's critical path)."""
