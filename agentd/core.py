@@ -84,14 +84,14 @@ class AgentCore:
             book.active("reference", t)
 
     def _listening(self, form: Formation, topo: Topology | None, ref: Reference | None
-                   ) -> tuple[tuple[float, float] | None, float, list[tuple[int, Any]]]:
-        """(delta_i, b_i, [(j, delta_j) for the in-neighbours j in the formation]) under
-        this configuration; the same every tick until it changes, so it is kept."""
-        key = (form, topo, ref is not None)
+                   ) -> tuple[tuple[float, float] | None, float, list[tuple[int, Any]],
+                              tuple[int, ...]]:
+        """(delta_i, b_i, [(j, delta_j) for the in-neighbours j in the formation], those
+        j) under this configuration; the same every tick until it changes, so it is kept."""
         memo = self._listening_memo
-        if memo is not None and memo[0][0] is form and memo[0][1] is topo and \
-                memo[0][2] == key[2]:
-            return memo[1]
+        if memo is not None and memo[0] is form and memo[1] is topo and \
+                memo[2] == (ref is not None):
+            return memo[3]
         delta_i = form.offsets.get(self.id)
         listened: list[tuple[int, Any]] = []
         pinned = 0.0
@@ -100,8 +100,8 @@ class AgentCore:
             pinned = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
             listened = [(j, form.offsets[j]) for j in graph.in_neighbours(self.id)
                         if j in form.offsets]
-        value = (delta_i, pinned, listened)
-        self._listening_memo = (key, value)
+        value = (delta_i, pinned, listened, tuple(j for j, _ in listened))
+        self._listening_memo = (form, topo, ref is not None, value)
         return value
 
     def situation(self, sensor: Sensor, neighbours: Mapping[int, State], info: StepInfo,
@@ -113,7 +113,7 @@ class AgentCore:
         if form is None:
             return None
         reference = evaluate(ref.kind, ref.params, t) if ref is not None else None
-        delta_i, pinned, listened = self._listening(form, topo, ref)
+        delta_i, pinned, listened, in_nb = self._listening(form, topo, ref)
         r = reference[0] if reference is not None else (0.0, 0.0)
         target = (float(r[0] + delta_i[0]), float(r[1] + delta_i[1])) if delta_i else (0.0, 0.0)
         usable: dict[int, Neighbour] = {}
@@ -128,11 +128,10 @@ class AgentCore:
                 continue  # stale data leaves the sums (the degree is renormalised)
             usable[j] = Neighbour(st, age, offset)
             used[j] = NeighbourUse(seq=st.seq, age=age)
-        in_nb = [j for j, _ in listened]
         return Situation(agent=self.id, t=t, control_hz=self.control_hz, sensor=sensor,
                          altitude=form.altitude, offset=delta_i, target=target,
                          reference=reference, reference_msg=ref, pinned=pinned,
-                         in_neighbours=in_nb, neighbours=usable)
+                         in_neighbours=list(in_nb), neighbours=usable)
 
     def _decide(self, s: Situation, info: StepInfo) -> Decision:
         """The controller's decision, or a level hover if it fails (reported, never fatal)."""

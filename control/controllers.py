@@ -50,7 +50,6 @@ class BacksteppingConsensus:
         self._predict_age = g.predict_max_ticks / control_hz + 1e-9
         self._commanded = g.neighbour_acc_source == "commanded"
         self._carry_model = g.delay_model == "reference"
-        self._hover_thrust = 0.5 * params.m * params.g
         self._carry_memo: tuple = (None, None, None)  # (reference, time, r at that time)
 
     def reset(self) -> None:

@@ -257,14 +257,14 @@ class SplitSink:
         name = split_name(self.path, len(self.files))
         self.files.append(name)
         meta = {**self.metadata, "split_index": str(len(self.files) - 1)}
-        repeats = [(key, *m) for (key, _), m in self._config.items()]
-        if repeats and first_log_time is not None:
+        repeat = first_log_time is not None and bool(self._config)
+        if repeat:
             meta[REPEATS_UNTIL] = str(first_log_time)
         self._stream = open(name, "wb")  # noqa: SIM115 - closed in _close
         self.sink = McapSink(self._stream, meta, self.chunk_size, self._scene, self.stats,
                              self._last_seq)
-        if REPEATS_UNTIL in meta:
-            for key, data, stamp, seq in repeats:
+        if repeat:
+            for (key, _), (data, stamp, seq) in self._config.items():
                 self.sink.repeat(key, data, stamp, seq, first_log_time - 1)
 
     def _remember(self, key: str, data: bytes) -> None:
