@@ -50,6 +50,7 @@ from fleetform.bus.node import (
     cli_main,
     decode_config,
     fetch_configs,
+    let_transport_send,
     serve_configs,
     setup_logging,
     wait_linked,
@@ -468,6 +469,8 @@ class Host:
                 self._cmd_seq += 1
                 self.pub_cmd.put(encode(CommandBatch(seq=self._cmd_seq, t=self.t, stamp=stamp,
                                                      commands=chunk)))
+            if not lockstep:  # the command out now, not after the next chunk (measured)
+                let_transport_send()
         with self.lock:
             out = [n.report() for n in nodes]
         for n, st in zip(nodes, out, strict=True):

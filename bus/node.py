@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 import threading
@@ -216,6 +217,20 @@ class KeyRoutes:
 
     def __len__(self) -> int:
         return len(self._keys)
+
+
+def let_transport_send() -> None:
+    """Give up the CPU for a moment right after a realtime put that another process waits
+    on (a command for simd, a sensor for an agent), before going on with work that nobody
+    waits on.
+
+    A put only hands the message to a Zenoh transmit thread, which the put has just woken.
+    When every CPU is busy, Linux's fair scheduler (EEVDF since 6.6) lets the running thread
+    finish its time slice before the woken thread runs. On this 2-CPU machine that held a
+    command back by up to about a millisecond, while the host built the next agents'
+    commands. Yielding lets the transmit thread run now. It costs one system call when
+    nothing else waits to run (docs/architecture.md, "Threads")."""
+    os.sched_yield()
 
 
 class Inbox:

@@ -42,6 +42,7 @@ from fleetform.bus.node import (
     cli_main,
     decode_config,
     fetch_configs,
+    let_transport_send,
     setup_logging,
     wait_linked,
     wait_queryable,
@@ -282,6 +283,8 @@ class Sim:
             s.answered = self.answered_prev
             self.sent[s.id] = (s.seq, time.perf_counter_ns())
             self.sensor_pubs[s.id].put(encode(s))
+            if not self.cfg.lockstep:
+                let_transport_send()
         for host, sensors in batches.items():
             seq = self._host_seq[host] = self._host_seq.get(host, 0) + 1
             batch = SensorBatch(seq=seq, t=p.t, stamp=stamp, tick=p.tick,
@@ -291,6 +294,8 @@ class Sim:
             for s in sensors:
                 self.sent[s.id] = (s.seq, sent_ns)
             self._host_publisher(host).put(encode(batch))
+            if not self.cfg.lockstep:
+                let_transport_send()
 
     def _apply_due(self) -> None:
         """Hold the commands falling due now (delayed ones too)."""

@@ -106,3 +106,17 @@ def test_chunk_size_is_the_module_constant(host, monkeypatch):
     _tick(h, phys, False)
     sizes = [len(decode(p, CommandBatch).commands) for what, p in tape if what == "cmd"]
     assert sizes == [10, 10, 10, 10]
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_realtime_yields_after_each_command_put(host, monkeypatch, lockstep):
+    """Realtime: each command message is followed by a yield of the CPU (so the transmit
+    thread the put woke sends it now), before the next chunk is decided. Lockstep never
+    yields: simd waits for every command of the tick anyway."""
+    h, phys, tape = host
+    monkeypatch.setattr(daemon, "let_transport_send", lambda: tape.append(("yield", b"")))
+    _tick(h, phys, lockstep)
+    kinds = [what.split()[0] for what, _ in tape]
+    commands = [k for k, kind in enumerate(kinds) if kind == "cmd"]
+    yields = [k for k, kind in enumerate(kinds) if kind == "yield"]
+    assert yields == ([] if lockstep else [k + 1 for k in commands])

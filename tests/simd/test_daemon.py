@@ -1,11 +1,14 @@
-"""simd's daemon object on a session of its own (no fleet): what its threads share."""
+"""simd's daemon object on a session of its own (no fleet): what its threads share, and
+what follows its puts."""
 
 import threading
 
+import pytest
 import zenoh
 
 from fleetform.bus.node import Stopper
 from fleetform.bus.session import make_config
+from fleetform.simd import daemon
 from fleetform.simd.daemon import Sim, SimSettings, build_parser
 
 
@@ -27,3 +30,36 @@ def test_latency_read_waits_for_the_lock_the_commands_hold():
             assert reader.is_alive() and not got  # waits, does not read under the appender
         reader.join(5.0)
         assert got and got[0][0] == 2.0  # ms, the median of the three
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_realtime_yields_after_each_sensor_put(monkeypatch, lockstep):
+    """Realtime: each sensor message is followed by a yield of the CPU, so the transmit
+    thread the put woke sends it before the next is built and put. Lockstep never yields
+    (the loop waits for the commands next, which gives up the CPU anyway)."""
+    args = ["-n", "3", "--clock", "lockstep" if lockstep else "realtime"]
+    cfg = SimSettings.from_args(build_parser().parse_args(args))
+    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
+    tape: list[str] = []
+    monkeypatch.setattr(daemon, "let_transport_send", lambda: tape.append("yield"))
+    with zenoh.open(cfg.zenoh) as session:
+        sim = Sim(session, cfg, Stopper())
+        sim._declare()
+        sim.sensor_pubs = [Tape(tape, f"sensor {v}") for v in range(3)]
+        for v in range(3):
+            sim.clock.alive(v, True)
+        sim._publish_sensors()
+        if sim.inbox is not None:
+            sim.inbox.close()
+    sensors = ["sensor 0", "sensor 1", "sensor 2"]
+    assert tape == (sensors if lockstep else [x for s in sensors for x in (s, "yield")])
+
+
+class Tape:
+    """Stands in for a publisher: what was put, in order, on a shared tape."""
+
+    def __init__(self, tape: list, what: str) -> None:
+        self.tape, self.what = tape, what
+
+    def put(self, payload: bytes) -> None:
+        self.tape.append(self.what)
