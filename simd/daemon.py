@@ -282,9 +282,7 @@ class Sim:
                 continue
             s.answered = self.answered_prev
             self.sent[s.id] = (s.seq, time.perf_counter_ns())
-            self.sensor_pubs[s.id].put(encode(s))
-            if not self.cfg.lockstep:
-                let_transport_send()
+            self._put_sensors(self.sensor_pubs[s.id], encode(s))
         for host, sensors in batches.items():
             seq = self._host_seq[host] = self._host_seq.get(host, 0) + 1
             batch = SensorBatch(seq=seq, t=p.t, stamp=stamp, tick=p.tick,
@@ -293,9 +291,14 @@ class Sim:
             sent_ns = time.perf_counter_ns()
             for s in sensors:
                 self.sent[s.id] = (s.seq, sent_ns)
-            self._host_publisher(host).put(encode(batch))
-            if not self.cfg.lockstep:
-                let_transport_send()
+            self._put_sensors(self._host_publisher(host), encode(batch))
+
+    def _put_sensors(self, pub: zenoh.Publisher, payload: bytes) -> None:
+        """Put a sensor message; in realtime, let the transmit thread send it before the
+        next one is built (``let_transport_send``)."""
+        pub.put(payload)
+        if not self.cfg.lockstep:
+            let_transport_send()
 
     def _apply_due(self) -> None:
         """Hold the commands falling due now (delayed ones too)."""

@@ -15,18 +15,9 @@ from fleetform.bus.session import make_config
 from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import timeline
 from fleetform.simd.physics import Physics, spawn_from
+from tests.tape import Tape
 
 N = 40  # three command chunks of 16 (16, 16, 8) in realtime
-
-
-class Tape:
-    """Stands in for a publisher: what was put, in order, on one shared tape."""
-
-    def __init__(self, tape: list, what: str) -> None:
-        self.tape, self.what = tape, what
-
-    def put(self, payload: bytes) -> None:
-        self.tape.append((self.what, payload))
 
 
 def _taped(report, tape: list, what: str):

@@ -10,6 +10,7 @@ from fleetform.bus.node import Stopper
 from fleetform.bus.session import make_config
 from fleetform.simd import daemon
 from fleetform.simd.daemon import Sim, SimSettings, build_parser
+from tests.tape import Tape
 
 
 def test_latency_read_waits_for_the_lock_the_commands_hold():
@@ -40,8 +41,8 @@ def test_realtime_yields_after_each_sensor_put(monkeypatch, lockstep):
     args = ["-n", "3", "--clock", "lockstep" if lockstep else "realtime"]
     cfg = SimSettings.from_args(build_parser().parse_args(args))
     cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
-    tape: list[str] = []
-    monkeypatch.setattr(daemon, "let_transport_send", lambda: tape.append("yield"))
+    tape: list = []
+    monkeypatch.setattr(daemon, "let_transport_send", lambda: tape.append(("yield", b"")))
     with zenoh.open(cfg.zenoh) as session:
         sim = Sim(session, cfg, Stopper())
         sim._declare()
@@ -52,14 +53,5 @@ def test_realtime_yields_after_each_sensor_put(monkeypatch, lockstep):
         if sim.inbox is not None:
             sim.inbox.close()
     sensors = ["sensor 0", "sensor 1", "sensor 2"]
-    assert tape == (sensors if lockstep else [x for s in sensors for x in (s, "yield")])
-
-
-class Tape:
-    """Stands in for a publisher: what was put, in order, on a shared tape."""
-
-    def __init__(self, tape: list, what: str) -> None:
-        self.tape, self.what = tape, what
-
-    def put(self, payload: bytes) -> None:
-        self.tape.append(self.what)
+    put = [what for what, _ in tape]
+    assert put == (sensors if lockstep else [x for s in sensors for x in (s, "yield")])
