@@ -26,7 +26,7 @@ from fleetform.bus.messages import (
     decode,
     encode,
 )
-from fleetform.bus.session import place_process
+from fleetform.bus.session import place_process, set_zenoh_runtime
 
 T = TypeVar("T")
 
@@ -179,9 +179,10 @@ def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
 
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
-    """Parse, place the process (``--cpus``, ``--nice``), run, and turn expected errors into
-    one line on stderr and exit status 2."""
+    """Parse, place the process (``--cpus``, ``--nice``), set Zenoh's runtimes, run, and
+    turn expected errors into one line on stderr and exit status 2."""
     args = parser.parse_args(argv)
+    set_zenoh_runtime()
     try:
         place_process(getattr(args, "cpus", None), getattr(args, "nice", 0))
         return run(args)

@@ -26,6 +26,10 @@ LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 # DIR/fleet.json. 2: each recorder's token is fleet/alive/recorder/<name> (1 allowed only
 # fleet/alive/recorder, so a recorder of today would go unseen and fleet up would wait)
 PROFILE_FORMAT = 2
+# Zenoh's runtimes (docs/architecture.md, "Threads"): by default a received message wakes
+# both receive workers and the runtime its link was set up on; with one receive worker that
+# also takes the accept and connect runtimes' work, it wakes one thread.
+ZENOH_RUNTIME = "(rx: (worker_threads: 1), acc: (handover: rx), net: (handover: rx))"
 
 
 def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
@@ -83,6 +87,13 @@ def place_process(cpus: set[int] | None, nice: int = 0) -> None:
                              ) from None
     if nice:
         os.nice(nice)
+
+
+def set_zenoh_runtime() -> None:
+    """Give Zenoh fleetform's runtime settings unless the environment already holds some
+    (``ZENOH_RUNTIME``, read once, when the first session opens; processes started from this
+    one inherit it)."""
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
 
 
 def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,

@@ -4,7 +4,9 @@ Measured, never assumed:
 
 - the control step of one agent, in-process;
 - realtime, N = 3, one process per agent: sensor-to-command latency (simd's own measure)
-  beside a plain Zenoh echo run at the same time on the same router;
+  beside a Zenoh echo run during the same flight on the same router, twice: on Zenoh's
+  default runtime settings (the target's reference: a plain Zenoh program) and on the
+  fleet's (``bus/session.py`` ``ZENOH_RUNTIME``);
 - scale, realtime (ring scenario at 100 Hz, recorder on) for N = 10 / 30 / 100: the share of
   state intervals above 15 ms (from each agent's own stamps, read back from the recording),
   sensor-to-command latency p50 / p99 over the whole run, CPU and memory per agent, and
@@ -256,17 +258,24 @@ def floor_agent(i: int, n: int, endpoint: str) -> int:
             time.sleep(1.0)
 
 
-def floor_rtf(port: int, n: int, ticks: int, log_dir: Path, cpu: int | None = None) -> float:
+def floor_rtf(port: int, n: int, ticks: int, log_dir: Path, cpu: int | None = None,
+              zenoh_defaults: bool = True) -> float:
     """Ticks per second / 100 of the bare one-process-per-agent zenoh lockstep: each tick
     one 300-byte sensor per agent, every agent's answer awaited (the shape of
     ``lockstep_floor.py``, which the project was given to compare against). Its sim is a
     process of its own that starts the agents, as the script's is (not this one, whose
-    other threads would share its CPU). ``cpu``: every process of it on that CPU."""
-    logs = log_dir / f"floor{n}{'' if cpu is None else '-cpu'}"
+    other threads would share its CPU). ``cpu``: every process of it on that CPU;
+    ``zenoh_defaults``: on Zenoh's default runtimes, as the script runs, else on the ones
+    this process has (the fleet's)."""
+    logs = log_dir / f"floor{n}{'' if cpu is None else '-cpu'}{'' if zenoh_defaults else '-rt'}"
     logs.mkdir(parents=True, exist_ok=True)
     argv = module_argv("tools.bench", "floor-sim", str(n), str(ticks), str(port),
                        str(-1 if cpu is None else cpu), str(logs))
-    done = subprocess.run(argv, capture_output=True, text=True, timeout=120 + ticks / 10)
+    env = dict(os.environ)
+    if zenoh_defaults:
+        env.pop("ZENOH_RUNTIME", None)
+    done = subprocess.run(argv, capture_output=True, text=True, timeout=120 + ticks / 10,
+                          env=env, process_group=0)
     (logs / "sim.log").write_text(done.stderr)
     if done.returncode != 0:
         raise RuntimeError(f"the floor N={n} failed, see {logs}")
@@ -326,9 +335,35 @@ def echo_main(endpoint: str) -> int:
             time.sleep(1.0)
 
 
-def _echo(session: zenoh.Session, kids: Supervisor, ep: str, seconds: float) -> list[float]:
-    """Round trips of a 280-byte ping at 100 Hz through the same router, microseconds."""
-    kids.module("echo", "tools.bench", "echo", ep)
+def echo_ping_main(endpoint: str, seconds: float) -> int:
+    """The near end of the echo benchmark: prints its round trips (us) as JSON."""
+    with zenoh.open(make_config(connect=[endpoint])) as s:
+        print(json.dumps(_ping(s, seconds)))
+    return 0
+
+
+def echo_rtts(kids: Supervisor, ep: str, seconds: float, zenoh_defaults: bool) -> list[float]:
+    """Round trips (us) between two processes of their own, both on the runtime settings
+    this process has (the fleet's: ``set_zenoh_runtime``) or, ``zenoh_defaults``, on
+    Zenoh's own (no ``ZENOH_RUNTIME``)."""
+    env = dict(os.environ)
+    if zenoh_defaults:
+        env.pop("ZENOH_RUNTIME", None)
+    far = "echo-zenoh" if zenoh_defaults else "echo"
+    kids.start(far, module_argv("tools.bench", "echo", ep), env=env)
+    try:
+        done = subprocess.run(module_argv("tools.bench", "echo-ping", ep, str(seconds)),
+                              env=env, capture_output=True, text=True, process_group=0,
+                              timeout=seconds + 60)
+    finally:
+        kids.stop([far])
+    if done.returncode != 0:
+        raise RuntimeError(f"the echo's pinger failed: {done.stderr.strip()[-300:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _ping(session: zenoh.Session, seconds: float) -> list[float]:
+    """Round trips of a 280-byte ping at 100 Hz to ``echo_main``, microseconds."""
     got = threading.Event()
     rtts: list[float] = []
     sent = [0]
@@ -379,14 +414,20 @@ def realtime_latency(port: int, seconds: float, log_dir: Path) -> dict:
     ep = f"tcp/127.0.0.1:{port}"
     box: dict = {}
 
-    def during(session: zenoh.Session, kids: Supervisor) -> None:
+    def during(_session: zenoh.Session, kids: Supervisor) -> None:
         time.sleep(3.0)  # take-off transients are not the steady latency
-        box["rtts"] = _echo(session, kids, ep, seconds)
-    res = fly(port, 3, "paper", "realtime", seconds + 6.0, log_dir / "latency",
+        box["zenoh"] = echo_rtts(kids, ep, seconds, zenoh_defaults=True)
+        box["fleet"] = echo_rtts(kids, ep, seconds, zenoh_defaults=False)
+        if kids.procs["simd"].poll() is not None:
+            raise RuntimeError("the fleet landed before both echoes were measured")
+    # the flight outlasts both echoes, each with a few seconds to start and link
+    res = fly(port, 3, "paper", "realtime", 2 * seconds + 16.0, log_dir / "latency",
               per_process=1, during=during)
-    echo50, echo99 = np.percentile(box["rtts"], [50, 99]) / 1e3
+    echo50, echo99 = np.percentile(box["zenoh"], [50, 99]) / 1e3
+    fleet50, fleet99 = np.percentile(box["fleet"], [50, 99]) / 1e3
     res.update(echo_p50_ms=float(echo50), echo_p99_ms=float(echo99),
-               echo_samples=len(box["rtts"]), wakeup_cpu_us=wakeup_cpu_us())
+               echo_samples=len(box["zenoh"]), echo_fleet_p50_ms=float(fleet50),
+               echo_fleet_p99_ms=float(fleet99), wakeup_cpu_us=wakeup_cpu_us())
     return res
 
 
@@ -681,7 +722,8 @@ def _machine() -> str:
     except OSError:
         pass
     return (f"{os.cpu_count()} cores ({cpu}), Python {platform.python_version()}, "
-            f"eclipse-zenoh {version('eclipse-zenoh')}, numpy {np.__version__}")
+            f"eclipse-zenoh {version('eclipse-zenoh')}, numpy {np.__version__}; the fleet's "
+            f"Zenoh runtimes ZENOH_RUNTIME={os.environ.get('ZENOH_RUNTIME', '(unset)')!r}")
 
 
 def run_bench(args: argparse.Namespace) -> int:
@@ -719,6 +761,11 @@ def run_bench(args: argparse.Namespace) -> int:
             jobs.append((f"bare zenoh lockstep floor N={n}", lambda n=n, k=k: res.setdefault(
                 "floor", {}).__setitem__(str(n), median_run(repeat, lambda: {"rtf": floor_rtf(
                     port + 30 + k, n, 1500 if quick else 3000, log_dir)})["rtf"])))
+            jobs.append((f"bare zenoh lockstep floor N={n}, on the fleet's Zenoh runtimes",
+                         lambda n=n, k=k: res.setdefault("floor_fleet_rt", {}).__setitem__(
+                             str(n), median_run(repeat, lambda: {"rtf": floor_rtf(
+                                 port + 34 + k, n, 1500 if quick else 3000, log_dir,
+                                 zenoh_defaults=False)})["rtf"])))
             if fleet_cpu:
                 jobs.append((f"bare zenoh lockstep floor N={n}, on one CPU",
                              lambda n=n, k=k: res.setdefault("floor_placed", {}).__setitem__(
@@ -854,9 +901,15 @@ def render(res: dict, rt_s: float) -> str:
         rows += [
             ("realtime N=3, one process per agent: sensor-to-command p50 / p99",
              f"{lt['latency_p50_ms']:.3f} / {lt['latency_p99_ms']:.3f} ms", "", ""),
-            ("plain zenoh echo round trip, same run, 100 Hz, p50 / p99",
-             f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
+            ("plain zenoh echo round trip (Zenoh's default runtimes), same run, 100 Hz, "
+             "p50 / p99", f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
             ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
+            # runs from before the fleet set Zenoh's runtimes had only the plain echo
+            *([("the same echo on the fleet's Zenoh runtimes, same run, p50 / p99; "
+                "latency / it",
+                f"{lt['echo_fleet_p50_ms']:.3f} / {lt['echo_fleet_p99_ms']:.3f} ms; "
+                f"{lt['latency_p50_ms'] / lt['echo_fleet_p50_ms']:.2f}", "", "")]
+              if "echo_fleet_p50_ms" in lt else []),
             *([("CPU of one wake-up: a thread blocked in a zenoh receive, fed at 100 Hz",
                 f"{lt['wakeup_cpu_us']:.0f} us per sample", "", "")]
               if "wakeup_cpu_us" in lt else []),
@@ -899,6 +952,11 @@ def render(res: dict, rt_s: float) -> str:
             rows.append((f"the same floor N={n} with all its processes on one CPU (as fleet up "
                          "places a small fleet); fleetform / it", f"{placed[n]:.1f}x; "
                          f"{ratio:.2f}", "", ""))
+        tuned = res.get("floor_fleet_rt", {})
+        if n in tuned:
+            rows.append((f"the same floor N={n} on the fleet's Zenoh runtimes, placed by the "
+                         "OS; fleetform / it", f"{tuned[n]:.1f}x; {r['rtf'] / tuned[n]:.2f}",
+                         "", ""))
     if "memory" in res:
         m = res["memory"]
         rows.append((f"memory per additional hosted agent (agentd of 1 vs of {m['k']})",
@@ -961,11 +1019,14 @@ def render(res: dict, rt_s: float) -> str:
             "How each is measured:", "",
             "- control step: `AgentCore.step` timed in-process over the paper scenario.",
             "- realtime N=3: simd stamps each sensor as it publishes it and measures when the "
-            "command answering it arrives, over the whole run; the echo runs at the same "
-            "time, this process pinging another over the same router at 100 Hz with a "
-            "280-byte payload. The wake-up row: a thread of a bare session blocked in a zenoh "
-            "FIFO receive, fed one empty session-local sample every 10 ms by another thread; "
-            "its CPU time (thread_time) per sample.",
+            "command answering it arrives, over the whole run; the echoes run during the "
+            "same flight, one after the other, a process pinging another over the same "
+            "router at 100 Hz with a 280-byte payload: first both on Zenoh's default "
+            "runtime settings (the target's reference: a plain Zenoh program), then both "
+            "on the fleet's (which wake fewer of Zenoh's threads per message: "
+            "docs/architecture.md, 'Threads'). The wake-up row: a thread of a bare session "
+            "blocked in a zenoh FIFO receive, fed one empty session-local sample every 10 ms "
+            "by another thread; its CPU time (thread_time) per sample.",
             "- realtime N=10/30/100: the ring scenario flown by agentd processes as `fleet up` "
             "hosts them, recorder on; state intervals are the differences between each "
             "agent's consecutive state stamps (its own wall clock when it stepped), read "
@@ -978,7 +1039,9 @@ def render(res: dict, rt_s: float) -> str:
             "(one sim process and N agent processes; each tick one 300-byte sensor per agent, "
             "each agent answers in its callback with a command and a state and drains its "
             "two ring neighbours' states; no control law, no physics), once placed by the OS "
-            "as the shared script runs it, once with all its processes on one CPU. N = 3 and "
+            "as the shared script runs it, once with all its processes on one CPU, both on "
+            "Zenoh's default runtimes as the script runs, and once placed by the OS on the "
+            "fleet's runtimes. N = 3 and "
             "10 and the floors are each run three times in a row and the median reported "
             "(the fleet's range in brackets): one run lasts a few wall seconds and moves by "
             "10-20 % from run to run here.",
@@ -999,13 +1062,15 @@ def render(res: dict, rt_s: float) -> str:
 def main() -> int:
     if len(sys.argv) == 3 and sys.argv[1] == "echo":
         return echo_main(sys.argv[2])
+    if len(sys.argv) == 4 and sys.argv[1] == "echo-ping":
+        return echo_ping_main(sys.argv[2], float(sys.argv[3]))
     if len(sys.argv) == 6 and sys.argv[1] == "load":
         return load_main(sys.argv[2], float(sys.argv[3]), float(sys.argv[4]), int(sys.argv[5]))
     if len(sys.argv) == 7 and sys.argv[1] == "floor-sim":
         return floor_sim(*map(int, sys.argv[2:6]), sys.argv[6])
     if len(sys.argv) == 5 and sys.argv[1] == "floor-agent":
         return floor_agent(int(sys.argv[2]), int(sys.argv[3]), sys.argv[4])
-    print("usage: python -m fleetform.tools.bench echo|load|floor-sim|floor-agent ... "
+    print("usage: python -m fleetform.tools.bench echo|echo-ping|load|floor-sim|floor-agent ... "
           "(use 'fleet bench' to benchmark)")
     return 2
 

@@ -6,7 +6,7 @@ import os
 import pytest
 
 from fleetform.bus.node import cli_main
-from fleetform.bus.session import add_zenoh_args, cpu_list, place_process
+from fleetform.bus.session import ZENOH_RUNTIME, add_zenoh_args, cpu_list, place_process
 
 
 @pytest.mark.parametrize("text, cpus", [("0", {0}), ("0,2", {0, 2}), ("1-3", {1, 2, 3}),
@@ -37,6 +37,19 @@ def test_cli_main_places_the_process_before_it_runs():
         assert os.sched_getaffinity(0) == {first}
     finally:
         os.sched_setaffinity(0, mine)
+
+
+def test_cli_main_gives_zenoh_the_fleet_runtimes_unless_the_user_chose(monkeypatch):
+    """Set before the daemon runs (so before its first session) and inherited by what it
+    starts; a ZENOH_RUNTIME already in the environment is the user's and stays."""
+    parser = argparse.ArgumentParser(prog="probe")
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)
+    seen = []
+    cli_main(lambda _args: seen.append(os.environ.get("ZENOH_RUNTIME")) or 0, parser, [])
+    assert seen == [ZENOH_RUNTIME]
+    monkeypatch.setenv("ZENOH_RUNTIME", "(rx: (worker_threads: 2))")
+    cli_main(lambda _args: seen.append(os.environ.get("ZENOH_RUNTIME")) or 0, parser, [])
+    assert seen[-1] == "(rx: (worker_threads: 2))"
 
 
 def test_a_profile_of_an_older_fleetform_is_refused_in_one_line(tmp_path):

@@ -47,7 +47,18 @@ def thread_cpus(pid: int) -> set[frozenset[int]]:
     return out
 
 
-def test_fleet_up_places_a_one_host_fleet(procs, tmp_path):
+def thread_names(pid: int) -> set[str]:
+    out = set()
+    for t in Path(f"/proc/{pid}/task").iterdir():
+        try:
+            out.add((t / "comm").read_text().strip())
+        except OSError:
+            pass  # a thread that just ended
+    return out
+
+
+def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
+    monkeypatch.delenv("ZENOH_RUNTIME", raising=False)  # a user's own would be kept
     mine = os.sched_getaffinity(0)
     first, rest = min(mine), frozenset(mine - {min(mine)})
     want = {"simd": {frozenset({first})}, "agentd": {frozenset({first})}, "router": {rest},
@@ -67,6 +78,12 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path):
             time.sleep(0.2)
         assert got == want, (got, procs.log("fleet"))
         assert f"placement: simd and the agents on CPU {first}" in procs.log("fleet")
+        # every process on the fleet's Zenoh runtimes (bus/session.py ZENOH_RUNTIME), read
+        # before its first session: the receive runtime took the link runtimes' work (on
+        # Zenoh's defaults acc-0 and net-0 run from the first session on)
+        names = {role: thread_names(pid) for role, pid in seen.items()}
+        for role, threads in names.items():
+            assert "rx-0" in threads and not threads & {"acc-0", "net-0"}, (role, threads)
         # the recorder also yields by priority: nice 10 above the fleet
         assert os.getpriority(os.PRIO_PROCESS, seen["recorder"]) == \
             min(os.getpriority(os.PRIO_PROCESS, seen["simd"]) + 10, 19)

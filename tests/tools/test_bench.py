@@ -55,6 +55,24 @@ def test_wakeup_probe_measures_a_round_trip():
     assert 1.0 < us < 100_000.0  # a real round trip through a second process
 
 
+def test_the_echo_on_the_fleet_runtimes_is_shown_beside_the_plain_one():
+    lat = {**_latency(), "echo_fleet_p50_ms": 0.9, "echo_fleet_p99_ms": 1.5}
+    text = bench.render({"latency": lat}, 20.0)
+    assert "| latency / echo at p50 | 1.50 | <= 1.5 | met |" in text  # the plain echo's
+    assert "on the fleet's Zenoh runtimes, same run, p50 / p99; latency / it | " \
+           "0.900 / 1.500 ms; 2.00 |" in text
+    assert "on the fleet's Zenoh runtimes" not in bench.render({"latency": _latency()}, 20.0)
+
+
+def test_the_floor_on_the_fleet_runtimes_is_shown_beside_the_plain_one():
+    ls = {"3": {"rtf": 24.0, "processes": 1}}
+    text = bench.render({"lockstep": ls, "floor": {"3": 20.0},
+                         "floor_fleet_rt": {"3": 30.0}}, 20.0)
+    assert "fleetform / floor | 20.0x; 1.20 | >= 0.75 | met |" in text
+    assert "on the fleet's Zenoh runtimes, placed by the OS; fleetform / it | 30.0x; 0.80 |" \
+        in text
+
+
 def test_an_old_run_without_the_wake_up_figure_still_renders():
     lat = _latency()
     del lat["wakeup_cpu_us"]
