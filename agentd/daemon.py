@@ -47,6 +47,7 @@ from fleetform.bus.node import (
     Inbox,
     Rejects,
     Stopper,
+    TransmitBatching,
     cli_main,
     decode_config,
     fetch_configs,
@@ -316,6 +317,7 @@ class Host:
         self.t = 0.0  # sim time of the last tick
         self._cmd_seq = 0
         self._last_batch_seq = 0
+        self.tx_batching = TransmitBatching()
 
     # -- zenoh entities ------------------------------------------------------------------
     def _declare(self) -> None:
@@ -446,6 +448,7 @@ class Host:
         Lockstep: one for all (simd waits for every command anyway, and each message more
         is one more wake-up of simd on the tick's critical path)."""
         stamp = time.time_ns()
+        self.tx_batching.keep(lockstep, time.monotonic())
         nodes = [self.nodes[s.id] for s in sensors]
         with self.lock:
             self.t = max(s.t for s in sensors)

@@ -234,6 +234,57 @@ def let_transport_send() -> None:
     os.sched_yield()
 
 
+class TransmitBatching:
+    """Lockstep: Zenoh's transmit threads (``tx-*``) run as ``SCHED_BATCH``, so a put no
+    longer preempts the thread that put it. What a lockstep tick puts then leaves together,
+    when that thread blocks for the next tick, instead of a switch to the transmit thread
+    and back after every put (docs/architecture.md, "Threads"). Realtime: they are normal
+    threads again, and a realtime put is sent at the yield after it.
+
+    ``keep`` is called every tick. Zenoh starts its transmit runtime only with the first
+    link, so it looks for new threads at most once every ``every`` seconds."""
+
+    def __init__(self, every: float = 1.0) -> None:
+        self.every = every
+        self._batch: bool | None = None
+        self._next = 0.0
+        self._set: set[int] = set()  # threads already given the policy in force
+
+    def keep(self, lockstep: bool, now: float) -> None:
+        if lockstep is self._batch and now < self._next:
+            return
+        if lockstep is not self._batch:
+            self._batch, self._set = lockstep, set()
+        self._next = now + self.every
+        policy = getattr(os, "SCHED_BATCH" if lockstep else "SCHED_OTHER", None)
+        if policy is None:  # not Linux
+            return
+        for tid in transmit_threads():
+            if tid not in self._set:
+                try:
+                    os.sched_setscheduler(tid, policy, os.sched_param(0))
+                    self._set.add(tid)
+                except OSError:
+                    pass  # a thread that just ended
+
+
+def transmit_threads() -> list[int]:
+    """The thread ids of this process's Zenoh transmit runtime (Linux; else none)."""
+    out = []
+    try:
+        tids = os.listdir("/proc/self/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                if f.read().startswith("tx-"):
+                    out.append(int(tid))
+        except OSError:
+            pass
+    return out
+
+
 class Inbox:
     """A FIFO subscription received on the calling thread: no hand-off from a callback
     thread to the loop that acts (a thread wake-up costs more than the control step).

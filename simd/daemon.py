@@ -38,6 +38,7 @@ from fleetform.bus.node import (
     KeyRoutes,
     Rejects,
     Stopper,
+    TransmitBatching,
     ask_all,
     cli_main,
     decode_config,
@@ -144,6 +145,7 @@ class Sim:
     def _declare(self) -> None:
         sess = self.session
         self.routes = KeyRoutes(sess)
+        self.tx_batching = TransmitBatching()
         self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
         if self.cfg.lockstep:
             # received on the loop's own thread: no hand-off on the lockstep's critical path
@@ -261,6 +263,7 @@ class Sim:
         """This tick's sensors through their links, to the agents the clock feeds: one
         message per host of several agents, one per lone agent."""
         stamp = time.time_ns()
+        self.tx_batching.keep(self.cfg.lockstep, time.monotonic())
         p = self.phys
         with self.lock:
             fed = self.clock.start_tick(range(p.n), time.monotonic())

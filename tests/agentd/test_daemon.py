@@ -111,3 +111,15 @@ def test_realtime_yields_after_each_command_put(host, monkeypatch, lockstep):
     commands = [k for k, kind in enumerate(kinds) if kind == "cmd"]
     yields = [k for k, kind in enumerate(kinds) if kind == "yield"]
     assert yields == ([] if lockstep else [k + 1 for k in commands])
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_each_tick_keeps_the_transmit_threads_as_its_clock_wants(host, monkeypatch, lockstep):
+    """Batched in lockstep, normal in realtime, asked every tick by the sensors' own
+    clock flag (bus.node.TransmitBatching)."""
+    h, phys, _tape = host
+    asked: list = []
+    monkeypatch.setattr(h.tx_batching, "keep", lambda on, now: asked.append(on))
+    for _ in range(2):
+        _tick(h, phys, lockstep)
+    assert asked == [lockstep, lockstep]

@@ -1,13 +1,21 @@
 """bus/node.py: asking every queryable (ask_all) keeps each sender's own word only; keys
 received through a wildcard are declared once each, up to a bound."""
 
+import os
 import time
 
+import pytest
 import zenoh
 
 from fleetform.bus import keys
 from fleetform.bus.messages import ConfigHeld, encode
-from fleetform.bus.node import KeyRoutes, ask_all, wait_queryable
+from fleetform.bus.node import (
+    KeyRoutes,
+    TransmitBatching,
+    ask_all,
+    transmit_threads,
+    wait_queryable,
+)
 from fleetform.bus.session import make_config
 from tests.conftest import free_port
 
@@ -73,3 +81,30 @@ def test_key_routes_declares_each_key_once_up_to_its_limit():
         while (sample := sub.try_recv()) is None and time.monotonic() < deadline:
             time.sleep(0.01)
         assert sample is not None and str(sample.key_expr) == keys.state(1)
+
+
+@pytest.mark.skipif(not hasattr(os, "SCHED_BATCH"), reason="Linux scheduling policies")
+def test_transmit_batching_sets_the_policy_of_zenohs_transmit_threads_only():
+    """Lockstep: every tx-* thread SCHED_BATCH (a put no longer preempts its putter), and
+    no other thread; realtime: back to SCHED_OTHER."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as a, \
+            zenoh.open(make_config(connect=[ep])) as b:
+        got = []
+        b.declare_subscriber("test/tx", lambda s: got.append(s))
+        deadline = time.monotonic() + 10
+        while not got and time.monotonic() < deadline:  # a link, so a transmit runtime
+            a.put("test/tx", b"x")
+            time.sleep(0.05)
+        tx = transmit_threads()
+        assert got and tx
+        others = [int(t) for t in os.listdir("/proc/self/task") if int(t) not in tx]
+        batching = TransmitBatching(every=0.0)
+        try:
+            batching.keep(True, time.monotonic())
+            assert {os.sched_getscheduler(t) for t in tx} == {os.SCHED_BATCH}
+            assert os.SCHED_BATCH not in {os.sched_getscheduler(t) for t in others
+                                          if os.path.exists(f"/proc/self/task/{t}")}
+        finally:
+            batching.keep(False, time.monotonic())
+        assert {os.sched_getscheduler(t) for t in tx} == {os.SCHED_OTHER}

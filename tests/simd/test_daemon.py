@@ -55,3 +55,22 @@ def test_realtime_yields_after_each_sensor_put(monkeypatch, lockstep):
     sensors = ["sensor 0", "sensor 1", "sensor 2"]
     put = [what for what, _ in tape]
     assert put == (sensors if lockstep else [x for s in sensors for x in (s, "yield")])
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_each_tick_keeps_the_transmit_threads_as_its_clock_wants(monkeypatch, lockstep):
+    """Every tick asks for Zenoh's transmit threads as the clock wants them: batched in
+    lockstep, normal in realtime (bus.node.TransmitBatching)."""
+    args = ["-n", "3", "--clock", "lockstep" if lockstep else "realtime"]
+    cfg = SimSettings.from_args(build_parser().parse_args(args))
+    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
+    asked: list = []
+    with zenoh.open(cfg.zenoh) as session:
+        sim = Sim(session, cfg, Stopper())
+        sim._declare()
+        monkeypatch.setattr(sim.tx_batching, "keep", lambda on, now: asked.append(on))
+        for _ in range(2):
+            sim._publish_sensors()
+        if sim.inbox is not None:
+            sim.inbox.close()
+    assert asked == [lockstep, lockstep]
