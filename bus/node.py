@@ -251,9 +251,9 @@ class TransmitBatching:
         self._set: set[int] = set()  # threads already given the policy in force
 
     def keep(self, lockstep: bool, now: float) -> None:
-        if lockstep is self._batch and now < self._next:
+        if lockstep == self._batch and now < self._next:
             return
-        if lockstep is not self._batch:
+        if lockstep != self._batch:
             self._batch, self._set = lockstep, set()
         self._next = now + self.every
         policy = getattr(os, "SCHED_BATCH" if lockstep else "SCHED_OTHER", None)
@@ -268,21 +268,25 @@ class TransmitBatching:
                     pass  # a thread that just ended
 
 
-def transmit_threads() -> list[int]:
-    """The thread ids of this process's Zenoh transmit runtime (Linux; else none)."""
-    out = []
+def thread_names(pid: int | str = "self") -> dict[int, str]:
+    """Thread id -> name of every thread of process ``pid`` (Linux; else none)."""
+    out: dict[int, str] = {}
     try:
-        tids = os.listdir("/proc/self/task")
+        tids = os.listdir(f"/proc/{pid}/task")
     except OSError:
         return out
     for tid in tids:
         try:
-            with open(f"/proc/self/task/{tid}/comm") as f:
-                if f.read().startswith("tx-"):
-                    out.append(int(tid))
+            with open(f"/proc/{pid}/task/{tid}/comm") as f:
+                out[int(tid)] = f.read().strip()
         except OSError:
-            pass
+            pass  # a thread that just ended
     return out
+
+
+def transmit_threads() -> list[int]:
+    """The thread ids of this process's Zenoh transmit runtime (Linux; else none)."""
+    return [tid for tid, name in thread_names().items() if name.startswith("tx-")]
 
 
 class Inbox:

@@ -271,11 +271,8 @@ def floor_rtf(port: int, n: int, ticks: int, log_dir: Path, cpu: int | None = No
     logs.mkdir(parents=True, exist_ok=True)
     argv = module_argv("tools.bench", "floor-sim", str(n), str(ticks), str(port),
                        str(-1 if cpu is None else cpu), str(logs))
-    env = dict(os.environ)
-    if zenoh_defaults:
-        env.pop("ZENOH_RUNTIME", None)
     done = subprocess.run(argv, capture_output=True, text=True, timeout=120 + ticks / 10,
-                          env=env, process_group=0)
+                          env=_reference_env(zenoh_defaults), process_group=0)
     (logs / "sim.log").write_text(done.stderr)
     if done.returncode != 0:
         raise RuntimeError(f"the floor N={n} failed, see {logs}")
@@ -335,6 +332,15 @@ def echo_main(endpoint: str) -> int:
             time.sleep(1.0)
 
 
+def _reference_env(zenoh_defaults: bool) -> dict[str, str]:
+    """The environment of a reference (the floor, the echo): this process's, without
+    ``ZENOH_RUNTIME`` if it is to run on Zenoh's defaults, as a plain Zenoh program does."""
+    env = dict(os.environ)
+    if zenoh_defaults:
+        env.pop("ZENOH_RUNTIME", None)
+    return env
+
+
 def echo_ping_main(endpoint: str, seconds: float) -> int:
     """The near end of the echo benchmark: prints its round trips (us) as JSON."""
     with zenoh.open(make_config(connect=[endpoint])) as s:
@@ -346,9 +352,7 @@ def echo_rtts(kids: Supervisor, ep: str, seconds: float, zenoh_defaults: bool) -
     """Round trips (us) between two processes of their own, both on the runtime settings
     this process has (the fleet's: ``set_zenoh_runtime``) or, ``zenoh_defaults``, on
     Zenoh's own (no ``ZENOH_RUNTIME``)."""
-    env = dict(os.environ)
-    if zenoh_defaults:
-        env.pop("ZENOH_RUNTIME", None)
+    env = _reference_env(zenoh_defaults)
     far = "echo-zenoh" if zenoh_defaults else "echo"
     kids.start(far, module_argv("tools.bench", "echo", ep), env=env)
     try:

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import pytest
 
+from fleetform.bus.node import thread_names
 from tests.conftest import free_port
 
 pytestmark = [pytest.mark.integration,
@@ -47,16 +48,6 @@ def thread_cpus(pid: int) -> set[frozenset[int]]:
     return out
 
 
-def thread_names(pid: int) -> set[str]:
-    out = set()
-    for t in Path(f"/proc/{pid}/task").iterdir():
-        try:
-            out.add((t / "comm").read_text().strip())
-        except OSError:
-            pass  # a thread that just ended
-    return out
-
-
 def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)  # a user's own would be kept
     mine = os.sched_getaffinity(0)
@@ -81,7 +72,7 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
         # every process on the fleet's Zenoh runtimes (bus/session.py ZENOH_RUNTIME), read
         # before its first session: the receive runtime took the link runtimes' work (on
         # Zenoh's defaults acc-0 and net-0 run from the first session on)
-        names = {role: thread_names(pid) for role, pid in seen.items()}
+        names = {role: set(thread_names(pid).values()) for role, pid in seen.items()}
         for role, threads in names.items():
             assert "rx-0" in threads and not threads & {"acc-0", "net-0"}, (role, threads)
         # the recorder also yields by priority: nice 10 above the fleet
