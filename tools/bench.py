@@ -510,16 +510,16 @@ def load_main(endpoint: str, rate: float, seconds: float, n_keys: int) -> int:
 
 
 def plain_writer_rate(n: int = 100_000) -> float:
-    """Messages/s of the bare mcap writer on the same payloads (in memory, zstd)."""
+    """Messages/s of the bare mcap writer on the same payloads (in memory, zstd chunks
+    as the recorder writes them)."""
     import io
 
-    from mcap.writer import Writer
-
     from fleetform.bus.messages import encode
+    from fleetform.tools.mcapio import mcap_writer
     payload = encode(State(seq=1, t=0.0, stamp=time.time_ns(), id=1, tick=1, pos=(1.0, 2.0, 1.0),
                            vel=(0.1, 0.0, 0.0), acc=(0.0, 0.0, 0.0), att=(0.01, 0.02, 0.0),
                            topology_version=1, formation_version=2))
-    w = Writer(io.BytesIO())
+    w = mcap_writer(io.BytesIO())
     w.start()
     sid = w.register_schema("s", "jsonschema", b"{}")
     chans = [w.register_channel(f"fleet/{i}/state", "json", sid) for i in range(50)]

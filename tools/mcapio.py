@@ -1,4 +1,5 @@
-"""Reading fleetform recordings: raw records, a decoded run, and recovery of a cut file."""
+"""Reading fleetform recordings: raw records, a decoded run, and recovery of a cut file;
+and the MCAP writer every fleetform recording is written with (``mcap_writer``)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,10 @@ import io
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import BinaryIO
 
+import mcap.writer
+import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
@@ -32,6 +36,38 @@ from fleetform.bus.messages import (
 # metadata of a later part of a split recording (tools.recorder.SplitSink): its messages
 # logged before this log time (ns) are configuration repeated from the parts before it
 REPEATS_UNTIL = "config_repeats_until"
+
+# zstd level of every chunk fleetform writes. Measured on a recording of the ring at N = 100
+# (1 MiB chunks of fleet JSON): level 1 compresses 2.5 times faster than zstandard's default,
+# level 3 (2.0 against 5.5 ms per MiB), and the file is no larger (5.3 against 4.9 times
+# smaller than the raw chunks). The recorder shares the fleet's cores (docs/architecture.md,
+# "Recording").
+ZSTD_LEVEL = 1
+
+
+class _LevelledZstd:
+    """The ``zstandard`` that mcap's writer sees: ``compress`` at ZSTD_LEVEL, the rest the
+    real module. mcap's Python ``Writer`` compresses each chunk with
+    ``zstandard.compress(data)``, at zstandard's default level, and has no setting for it;
+    tests/tools/test_mcapio.py fails if a later mcap stops compressing through it."""
+
+    def __init__(self, level: int) -> None:
+        self.level = level
+
+    def compress(self, data: bytes) -> bytes:
+        # a compressor per chunk (one chunk is about a MiB): it costs nothing measurable and
+        # is safe from any thread, where one shared ZstdCompressor is not
+        return zstandard.ZstdCompressor(level=self.level).compress(data)
+
+    def __getattr__(self, name: str):
+        return getattr(zstandard, name)
+
+
+def mcap_writer(stream: BinaryIO, chunk_size: int = 1 << 20) -> Writer:
+    """An MCAP writer of zstd chunks at ZSTD_LEVEL (every fleetform recording uses one)."""
+    if not isinstance(mcap.writer.zstandard, _LevelledZstd):
+        mcap.writer.zstandard = _LevelledZstd(ZSTD_LEVEL)
+    return Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
 
 
 class RecordingError(ValueError):
@@ -265,7 +301,7 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     file: every intact chunk kept, every damaged one skipped (and counted)."""
     out = Recovered()
     with open(src, "rb") as fin, open(dst, "wb") as fout:
-        w = Writer(fout, compression=CompressionType.ZSTD)
+        w = mcap_writer(fout)
         started = False
         schema_map: dict[int, int] = {}
         channel_map: dict[int, int] = {}

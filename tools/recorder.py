@@ -28,7 +28,6 @@ from typing import BinaryIO
 import msgspec
 import zenoh
 from foxglove import messages as fm
-from mcap.writer import CompressionType, Writer
 
 from fleetform.bus import keys
 from fleetform.bus.messages import (
@@ -50,7 +49,7 @@ from fleetform.bus.messages import (
 from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 from fleetform.scenarios.book import ConfigBook
-from fleetform.tools.mcapio import REPEATS_UNTIL
+from fleetform.tools.mcapio import REPEATS_UNTIL, mcap_writer
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
 
@@ -97,7 +96,7 @@ class McapSink:
                  stats: RecorderStats | None = None, last_seq: dict[str, int] | None = None
                  ) -> None:
         self.stream = stream
-        self.writer = Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
+        self.writer = mcap_writer(stream, chunk_size)
         self.writer.start(profile="", library=f"fleetform {version('fleetform')}")
         self.writer.add_metadata("fleetform", metadata)
         self.schemas: dict[str, int] = {}

@@ -106,3 +106,31 @@ def test_fleet_mcap_recover_says_what_was_lost(recording, tmp_path):
                                    str(fixed)), capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     assert "skipped 1 damaged chunk(s) holding" in r.stdout and "chunk 4" in r.stdout
+
+
+def chunks_of(path):
+    from mcap.records import Chunk
+    from mcap.stream_reader import StreamReader
+    with open(path, "rb") as f:
+        return [r for r in StreamReader(f, emit_chunks=True).records
+                if isinstance(r, Chunk)]
+
+
+def test_recordings_are_written_at_the_fleets_zstd_level(recording, tmp_path):
+    """Each chunk is exactly what zstd at ZSTD_LEVEL makes of its contents (the recorder's
+    and recover's): mcap's writer would use zstandard's default level, 3, on its own."""
+    import zstandard
+
+    from fleetform.tools.mcapio import ZSTD_LEVEL
+    fixed = tmp_path / "fixed.mcap"
+    recover(recording, fixed)
+    differs = 0
+    for path in (recording, fixed):
+        chunks = chunks_of(path)
+        assert chunks and all(c.compression == "zstd" for c in chunks)
+        for c in chunks:
+            raw = zstandard.ZstdDecompressor().decompress(c.data,
+                                                           max_output_size=c.uncompressed_size)
+            assert c.data == zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
+            differs += c.data != zstandard.compress(raw)
+    assert differs  # the check can tell the levels apart on these chunks
