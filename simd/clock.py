@@ -34,6 +34,9 @@ class Poll:
     until: float | None = None  # WAIT / PAUSE: wall time of the next deadline
 
 
+ADVANCE = Poll(Verdict.ADVANCE)  # frozen, so one for every tick (a Poll costs about 1 us)
+
+
 @dataclass
 class LockstepClock:
     """One tick at a time: ``start_tick`` -> ``sent``* -> (``answer``* / ``poll``)* ->
@@ -97,7 +100,7 @@ class LockstepClock:
         # with nobody to wait for but stalled agents alive, wait for one of them to answer
         # again rather than run on for nobody
         if not waiting and (awaited or self._readmitted or not self.live & self.unresponsive):
-            return Poll(Verdict.ADVANCE)
+            return ADVANCE
         if now < self._deadline:
             return Poll(Verdict.WAIT, frozenset(waiting), until=self._deadline)
         if not (self._got or self._readmitted):

@@ -47,7 +47,9 @@ class Physics:
         self.landed = np.ones(self.n, dtype=np.bool_)
         self.acc = np.zeros((self.n, 3))
         self.tick = 0
-        self.last_cmd_tick = np.full(self.n, -10**9)
+        # a plain list: the failsafe check below runs every tick, and numpy's min over a
+        # handful of ints cost simd about 10 us of each lockstep tick (py-spy, N = 3)
+        self.last_cmd_tick = [-10**9] * self.n
         self.failsafe = np.zeros(self.n, dtype=np.bool_)
         self._failsafe = failsafe
         self._seq = [0] * self.n  # per-vehicle sensor seq (per key)
@@ -92,10 +94,11 @@ class Physics:
 
     def _run_failsafe(self) -> None:
         limit = FAILSAFE_AFTER * self.control_hz
-        if not self.n or self.tick - self.last_cmd_tick.min() <= limit:
-            return  # every vehicle heard a command lately (the usual tick: one reduction)
-        silent = (self.tick - self.last_cmd_tick) > limit
-        for v in np.flatnonzero(silent):
+        if not self.n or self.tick - min(self.last_cmd_tick) <= limit:
+            return  # every vehicle heard a command lately (the usual tick: one min)
+        for v, last in enumerate(self.last_cmd_tick):
+            if self.tick - last <= limit:
+                continue
             self.failsafe[v] = True
             if self._failsafe is not None:
                 self.inputs[v] = self._failsafe(self.states[v].tolist(), bool(self.landed[v]))

@@ -61,7 +61,7 @@ def test_vectorised_over_vehicles_matches_one_by_one():
 def test_ground_holds_a_vehicle_without_enough_thrust():
     ph = Physics([(1.0, 2.0)])
     ph.inputs[0] = (0.5 * P.m * P.g, 0.0, 0.3, 0.0)  # half hover thrust, some pitch torque
-    ph.last_cmd_tick[:] = 10**9  # no failsafe
+    ph.last_cmd_tick[:] = [10**9]  # no failsafe
     for _ in range(100):
         ph.advance()
     assert ph.landed[0] and ph.states[0, 2] == 0.0
@@ -71,7 +71,7 @@ def test_ground_holds_a_vehicle_without_enough_thrust():
 def test_takeoff_with_thrust():
     ph = Physics([(0.0, 0.0)])
     ph.inputs[0] = (1.2 * P.m * P.g, 0.0, 0.0, 0.0)
-    ph.last_cmd_tick[:] = 10**9
+    ph.last_cmd_tick[:] = [10**9]
     for _ in range(100):
         ph.advance()
     # z = 0.5 * 0.2 g t^2 after 1 s
