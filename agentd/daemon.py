@@ -139,8 +139,12 @@ class AgentNode:
     def declare(self, sess: zenoh.Session) -> None:
         # BLOCK: a state is never lost to congestion (seq stays contiguous for recorders);
         # every fleetform subscriber drains into a channel, so none makes this wait long.
+        # REAL_TIME, as the commands: a tick's command and states to the same subscriber
+        # (a recorder) then share one of Zenoh's batches, one write instead of two (lockstep
+        # N = 3 faster in 8 of 8 pairs, docs/architecture.md, "Threads"). Commands still
+        # leave first: a host puts them all before it builds any state.
         self.pub_state = sess.declare_publisher(
-            keys.state(self.id), priority=zenoh.Priority.INTERACTIVE_HIGH,
+            keys.state(self.id), priority=zenoh.Priority.REAL_TIME,
             congestion_control=zenoh.CongestionControl.BLOCK)
         # the view stream is a convenience copy: it yields to everything else and is
         # dropped rather than ever holding up the control loop

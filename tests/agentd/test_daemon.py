@@ -123,3 +123,28 @@ def test_each_tick_keeps_the_transmit_threads_as_its_clock_wants(host, monkeypat
     for _ in range(2):
         _tick(h, phys, lockstep)
     assert asked == [lockstep, lockstep]
+
+
+def test_states_share_the_commands_priority_and_views_yield():
+    """A tick's states go at the commands' priority (so a recorder gets both in one batch);
+    the views at low priority. Received from a real tick of a host of three."""
+    args = build_parser().parse_args(["--id", "0-2", "--view-every", "1"])
+    cfg = AgentSettings.from_args(args)
+    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
+    sc = scenarios.load("paper")
+    with zenoh.open(cfg.zenoh) as session:
+        got = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(256))
+        h = Host(session, cfg, Stopper())
+        h._declare()
+        try:
+            for msg in timeline(sc, 3):
+                h._add_config(msg)
+            phys = Physics(spawn_from(sc.spawn(), 3, sc.fleet.seed, sc.fleet.area))
+            h._tick(phys.sensors(range(3), time.time_ns(), True), {}, True)
+            prio: dict[str, set] = {}
+            while (s := got.try_recv()) is not None:
+                prio.setdefault(str(s.key_expr).rsplit("/", 1)[-1], set()).add(str(s.priority))
+        finally:
+            h.inbox.close()
+    assert prio["cmd"] == prio["state"] == {str(zenoh.Priority.REAL_TIME)}
+    assert prio["view"] == {str(zenoh.Priority.DATA_LOW)}
