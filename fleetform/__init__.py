@@ -29,9 +29,14 @@ if not _os.path.isdir(_os.path.join(_here, "bus")) and \
         _os.path.isfile(_os.path.join(_root, "bus", "messages.py")):
     __path__.append(_root)  # noqa: F821 - a package's __path__ is defined by the import
 
-try:
-    from importlib.metadata import version as _version
 
-    __version__ = _version("fleetform")
-except Exception:  # noqa: BLE001 - not installed (a bare checkout)
-    __version__ = "0+unknown"
+def __getattr__(name: str) -> str:
+    # ``fleetform.__version__`` on first use, not at import: importlib.metadata (email, csv,
+    # zipfile, ...) would add about 2 MB to every fleetform process, each agent included
+    if name != "__version__":
+        raise AttributeError(f"module 'fleetform' has no attribute {name!r}")
+    try:
+        from importlib.metadata import version
+        return version("fleetform")
+    except Exception:  # noqa: BLE001 - not installed (a bare checkout)
+        return "0+unknown"
