@@ -109,7 +109,13 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
     the one every agent flies. (A version picked below one the fleet holds, say by a
     session that asked before it knew the agents, would be stored and confirmed, and never
     be used: the newest version wins.) Each command is a fresh process, right after the
-    scenario another process published."""
+    scenario another process published.
+
+    In lockstep the fleet outruns the sim time a command reads (sim/status, every 0.1 s of
+    wall time, is up to two sim seconds old at 20x), so a change usually arrives after its
+    t_apply and is in force from its arrival: states of the ticks in between fly the version
+    before. So the check waits (bounded) for every agent to fly the confirmed version; one
+    that is never used still fails it."""
     ep, w = configured_lockstep_fleet(procs, watcher_factory, tmp_path)
     for name in ["vline", "hline", "line", "vline", "hline"]:
         r = subprocess.run(module_argv("tools.cli", "formation", name, "-e", ep,
@@ -123,9 +129,15 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
         w.wait_for(lambda t_apply=t_apply: len(w.latest) == 3 and
                    all(s.t > t_apply + 0.02 for s in w.latest.values()), 30,
                    f"t past {t_apply}")
-        with w.lock:
-            flown = {i: describe_version(s.formation_version) for i, s in w.latest.items()}
-        assert set(flown.values()) == {version}, (name, version, flown)
+
+        def flown() -> dict[int, str]:
+            with w.lock:
+                return {i: describe_version(s.formation_version) for i, s in w.latest.items()}
+        try:
+            w.wait_for(lambda version=version: set(flown().values()) == {version}, 10,
+                       f"every agent flying {name} v{version}")
+        except AssertionError:
+            raise AssertionError((name, version, flown())) from None
 
 
 def test_a_change_picked_below_the_fleets_newest_says_it_is_not_in_force(
