@@ -242,7 +242,8 @@ class TransmitBatching:
     threads again, and a realtime put is sent at the yield after it.
 
     ``keep`` is called every tick. Zenoh starts its transmit runtime only with the first
-    link, so it looks for new threads at most once every ``every`` seconds."""
+    link, so in lockstep it looks for new threads at most once every ``every`` seconds; in
+    realtime one pass resets what lockstep batched (threads born later are normal ones)."""
 
     def __init__(self, every: float = 1.0) -> None:
         self.every = every
@@ -251,7 +252,7 @@ class TransmitBatching:
         self._set: set[int] = set()  # threads already given the policy in force
 
     def keep(self, lockstep: bool, now: float) -> None:
-        if lockstep == self._batch and now < self._next:
+        if lockstep == self._batch and (not lockstep or now < self._next):
             return
         if lockstep != self._batch:
             self._batch, self._set = lockstep, set()

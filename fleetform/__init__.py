@@ -37,6 +37,8 @@ def __getattr__(name: str) -> str:
         raise AttributeError(f"module 'fleetform' has no attribute {name!r}")
     try:
         from importlib.metadata import version
-        return version("fleetform")
+        found = version("fleetform")
     except Exception:  # noqa: BLE001 - not installed (a bare checkout)
-        return "0+unknown"
+        found = "0+unknown"
+    globals()["__version__"] = found  # looked up once
+    return found

@@ -29,6 +29,7 @@ import msgspec
 import zenoh
 from foxglove import messages as fm
 
+from fleetform import __version__
 from fleetform.bus import keys
 from fleetform.bus.messages import (
     DecodeError,
@@ -97,7 +98,7 @@ class McapSink:
                  ) -> None:
         self.stream = stream
         self.writer = mcap_writer(stream, chunk_size)
-        self.writer.start(profile="", library=f"fleetform {version('fleetform')}")
+        self.writer.start(profile="", library=f"fleetform {__version__}")
         self.writer.add_metadata("fleetform", metadata)
         self.schemas: dict[str, int] = {}
         self.channels: dict[str, int] = {}
@@ -427,7 +428,7 @@ def run_record(args: argparse.Namespace) -> int:
     from rich.text import Text
 
     stopper = Stopper()
-    meta = {"fleetform_version": version("fleetform"), "command_line": " ".join(sys.argv),
+    meta = {"fleetform_version": __version__, "command_line": " ".join(sys.argv),
             "zenoh_version": version("eclipse-zenoh"), "scenario": args.scenario or "",
             "gains": args.gains_json or "{}"}
     console = Console(stderr=True)

@@ -3,6 +3,7 @@ which it puts what it computed. Vehicles wait for commands, neighbours (a tick l
 states, so every command of a tick leaves before any state is built or put."""
 
 import time
+from contextlib import contextmanager
 
 import pytest
 import zenoh
@@ -27,28 +28,35 @@ def _taped(report, tape: list, what: str):
     return wrapped
 
 
-@pytest.fixture
-def host():
-    args = build_parser().parse_args(["--id", f"0-{N - 1}"])
+@contextmanager
+def configured_host(n: int, scenario: str, *argv: str):
+    """A host of agents 0..n-1 on a session with no peers, declared and configured with
+    ``scenario``: (host, physics of its vehicles, the session)."""
+    args = build_parser().parse_args(["--id", f"0-{n - 1}", *argv])
     cfg = AgentSettings.from_args(args)
     cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
-    sc = scenarios.load("ring")
+    sc = scenarios.load(scenario)
     with zenoh.open(cfg.zenoh) as session:
         h = Host(session, cfg, Stopper())
         h._declare()
-        for msg in timeline(sc, N):
-            h._add_config(msg)
+        try:
+            for msg in timeline(sc, n):
+                h._add_config(msg)
+            yield h, Physics(spawn_from(sc.spawn(), n, sc.fleet.seed, sc.fleet.area)), session
+        finally:
+            h.inbox.close()
+
+
+@pytest.fixture
+def host():
+    with configured_host(N, "ring") as (h, phys, _session):
         tape: list = []
         h.pub_cmd = Tape(tape, "cmd")
         for node in h.nodes.values():
             node.pub_state = Tape(tape, f"state {node.id}")
             node.pub_view = Tape(tape, f"view {node.id}")
             node.core.report = _taped(node.core.report, tape, f"report {node.id}")
-        phys = Physics(spawn_from(sc.spawn(), N, sc.fleet.seed, sc.fleet.area))
-        try:
-            yield h, phys, tape
-        finally:
-            h.inbox.close()
+        yield h, phys, tape
 
 
 def _tick(h: Host, phys: Physics, lockstep: bool) -> None:
@@ -128,23 +136,11 @@ def test_each_tick_keeps_the_transmit_threads_as_its_clock_wants(host, monkeypat
 def test_states_share_the_commands_priority_and_views_yield():
     """A tick's states go at the commands' priority (so a recorder gets both in one batch);
     the views at low priority. Received from a real tick of a host of three."""
-    args = build_parser().parse_args(["--id", "0-2", "--view-every", "1"])
-    cfg = AgentSettings.from_args(args)
-    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
-    sc = scenarios.load("paper")
-    with zenoh.open(cfg.zenoh) as session:
+    with configured_host(3, "paper", "--view-every", "1") as (h, phys, session):
         got = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(256))
-        h = Host(session, cfg, Stopper())
-        h._declare()
-        try:
-            for msg in timeline(sc, 3):
-                h._add_config(msg)
-            phys = Physics(spawn_from(sc.spawn(), 3, sc.fleet.seed, sc.fleet.area))
-            h._tick(phys.sensors(range(3), time.time_ns(), True), {}, True)
-            prio: dict[str, set] = {}
-            while (s := got.try_recv()) is not None:
-                prio.setdefault(str(s.key_expr).rsplit("/", 1)[-1], set()).add(str(s.priority))
-        finally:
-            h.inbox.close()
+        h._tick(phys.sensors(range(3), time.time_ns(), True), {}, True)
+        prio: dict[str, set] = {}
+        while (s := got.try_recv()) is not None:
+            prio.setdefault(str(s.key_expr).rsplit("/", 1)[-1], set()).add(str(s.priority))
     assert prio["cmd"] == prio["state"] == {str(zenoh.Priority.REAL_TIME)}
     assert prio["view"] == {str(zenoh.Priority.DATA_LOW)}

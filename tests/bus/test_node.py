@@ -13,6 +13,7 @@ from fleetform.bus.node import (
     KeyRoutes,
     TransmitBatching,
     ask_all,
+    thread_names,
     transmit_threads,
     wait_queryable,
 )
@@ -98,7 +99,7 @@ def test_transmit_batching_sets_the_policy_of_zenohs_transmit_threads_only():
             time.sleep(0.05)
         tx = transmit_threads()
         assert got and tx
-        others = [int(t) for t in os.listdir("/proc/self/task") if int(t) not in tx]
+        others = [t for t in thread_names() if t not in tx]
         batching = TransmitBatching(every=0.0)
         try:
             batching.keep(True, time.monotonic())
