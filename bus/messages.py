@@ -206,8 +206,11 @@ class Faults(Struct, kw_only=True):
     t_apply: Finite = 0.0
 
 
+STATUS_PERIOD = 0.1  # s of wall time between two sim/status
+
+
 class SimStatus(Struct, kw_only=True):
-    """``sim/status``: simd's clock and vehicles."""
+    """``sim/status``: simd's clock and vehicles, every ``STATUS_PERIOD`` s of wall time."""
 
     seq: Seq
     t: Finite

@@ -22,6 +22,7 @@ import zenoh
 
 from fleetform.bus import keys
 from fleetform.bus.messages import (
+    STATUS_PERIOD,
     Command,
     CommandBatch,
     DecodeError,
@@ -55,7 +56,6 @@ from fleetform.scenarios.scenario import ScenarioError, load
 from fleetform.simd.clock import LockstepClock, Verdict
 from fleetform.simd.physics import CommandLinks, Physics, SensorLinks, spawn_from
 
-STATUS_PERIOD = 0.1  # s of wall time between sim/status messages
 SILENT_AFTER = 0.5  # s of wall time without a command from a fed, live agent: "silent"
 READY_WAIT = 2.0  # s at most to wait for the fleet's subscriptions before tick 0
 ROUTE_WAIT = 1.0  # s at most to wait for live agents' queryables before asking them

@@ -20,11 +20,13 @@ import zenoh
 
 from fleetform.bus import keys
 from fleetform.bus.messages import (
+    STATUS_PERIOD,
     ConfigMessage,
     FaultRule,
     Faults,
     Formation,
     Reference,
+    SimStatus,
     Topology,
     config_kind,
     describe_version,
@@ -43,7 +45,7 @@ from fleetform.topology.formations import FORMATIONS, formation_offsets
 from fleetform.topology.graph import Graph
 from fleetform.topology.named import TOPOLOGIES, named_topology, pinning
 
-APPLY_LEAD = 0.1  # s of sim time between publishing a change and applying it
+APPLY_LEAD = 0.1  # s of wall time between publishing a change and applying it
 SETTLE = 3.0  # s to wait for every live agent to answer before picking versions
 REPUBLISH = 0.5  # s between publications while an agent has not confirmed
 
@@ -112,8 +114,9 @@ class Change:
         return len(st.vehicles)
 
     def t_apply(self) -> float:
-        return self.args.at if self.args.at is not None else \
-            self.client.sim_time() + APPLY_LEAD
+        if self.args.at is not None:
+            return self.args.at
+        return apply_time(self.client.fleet_status(), time.time_ns())
 
     def publish_confirmed(self, msgs: list[ConfigMessage]) -> tuple[set[int], set[int]]:
         """Publish until every live agent holds every message: (confirmed, not confirmed)."""
@@ -137,6 +140,18 @@ class Change:
                 time.sleep(0.05)
             if stopper.stopped or time.monotonic() >= deadline:
                 return ok, live - ok
+
+
+def apply_time(status: SimStatus, now_ns: int, lead: float = APPLY_LEAD) -> float:
+    """The sim time ``lead`` s of wall time from now, at the fleet's speed: when a change
+    published now has reached every agent. ``status`` is up to ``STATUS_PERIOD`` old, and a
+    lockstep fleet at 20x flies two sim seconds in that time, so its ``t`` alone would name a
+    moment already past when the change arrives (and the agents would switch on arrival, not
+    at the tick printed). A paused or slow clock counts as real time: the lead is never less
+    than ``lead`` s of sim time."""
+    speed = max(status.rtf, 1.0)
+    age = min(max((now_ns - status.stamp) / 1e9, 0.0), STATUS_PERIOD)
+    return status.t + speed * (age + lead)
 
 
 def _report(msgs: list[ConfigMessage], ok: set[int], missing: set[int]) -> int:
@@ -304,7 +319,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                            "tick in every agent: --at T, or a moment after now. Waits until "
                            "every live agent holds it.")
         c.add_argument("--at", type=float, default=None, metavar="T",
-                       help="sim time at which it applies (default: now + 0.1 s)")
+                       help="sim time at which it applies (default: 0.1 s of wall time "
+                            "from now, at the fleet's speed)")
         _confirm_args(c)
         return c
 

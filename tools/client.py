@@ -45,12 +45,16 @@ class FleetClient:
         self._status_event.wait(timeout)
         return self.status
 
-    def sim_time(self, timeout: float = 3.0) -> float:
+    def fleet_status(self, timeout: float = 3.0) -> SimStatus:
+        """The latest sim/status, or a clear error when no fleet answers."""
         st = self.wait_status(timeout)
         if st is None:
             raise ValueError(f"no fleet answers (no sim/status within {timeout:.0f} s): start "
                              "one with 'fleet up', or check --connect")
-        return st.t
+        return st
+
+    def sim_time(self, timeout: float = 3.0) -> float:
+        return self.fleet_status(timeout).t
 
     def publish(self, msgs: Iterable[ConfigMessage]) -> None:
         for m in msgs:

@@ -111,11 +111,11 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
     be used: the newest version wins.) Each command is a fresh process, right after the
     scenario another process published.
 
-    In lockstep the fleet outruns the sim time a command reads (sim/status, every 0.1 s of
-    wall time, is up to two sim seconds old at 20x), so a change usually arrives after its
-    t_apply and is in force from its arrival: states of the ticks in between fly the version
-    before. So the check waits (bounded) for every agent to fly the confirmed version; one
-    that is never used still fails it."""
+    And it applies at the t it prints: every agent's first state from then on flies it. In
+    lockstep the fleet outruns the sim time a command reads (sim/status, every 0.1 s of
+    wall time, is up to two sim seconds old at 20x); a command that took the status's t
+    as now named a moment already past, and the agents switched on arrival, up to two sim
+    seconds late (``tools.change.apply_time``)."""
     ep, w = configured_lockstep_fleet(procs, watcher_factory, tmp_path)
     for name in ["vline", "hline", "line", "vline", "hline"]:
         r = subprocess.run(module_argv("tools.cli", "formation", name, "-e", ep,
@@ -130,14 +130,13 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
                    all(s.t > t_apply + 0.02 for s in w.latest.values()), 30,
                    f"t past {t_apply}")
 
-        def flown() -> dict[int, str]:
-            with w.lock:
-                return {i: describe_version(s.formation_version) for i, s in w.latest.items()}
-        try:
-            w.wait_for(lambda version=version: set(flown().values()) == {version}, 10,
-                       f"every agent flying {name} v{version}")
-        except AssertionError:
-            raise AssertionError((name, version, flown())) from None
+        with w.lock:  # each agent's first state two ticks after t_apply
+            first = {i: min((s for s in (w.states[k].get(i) for k in w.states)
+                             if s is not None and s.t >= t_apply + 0.02), key=lambda s: s.t)
+                     for i in range(3)}
+        flown = {i: (round(s.t, 2), describe_version(s.formation_version))
+                 for i, s in first.items()}
+        assert {v for _, v in flown.values()} == {version}, (name, version, t_apply, flown)
 
 
 def test_a_change_picked_below_the_fleets_newest_says_it_is_not_in_force(

@@ -1,0 +1,36 @@
+"""tools/change.py: when an operator's change applies."""
+
+from fleetform.bus.messages import STATUS_PERIOD, SimStatus
+from fleetform.tools.change import APPLY_LEAD, apply_time
+
+
+def status(t: float, rtf: float, stamp_ns: int, clock: str = "lockstep") -> SimStatus:
+    return SimStatus(seq=1, t=t, stamp=stamp_ns, clock=clock, tick=round(t * 100),
+                     physics_hz=1000.0, control_hz=100.0, rtf=rtf, vehicles=[0, 1, 2])
+
+
+def test_a_fast_fleet_is_given_the_lead_at_its_speed_from_where_it_is_now():
+    """A lockstep fleet at 20x, its status 0.05 s of wall time old: it is one sim second
+    past the status already, and flies two more during the lead."""
+    now = 10**18
+    t = apply_time(status(30.0, 20.0, now - 50_000_000), now)
+    assert abs(t - (30.0 + 20.0 * (0.05 + APPLY_LEAD))) < 1e-9
+
+
+def test_real_time_keeps_the_lead_of_a_tenth_of_a_second():
+    now = 10**18
+    assert abs(apply_time(status(5.0, 1.0, now, "realtime"), now) - (5.0 + APPLY_LEAD)) < 1e-9
+
+
+def test_a_paused_or_slow_clock_still_gets_the_lead_in_sim_time():
+    now = 10**18
+    assert apply_time(status(8.0, 0.0, now), now) >= 8.0 + APPLY_LEAD
+    assert apply_time(status(8.0, 0.3, now), now) >= 8.0 + APPLY_LEAD
+
+
+def test_a_status_from_the_future_or_the_distant_past_is_not_extrapolated_beyond_its_period():
+    """Clocks of two hosts may disagree: the age is taken between 0 and one status period."""
+    now = 10**18
+    assert apply_time(status(8.0, 20.0, now + 5 * 10**9), now) == 8.0 + 20.0 * APPLY_LEAD
+    far = apply_time(status(8.0, 20.0, now - 60 * 10**9), now)
+    assert abs(far - (8.0 + 20.0 * (STATUS_PERIOD + APPLY_LEAD))) < 1e-9
