@@ -3,6 +3,7 @@ killed by PID at teardown), and a Zenoh session that watches a fleet."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 
@@ -25,6 +26,21 @@ def replay_rate(recording, seconds: float, fastest: float) -> str:
     flight is recorded in a few seconds, fewer the faster lockstep runs."""
     logged = [r.log_time for r in records(recording)]
     return f"{min(fastest, (logged[-1] - logged[0]) / 1e9 / seconds):.4f}"
+
+@pytest.fixture(autouse=True, scope="session")
+def temp_files_under_pytests_base(tmp_path_factory):
+    """What the processes a test starts put in their temp directory (``fleet up`` keeps its
+    process logs in a fresh one when given no ``--log-dir``) goes under pytest's base
+    temp, which pytest prunes, not loose in /tmp run after run."""
+    base = tmp_path_factory.mktemp("tmpdir")
+    old = os.environ.get("TMPDIR")
+    os.environ["TMPDIR"] = str(base)
+    yield base
+    if old is None:
+        os.environ.pop("TMPDIR", None)
+    else:
+        os.environ["TMPDIR"] = old
+
 
 class Procs(Supervisor):
     """Processes started by a test, under the fleet harness: own session (process group),
