@@ -452,7 +452,10 @@ class Host:
         Lockstep: one for all (simd waits for every command anyway, and each message more
         is one more wake-up of simd on the tick's critical path)."""
         stamp = time.time_ns()
-        self.tx_batching.keep(lockstep, time.monotonic())
+        # a realtime host of several agents batches too: its commands still leave at the
+        # yield after each put, and its states, one put per agent, leave together instead
+        # of a switch to the transmit thread and back after each (measured: "Threads")
+        self.tx_batching.keep(lockstep or not self.single, time.monotonic())
         nodes = [self.nodes[s.id] for s in sensors]
         with self.lock:
             self.t = max(s.t for s in sensors)

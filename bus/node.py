@@ -235,15 +235,17 @@ def let_transport_send() -> None:
 
 
 class TransmitBatching:
-    """Lockstep: Zenoh's transmit threads (``tx-*``) run as ``SCHED_BATCH``, so a put no
-    longer preempts the thread that put it. What a lockstep tick puts then leaves together,
-    when that thread blocks for the next tick, instead of a switch to the transmit thread
-    and back after every put (docs/architecture.md, "Threads"). Realtime: they are normal
-    threads again, and a realtime put is sent at the yield after it.
+    """Batched: Zenoh's transmit threads (``tx-*``) run as ``SCHED_BATCH``, so a put no
+    longer preempts the thread that put it. What a tick puts then leaves together, when that
+    thread blocks for the next tick (or at a yield, ``let_transport_send``), instead of a
+    switch to the transmit thread and back after every put (docs/architecture.md,
+    "Threads"). Lockstep daemons batch, and so does a realtime host of several agents (its
+    states); otherwise they are normal threads again, and a realtime put is sent at the
+    yield after it.
 
     ``keep`` is called every tick. Zenoh starts its transmit runtime only with the first
-    link, so in lockstep it looks for new threads at most once every ``every`` seconds; in
-    realtime one pass resets what lockstep batched (threads born later are normal ones)."""
+    link, so while batching it looks for new threads at most once every ``every`` seconds;
+    otherwise one pass resets what was batched (threads born later are normal ones)."""
 
     def __init__(self, every: float = 1.0) -> None:
         self.every = every
@@ -251,13 +253,13 @@ class TransmitBatching:
         self._next = 0.0
         self._set: set[int] = set()  # threads already given the policy in force
 
-    def keep(self, lockstep: bool, now: float) -> None:
-        if lockstep == self._batch and (not lockstep or now < self._next):
+    def keep(self, batch: bool, now: float) -> None:
+        if batch == self._batch and (not batch or now < self._next):
             return
-        if lockstep != self._batch:
-            self._batch, self._set = lockstep, set()
+        if batch != self._batch:
+            self._batch, self._set = batch, set()
         self._next = now + self.every
-        policy = getattr(os, "SCHED_BATCH" if lockstep else "SCHED_OTHER", None)
+        policy = getattr(os, "SCHED_BATCH" if batch else "SCHED_OTHER", None)
         if policy is None:  # not Linux
             return
         for tid in transmit_threads():

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import re
 import sys
@@ -58,6 +59,10 @@ FIFO = 1 << 16  # samples buffered per subscription before zenoh pushes back
 IDLE = 0.005  # s the loop sleeps when nothing was waiting
 QUIET = 0.2  # s without a sample after a stop request: what was in flight has arrived
 DRAIN_MAX = 1.0  # s at most of draining after a stop request (a flood never goes quiet)
+# messages written between two yields of the CPU: niceness sets the recorder's share, not how
+# long it keeps a CPU once it has it (a slice, about 1.5 ms here), and a host of agents that
+# woke meanwhile waited for it (measured: docs/architecture.md, "Recording")
+YIELD_EVERY = 4
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
 NICE = 10  # scheduling niceness added by default: an observer yields to the control loops
 
@@ -353,6 +358,8 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
         while n < limit and (sample := fleet.try_recv()) is not None:
             take(sample)
             n += 1
+            if not n % YIELD_EVERY:
+                os.sched_yield()  # give way to a control loop waiting for this CPU
         while (sample := sim.try_recv()) is not None:
             take(sample)
             n += 1

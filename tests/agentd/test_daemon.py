@@ -121,16 +121,20 @@ def test_realtime_yields_after_each_command_put(host, monkeypatch, lockstep):
     assert yields == ([] if lockstep else [k + 1 for k in commands])
 
 
+@pytest.mark.parametrize("n", [1, 3])
 @pytest.mark.parametrize("lockstep", [False, True])
-def test_each_tick_keeps_the_transmit_threads_as_its_clock_wants(host, monkeypatch, lockstep):
-    """Batched in lockstep, normal in realtime, asked every tick by the sensors' own
-    clock flag (bus.node.TransmitBatching)."""
-    h, phys, _tape = host
-    asked: list = []
-    monkeypatch.setattr(h.tx_batching, "keep", lambda on, now: asked.append(on))
-    for _ in range(2):
-        _tick(h, phys, lockstep)
-    assert asked == [lockstep, lockstep]
+def test_each_tick_keeps_the_transmit_threads_as_its_clock_and_size_want(monkeypatch, n,
+                                                                        lockstep):
+    """Batched in lockstep, and in realtime in a host of several agents (its states leave
+    together); a lone realtime agent's are normal. Asked every tick by the sensors' own clock
+    flag (bus.node.TransmitBatching)."""
+    with configured_host(n, "ring") as (h, phys, _session):
+        asked: list = []
+        monkeypatch.setattr(h.tx_batching, "keep", lambda on, now: asked.append(on))
+        for _ in range(2):
+            h._tick(phys.sensors(range(n), time.time_ns(), lockstep), {}, lockstep)
+            phys.advance()
+    assert asked == [lockstep or n > 1] * 2
 
 
 def test_states_share_the_commands_priority_and_views_yield():

@@ -1,4 +1,5 @@
-"""The MCAP side of the recorder and recovery, on synthetic messages (no Zenoh)."""
+"""The MCAP side of the recorder and recovery, on synthetic messages (no Zenoh but for a
+session-local one in the loop test)."""
 
 import io
 import json
@@ -251,3 +252,30 @@ def test_parts_replay_in_recorded_order_whatever_the_order_given(tmp_path):
     bad.write_bytes(b"not an mcap file")
     with pytest.raises(RecordingError, match="bad.mcap"):
         select_records([sink.files[0], str(bad)], None, 0.0)
+
+
+def test_the_loop_gives_way_every_few_messages(monkeypatch):
+    """Niceness sets the recorder's share of a CPU, not how long it keeps one: it yields
+    the CPU every YIELD_EVERY messages it writes (a session-local Zenoh session, 40 states)."""
+    import time
+
+    import zenoh
+
+    from fleetform.bus.session import make_config
+    from fleetform.tools import recorder
+
+    yields: list[int] = []
+    monkeypatch.setattr(recorder.os, "sched_yield", lambda: yields.append(1))
+    sink = McapSink(io.BytesIO(), {"command_line": "test"})
+    with zenoh.open(make_config(connect=[], listen=[])) as session:
+        pub = session.declare_publisher("fleet/0/state")
+
+        def publish() -> None:
+            for tick in range(40):
+                pub.put(encode(state(0, tick + 1, tick)))
+        deadline = time.monotonic() + 10
+        recorder.record(session, sink, lambda: sink.stats.messages >= 40 or
+                        time.monotonic() > deadline, on_ready=publish)
+    states = sink.stats.per_key.get("fleet/0/state", 0)
+    assert states == 40
+    assert len(yields) >= states // recorder.YIELD_EVERY
