@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import itertools
+import sys
 import time
 from collections.abc import Callable
 
@@ -115,6 +116,9 @@ class Change:
 
     def t_apply(self) -> float:
         if self.args.at is not None:
+            note = past_note(self.args.at, self.client.status)
+            if note:
+                print(f"fleet: {note}", file=sys.stderr)
             return self.args.at
         return apply_time(self.client.fleet_status(), time.time_ns())
 
@@ -152,6 +156,16 @@ def apply_time(status: SimStatus, now_ns: int, lead: float = APPLY_LEAD) -> floa
     speed = max(status.rtf, 1.0)
     age = min(max((now_ns - status.stamp) / 1e9, 0.0), STATUS_PERIOD)
     return status.t + speed * (age + lead)
+
+
+def past_note(at: float, status: SimStatus | None) -> str | None:
+    """What to tell an operator whose ``--at`` is already behind the fleet's clock (None
+    if it is not, or no sim/status was heard): such a change is in force as soon as an
+    agent holds it, not at the t the command prints."""
+    if status is None or at >= status.t:
+        return None
+    return (f"--at {at:g} is already past (the fleet is at t={status.t:.2f} s): each agent "
+            "switches as soon as it holds the change")
 
 
 def _report(msgs: list[ConfigMessage], ok: set[int], missing: set[int]) -> int:

@@ -137,6 +137,11 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
         flown = {i: (round(s.t, 2), describe_version(s.formation_version))
                  for i, s in first.items()}
         assert {v for _, v in flown.values()} == {version}, (name, version, t_apply, flown)
+    # a sim time the fleet has flown past is applied, and the operator is told it is past
+    r = subprocess.run(module_argv("tools.cli", "formation", "line", "--at", "0.5", "-e", ep,
+                                   "--timeout", "20"), capture_output=True, text=True, timeout=90)
+    assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
+    assert "--at 0.5 is already past" in r.stderr, r.stderr
 
 
 def test_a_change_picked_below_the_fleets_newest_says_it_is_not_in_force(

@@ -1,7 +1,7 @@
 """tools/change.py: when an operator's change applies."""
 
 from fleetform.bus.messages import STATUS_PERIOD, SimStatus
-from fleetform.tools.change import APPLY_LEAD, apply_time
+from fleetform.tools.change import APPLY_LEAD, apply_time, past_note
 
 
 def status(t: float, rtf: float, stamp_ns: int, clock: str = "lockstep") -> SimStatus:
@@ -34,3 +34,11 @@ def test_a_status_from_the_future_or_the_distant_past_is_not_extrapolated_beyond
     assert apply_time(status(8.0, 20.0, now + 5 * 10**9), now) == 8.0 + 20.0 * APPLY_LEAD
     far = apply_time(status(8.0, 20.0, now - 60 * 10**9), now)
     assert abs(far - (8.0 + 20.0 * (STATUS_PERIOD + APPLY_LEAD))) < 1e-9
+
+
+def test_an_at_already_past_is_told_and_one_ahead_is_not():
+    now = 10**18
+    note = past_note(12.0, status(30.0, 20.0, now))
+    assert note is not None and "already past" in note and "t=30.00" in note
+    assert past_note(31.0, status(30.0, 20.0, now)) is None
+    assert past_note(12.0, None) is None  # no sim/status heard: nothing to compare with
