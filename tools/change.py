@@ -116,7 +116,9 @@ class Change:
 
     def t_apply(self) -> float:
         if self.args.at is not None:
-            note = past_note(self.args.at, self.client.status)
+            # a fresh session hears its first sim/status a moment after it links (a status
+            # every STATUS_PERIOD); none within a second: no simd to compare with
+            note = past_note(self.args.at, self.client.wait_status(1.0))
             if note:
                 print(f"fleet: {note}", file=sys.stderr)
             return self.args.at
