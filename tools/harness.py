@@ -220,6 +220,19 @@ class Tokens:
         self._sub.undeclare()
 
 
+def live_ids(session: zenoh.Session, key_expr: str, timeout: float = 0.5) -> set[int]:
+    """The ids of the tokens under ``key_expr`` that a liveliness query finds now: every
+    one the network knows, once the query returns (a fresh session's ``Tokens`` may not
+    have heard of all of them yet)."""
+    out: set[int] = set()
+    for reply in session.liveliness().get(key_expr, timeout=timeout):
+        if reply.ok is not None:
+            last = str(reply.ok.key_expr).rsplit("/", 1)[-1]
+            if last.isdigit():
+                out.add(int(last))
+    return out
+
+
 def configs_held(session: zenoh.Session, timeout: float = 1.0) -> dict[int, set[int]]:
     """Per agent that answers ``fleet/<id>/config``: every configuration version it holds."""
     return {i: {v for vs in kinds.values() for v in vs}
