@@ -3,7 +3,6 @@ killed by PID at teardown), and a Zenoh session that watches a fleet."""
 
 from __future__ import annotations
 
-import os
 import threading
 import time
 
@@ -33,13 +32,9 @@ def temp_files_under_pytests_base(tmp_path_factory):
     process logs in a fresh one when given no ``--log-dir``) goes under pytest's base
     temp, which pytest prunes, not loose in /tmp run after run."""
     base = tmp_path_factory.mktemp("tmpdir")
-    old = os.environ.get("TMPDIR")
-    os.environ["TMPDIR"] = str(base)
-    yield base
-    if old is None:
-        os.environ.pop("TMPDIR", None)
-    else:
-        os.environ["TMPDIR"] = old
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("TMPDIR", str(base))
+        yield base
 
 
 class Procs(Supervisor):

@@ -41,7 +41,7 @@ from fleetform.control.reference import check_reference
 from fleetform.scenarios.scenario import Scenario, load, timeline
 from fleetform.tools.argtypes import burst, nonneg, probability, window
 from fleetform.tools.client import FleetClient
-from fleetform.tools.harness import Tokens, configs_held, configs_held_by_kind, live_ids
+from fleetform.tools.harness import Tokens, configs_held, configs_held_by_kind
 from fleetform.topology.formations import FORMATIONS, formation_offsets
 from fleetform.topology.graph import Graph
 from fleetform.topology.named import TOPOLOGIES, named_topology, pinning
@@ -80,10 +80,9 @@ class Change:
         while True:
             held = configs_held_by_kind(self.session, timeout=0.3)
             live = self.agents.ids()
-            # and until this session has heard every token a liveliness query finds: under
-            # load its subscriber heard two of three, and the command confirmed "2/2"
-            if (live and live <= held.keys()
-                    and live_ids(self.session, keys.AGENT_ALIVE) <= live) \
+            # and until this session has heard every agent's token: under load it had heard
+            # two of three, and the command confirmed "2/2"
+            if (live and live <= held.keys() and self.agents.heard_all()) \
                     or time.monotonic() >= deadline:
                 return held
             time.sleep(0.05)

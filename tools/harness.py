@@ -195,6 +195,7 @@ class Tokens:
     """The liveliness tokens under a key expression, as a live set of their keys."""
 
     def __init__(self, session: zenoh.Session, key_expr: str) -> None:
+        self.session, self.key_expr = session, key_expr
         self.keys: set[str] = set()
         self._lock = threading.Lock()
         self._sub = session.liveliness().declare_subscriber(key_expr, self._on, history=True)
@@ -216,21 +217,18 @@ class Tokens:
             return {int(k.rsplit("/", 1)[-1]) for k in self.keys
                     if k.rsplit("/", 1)[-1].isdigit()}
 
+    def heard_all(self, timeout: float = 0.5) -> bool:
+        """Whether this set holds every token a liveliness query finds now (the query
+        returns once the network has answered; the subscriber of a fresh session fills in
+        over time: under load one had heard two of three agents' tokens)."""
+        found = {str(r.ok.key_expr) for r in
+                 self.session.liveliness().get(self.key_expr, timeout=timeout)
+                 if r.ok is not None}
+        with self._lock:
+            return found <= self.keys
+
     def close(self) -> None:
         self._sub.undeclare()
-
-
-def live_ids(session: zenoh.Session, key_expr: str, timeout: float = 0.5) -> set[int]:
-    """The ids of the tokens under ``key_expr`` that a liveliness query finds now: every
-    one the network knows, once the query returns (a fresh session's ``Tokens`` may not
-    have heard of all of them yet)."""
-    out: set[int] = set()
-    for reply in session.liveliness().get(key_expr, timeout=timeout):
-        if reply.ok is not None:
-            last = str(reply.ok.key_expr).rsplit("/", 1)[-1]
-            if last.isdigit():
-                out.add(int(last))
-    return out
 
 
 def configs_held(session: zenoh.Session, timeout: float = 1.0) -> dict[int, set[int]]:

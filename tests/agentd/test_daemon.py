@@ -59,8 +59,8 @@ def host():
         yield h, phys, tape
 
 
-def _tick(h: Host, phys: Physics, lockstep: bool) -> None:
-    sensors = phys.sensors(range(N), time.time_ns(), lockstep)
+def _tick(h: Host, phys: Physics, lockstep: bool, n: int = N) -> None:
+    sensors = phys.sensors(range(n), time.time_ns(), lockstep)
     h._tick(sensors, {}, lockstep)
     phys.advance()
 
@@ -132,8 +132,7 @@ def test_each_tick_keeps_the_transmit_threads_as_its_clock_and_size_want(monkeyp
         asked: list = []
         monkeypatch.setattr(h.tx_batching, "keep", lambda on, now: asked.append(on))
         for _ in range(2):
-            h._tick(phys.sensors(range(n), time.time_ns(), lockstep), {}, lockstep)
-            phys.advance()
+            _tick(h, phys, lockstep, n)
     assert asked == [lockstep or n > 1] * 2
 
 
