@@ -25,7 +25,7 @@ from fleetform.bus.messages import (
     Topology,
 )
 from fleetform.control.backstepping import Gains
-from fleetform.control.contract import Decision, Neighbour, Situation, hover
+from fleetform.control.contract import Neighbour, Situation, hover
 from fleetform.control.controllers import BacksteppingConsensus
 from fleetform.control.reference import evaluate
 from fleetform.control.vehicle import VehicleParams
@@ -34,7 +34,7 @@ from fleetform.scenarios.book import ConfigBook
 STALE_AFTER = 0.5  # s: default age past which a neighbour's data is not handed in
 
 
-@dataclass
+@dataclass(slots=True)
 class StepInfo:
     """What one control step decided, for status and tests."""
 
@@ -133,20 +133,22 @@ class AgentCore:
                          reference=reference, reference_msg=ref, pinned=pinned,
                          in_neighbours=list(in_nb), neighbours=usable)
 
-    def _decide(self, s: Situation, info: StepInfo) -> Decision:
-        """The controller's decision, or a level hover if it fails (reported, never fatal)."""
+    def _decide(self, s: Situation, info: StepInfo
+                ) -> tuple[tuple[float, float, float, float], Mode, tuple[float, float]]:
+        """The controller's decision as checked plain values (u, mode, acc_d), or a level
+        hover if it fails (reported, never fatal)."""
         try:
             d = self.controller.step(s)
             u = tuple(map(float, d.u))
             if len(u) != 4 or not _finite4(u):
                 raise ValueError(f"non-finite or malformed inputs {d.u!r}")
             ax, ay = d.acc_d
-            return Decision(u=u, mode=d.mode if d.mode in ("flying", "holding") else "flying",
-                            acc_d=(float(ax), float(ay)))
+            return u, d.mode if d.mode in ("flying", "holding") else "flying", \
+                (float(ax), float(ay))
         except Exception as exc:  # noqa: BLE001 - a user's controller may fail in any way
             self.controller_errors += 1
             info.error = f"{type(exc).__name__}: {exc}"[:200]
-            return Decision(u=hover(s.sensor, self.params, s.altitude), mode="fallback")
+            return hover(s.sensor, self.params, s.altitude), "fallback", (0.0, 0.0)
 
     # -- the step ------------------------------------------------------------------------
     def step(self, sensor: Sensor, neighbours: Mapping[int, State], stamp: int = 0
@@ -175,8 +177,8 @@ class AgentCore:
             if reset is not None:
                 reset()
         else:
-            d = self._decide(s, info)
-            u, target, info.mode, info.acc_d = d.u, s.target, d.mode, d.acc_d
+            u, info.mode, info.acc_d = self._decide(s, info)
+            target = s.target
             if s.altitude <= 0.0 and sensor.landed:
                 info.mode = "landed"
                 u = (0.0, 0.0, 0.0, 0.0)

@@ -36,6 +36,7 @@ class NeighbourTracker:
         self.links: dict[int, FaultyLink] = {}
         self.newest: dict[int, State] = {}
         self.held: list[State] = []  # received, not yet offered to their link
+        self.delaying = False  # whether a link may hold an offered state (else none is asked)
         self.seq: dict[int, int] = {}  # last seq accepted per neighbour (before faults)
         self.heard: set[int] = set()  # neighbours heard since subscribed
         self.live: set[int] = set()  # neighbours whose liveliness token is up
@@ -108,23 +109,28 @@ class NeighbourTracker:
         if self.held:
             keep = []
             clear = not faults_on(faults, "state")
+            links = self.links
+            sent_by = t - self.dt + 1e-9
             for st in self.held:
-                if st.t > t - self.dt + 1e-9:
+                if st.t > sent_by:
                     keep.append(st)  # sent at this tick or later: from the next tick on
                     continue
-                link = self.links.get(st.id)
+                link = links.get(st.id)
                 if link is None:
-                    link = self.links[st.id] = FaultyLink("state", st.id, self.id)
+                    link = links[st.id] = FaultyLink("state", st.id, self.id)
                 if clear and not link.pending():
                     # no fault on state links, none delayed on this one: the link would give
                     # it back at once (held states of one neighbour are in seq order)
                     self._take(st)
                 else:
                     link.offer(st, st.seq, st.t, faults)
+                    self.delaying = True
             self.held = keep
-        for link in self.links.values():
-            for st in link.due(t - self.dt):
-                self._take(st)
+        if self.delaying:  # only links that were offered a state can hold one
+            for link in self.links.values():
+                for st in link.due(t - self.dt):
+                    self._take(st)
+            self.delaying = any(link.pending() for link in self.links.values())
         return self.newest
 
     def _take(self, st: State) -> None:

@@ -80,3 +80,16 @@ def test_link_faults_apply_with_seeded_draws_whatever_the_arrival_order():
         if k > 1:
             assert a.lost() == b.lost() and va.keys() == vb.keys()
     assert 60 < a.lost()[1] < 140
+
+
+def test_a_delayed_state_comes_due_after_its_delay_and_the_link_empties_again():
+    faults = Faults(seq=1, t=0.0, stamp=0, version=1, rules=[FaultRule(delay_ms=30.0)])
+    tr = tracker()
+    tr.receive(st(1, 1, 100))  # sent at t = 1.00, 30 ms on its link
+    assert tr.view(1.01, faults) == {} and tr.view(1.03, faults) == {}
+    assert tr.view(1.04, faults)[1].seq == 1  # due at 1.03: usable one tick later
+    tr.receive(st(1, 2, 104))
+    assert tr.view(1.05, faults)[1].seq == 1  # 2 waits in the link until 1.07
+    assert tr.view(1.08, None)[1].seq == 2  # the faults ended: it still comes out
+    tr.receive(st(1, 3, 108))
+    assert tr.view(1.09, None)[1].seq == 3  # the link is empty again: passed on at once
