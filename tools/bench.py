@@ -52,6 +52,10 @@ from fleetform.tools.mcapio import records, vehicle_messages
 
 ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
 LATE_MS = 15.0  # a state interval above this is a miss (nominal 10 ms at 100 Hz)
+# realtime N = 3: rounds of the fleet alone, then the echo, each ratio from its own round
+PAIRED_ROUNDS = 4
+PAIRED_ECHO_S = 3.0
+PAIRED_FLEET_S = 4.0  # > 1000 commands at N = 3 (sim/status's latency covers the last 1000)
 
 
 # what a full run measures, in this order (``--only`` takes any of them)
@@ -413,25 +417,48 @@ def wakeup_cpu_us(samples: int = 300, period: float = 0.01) -> float:
     return used / samples * 1e6
 
 
-def realtime_latency(port: int, seconds: float, log_dir: Path) -> dict:
-    """N = 3, one process per agent, realtime paper: simd's latency beside the echo."""
+def paired_ratio(pairs: list[tuple[float, float]]) -> tuple[float, float, float]:
+    """Median, lowest and highest of fleet / echo over rounds of (fleet p50, echo p50)."""
+    ratios = sorted(f / e for f, e in pairs)
+    return float(np.median(ratios)), ratios[0], ratios[-1]
+
+
+def realtime_latency(port: int, seconds: float, log_dir: Path,
+                     rounds: int = PAIRED_ROUNDS) -> dict:
+    """N = 3, one process per agent, realtime paper: simd's latency beside the echo.
+
+    Over the whole flight (both echoes run during it), and in ``rounds`` paired rounds: the
+    fleet alone for PAIRED_FLEET_S (simd's status then gives the p50 of its last 1000
+    commands), then the echo for PAIRED_ECHO_S. This VM's speed drifts by a factor of two
+    within minutes, so a ratio of two figures taken seconds apart says more about the fleet
+    than one of two taken half a minute apart."""
     ep = f"tcp/127.0.0.1:{port}"
     box: dict = {}
 
-    def during(_session: zenoh.Session, kids: Supervisor) -> None:
+    def during(session: zenoh.Session, kids: Supervisor) -> None:
+        watch = StatusWatch(session)
         time.sleep(3.0)  # take-off transients are not the steady latency
         box["zenoh"] = echo_rtts(kids, ep, seconds, zenoh_defaults=True)
         box["fleet"] = echo_rtts(kids, ep, seconds, zenoh_defaults=False)
+        pairs = []
+        for _ in range(rounds):
+            time.sleep(PAIRED_FLEET_S)
+            fleet_p50 = watch.last.cmd_latency_p50_ms if watch.last else float("nan")
+            echo = echo_rtts(kids, ep, PAIRED_ECHO_S, zenoh_defaults=True)
+            pairs.append((fleet_p50, float(np.median(echo)) / 1e3))
+        box["pairs"] = pairs
         if kids.procs["simd"].poll() is not None:
-            raise RuntimeError("the fleet landed before both echoes were measured")
-    # the flight outlasts both echoes, each with a few seconds to start and link
-    res = fly(port, 3, "paper", "realtime", 2 * seconds + 16.0, log_dir / "latency",
-              per_process=1, during=during)
+            raise RuntimeError("the fleet landed before every echo was measured")
+    # the flight outlasts the echoes, each with a few seconds to start and link
+    res = fly(port, 3, "paper", "realtime",
+              2 * seconds + 16.0 + rounds * (PAIRED_FLEET_S + PAIRED_ECHO_S + 4.0),
+              log_dir / "latency", per_process=1, during=during)
     echo50, echo99 = np.percentile(box["zenoh"], [50, 99]) / 1e3
     fleet50, fleet99 = np.percentile(box["fleet"], [50, 99]) / 1e3
     res.update(echo_p50_ms=float(echo50), echo_p99_ms=float(echo99),
                echo_samples=len(box["zenoh"]), echo_fleet_p50_ms=float(fleet50),
-               echo_fleet_p99_ms=float(fleet99), wakeup_cpu_us=wakeup_cpu_us())
+               echo_fleet_p99_ms=float(fleet99), paired=box["pairs"],
+               wakeup_cpu_us=wakeup_cpu_us())
     return res
 
 
@@ -908,6 +935,11 @@ def render(res: dict, rt_s: float) -> str:
             ("plain zenoh echo round trip (Zenoh's default runtimes), same run, 100 Hz, "
              "p50 / p99", f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
             ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
+            # runs from before the paired rounds had only the whole-flight ratio
+            *([(f"the same in {len(lt['paired'])} paired rounds (the fleet alone "
+                f"{PAIRED_FLEET_S:.0f} s, then the echo {PAIRED_ECHO_S:.0f} s): median "
+                "(lowest-highest)", "{:.2f} ({:.2f}-{:.2f})".format(
+                    *paired_ratio(lt["paired"])), "", "")] if lt.get("paired") else []),
             # runs from before the fleet set Zenoh's runtimes had only the plain echo
             *([("the same echo on the fleet's Zenoh runtimes, same run, p50 / p99; "
                 "latency / it",
@@ -1028,9 +1060,14 @@ def render(res: dict, rt_s: float) -> str:
             "router at 100 Hz with a 280-byte payload: first both on Zenoh's default "
             "runtime settings (the target's reference: a plain Zenoh program), then both "
             "on the fleet's (which wake fewer of Zenoh's threads per message: "
-            "docs/architecture.md, 'Threads'). The wake-up row: a thread of a bare session "
-            "blocked in a zenoh FIFO receive, fed one empty session-local sample every 10 ms "
-            "by another thread; its CPU time (thread_time) per sample.",
+            "docs/architecture.md, 'Threads'). The paired rounds follow in the same flight: "
+            "the fleet alone (the p50 of simd's last 1000 commands, from its status), then "
+            "the plain echo; each round's ratio is of two figures taken seconds apart, where "
+            "the whole-flight ratio sets a flight of a minute against two echo windows "
+            "within it (and the fleet's figure includes the time the echoes ran beside it). "
+            "The target is marked on the whole-flight ratio. The wake-up row: a thread of a "
+            "bare session blocked in a zenoh FIFO receive, fed one empty session-local sample "
+            "every 10 ms by another thread; its CPU time (thread_time) per sample.",
             "- realtime N=10/30/100: the ring scenario flown by agentd processes as `fleet up` "
             "hosts them, recorder on; state intervals are the differences between each "
             "agent's consecutive state stamps (its own wall clock when it stepped), read "

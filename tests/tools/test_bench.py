@@ -1,6 +1,8 @@
 """fleet bench's report: what it prints from a run's figures (the figures themselves are
 measured, never asserted: they belong to the machine)."""
 
+import pytest
+
 from fleetform.tools import bench
 
 
@@ -92,3 +94,12 @@ def test_a_repeated_figure_is_the_median_run_and_shows_its_range():
     assert "| 18.0x real time (median of 3: 15.2-21.5x) | >= 20x | **not met** |" in text
     one = bench.median_run(1, lambda: {"rtf": 8.5, "processes": 1})
     assert "| 8.5x real time | >= 8x | met |" in bench.render({"lockstep": {"10": one}}, 20.0)
+
+
+def test_paired_rounds_report_their_median_ratio_and_range():
+    pairs = [(0.9, 0.5), (0.6, 0.4), (1.2, 0.5), (0.8, 0.5)]  # ratios 1.8, 1.5, 2.4, 1.6
+    assert bench.paired_ratio(pairs) == pytest.approx((1.7, 1.5, 2.4))
+    text = bench.render({"latency": {**_latency(), "paired": pairs}}, 20.0)
+    assert "| the same in 4 paired rounds (the fleet alone 4 s, then the echo 3 s): median " \
+           "(lowest-highest) | 1.70 (1.50-2.40) |  |  |" in text
+    assert "paired rounds (the fleet" not in bench.render({"latency": _latency()}, 20.0)
