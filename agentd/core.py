@@ -25,7 +25,7 @@ from fleetform.bus.messages import (
     Topology,
 )
 from fleetform.control.backstepping import Gains
-from fleetform.control.contract import Neighbour, Situation, hover
+from fleetform.control.contract import Inputs, Neighbour, Situation, Vec2, hover
 from fleetform.control.controllers import BacksteppingConsensus
 from fleetform.control.reference import evaluate
 from fleetform.control.vehicle import VehicleParams
@@ -133,8 +133,7 @@ class AgentCore:
                          reference=reference, reference_msg=ref, pinned=pinned,
                          in_neighbours=list(in_nb), neighbours=usable)
 
-    def _decide(self, s: Situation, info: StepInfo
-                ) -> tuple[tuple[float, float, float, float], Mode, tuple[float, float]]:
+    def _decide(self, s: Situation, info: StepInfo) -> tuple[Inputs, Mode, Vec2]:
         """The controller's decision as checked plain values (u, mode, acc_d), or a level
         hover if it fails (reported, never fatal)."""
         try:

@@ -36,7 +36,7 @@ class NeighbourTracker:
         self.links: dict[int, FaultyLink] = {}
         self.newest: dict[int, State] = {}
         self.held: list[State] = []  # received, not yet offered to their link
-        self.delaying = False  # whether a link may hold an offered state (else none is asked)
+        self._pending = False  # a link holds a delayed state (as simd's SensorLinks keep it)
         self.seq: dict[int, int] = {}  # last seq accepted per neighbour (before faults)
         self.heard: set[int] = set()  # neighbours heard since subscribed
         self.live: set[int] = set()  # neighbours whose liveliness token is up
@@ -124,13 +124,13 @@ class NeighbourTracker:
                     self._take(st)
                 else:
                     link.offer(st, st.seq, st.t, faults)
-                    self.delaying = True
+                    self._pending = True
             self.held = keep
-        if self.delaying:  # only links that were offered a state can hold one
+        if self._pending:  # else no link holds anything to ask for
             for link in self.links.values():
                 for st in link.due(t - self.dt):
                     self._take(st)
-            self.delaying = any(link.pending() for link in self.links.values())
+            self._pending = any(link.pending() for link in self.links.values())
         return self.newest
 
     def _take(self, st: State) -> None:
