@@ -8,6 +8,11 @@ The kernel is written once, in scalar form, and compiled with numba: a numpy ver
 ~66 us per RK4 step whatever N (per-call overhead, measured), which alone
 would cap lockstep near 10x real time. Compiled, a step costs well under a microsecond
 per vehicle. ``FLEETFORM_NO_JIT=1`` runs the same code as plain Python (slow, for debugging).
+
+The compiled kernels are cached in the user's cache directory (``$XDG_CACHE_HOME`` or
+``~/.cache``, then ``fleetform/numba``; ``NUMBA_CACHE_DIR`` overrides), not next to this file:
+numba's default writes into the installed package, and ``pip uninstall`` then leaves a
+``fleetform/`` directory behind that shadows a later editable install (a namespace package).
 """
 
 from __future__ import annotations
@@ -23,7 +28,13 @@ if os.environ.get("FLEETFORM_NO_JIT"):
     def njit(*_a, **_k):
         return lambda f: f
 else:
+    import numba
     from numba import njit
+
+    if not numba.config.CACHE_DIR:  # read when each kernel is decorated, below
+        numba.config.CACHE_DIR = os.path.join(
+            os.environ.get("XDG_CACHE_HOME") or os.path.expanduser("~/.cache"), "fleetform",
+            "numba")
 
 __all__ = ["STATE_SIZE", "VehicleParams", "accelerations", "derivative", "rk4_hold"]
 
