@@ -21,6 +21,7 @@ import argparse
 import logging
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import msgspec
@@ -57,6 +58,7 @@ from fleetform.bus.node import (
     wait_linked,
 )
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.bus.signing import ConfigVerifier
 from fleetform.control.backstepping import options_from
 from fleetform.control.contract import load_controller
 from fleetform.control.controllers import BacksteppingConsensus
@@ -87,6 +89,8 @@ class AgentSettings:
     log_level: str
     zenoh: zenoh.Config
     meeting: str
+    # a secured fleet's check of the operator's signature (bus/signing.py), else None
+    verify_config: Callable[[ConfigMessage], str | None] | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> AgentSettings:
@@ -105,10 +109,12 @@ class AgentSettings:
         except Exception as exc:  # noqa: BLE001 - a user's controller may fail in any way
             raise ValueError(f"controller {controller.__name__} cannot be built: "
                              f"{type(exc).__name__}: {exc}") from None
+        zconf = config_from_args(args, identity(ids))  # checks the profile first
+        verifier = ConfigVerifier.from_profile(args.secure) if args.secure else None
         return cls(ids=ids, control_hz=args.control_hz, controller=controller,
                    options=options, view_every=args.view_every,
-                   log_level=args.log_level, zenoh=config_from_args(args, identity(ids)),
-                   meeting=meeting_point(args))
+                   log_level=args.log_level, zenoh=zconf, meeting=meeting_point(args),
+                   verify_config=verifier.problem if verifier else None)
 
 
 class AgentNode:
@@ -119,6 +125,7 @@ class AgentNode:
         self.host = host
         self.core = AgentCore(agent_id, control_hz=cfg.control_hz, controller=cfg.controller,
                               options=cfg.options)
+        self.core.book.verify = cfg.verify_config
         self._errors_told = 0
         self.neighbours = NeighbourTracker(agent_id, cfg.control_hz)
         self.remote: dict[int, zenoh.Subscriber] = {}  # in-neighbours heard over zenoh

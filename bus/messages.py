@@ -22,6 +22,7 @@ Finite = Annotated[float, Meta(ge=-1e6, le=1e6)]
 NonNeg = Annotated[float, Meta(ge=0.0, le=1e6)]
 Id = Annotated[int, Meta(ge=0, le=9999)]
 Seq = Annotated[int, Meta(ge=0)]
+Signature = Annotated[str, Meta(max_length=256)]  # base64 of an ECDSA P-256 signature (DER)
 Vec2 = tuple[Finite, Finite]
 Vec3 = tuple[Finite, Finite, Finite]
 Vec4 = tuple[Finite, Finite, Finite, Finite]
@@ -141,6 +142,7 @@ class Topology(Struct, kw_only=True):
     edges: list[tuple[Id, Id]]
     pinned: dict[Id, Annotated[float, Meta(gt=0.0, le=1e3)]] = {}
     t_apply: Finite = 0.0  # sim time at which it takes effect (same tick everywhere)
+    sig: Signature = ""  # the operator's, in a secured fleet (bus/signing.py)
 
 
 class Formation(Struct, kw_only=True):
@@ -154,6 +156,7 @@ class Formation(Struct, kw_only=True):
     offsets: dict[Id, Vec2]
     altitude: Annotated[float, Meta(ge=0.0, le=1e3)]
     t_apply: Finite = 0.0
+    sig: Signature = ""  # the operator's, in a secured fleet (bus/signing.py)
 
 
 ReferenceKind = Literal["hold", "goto", "circle", "figure8"]
@@ -169,6 +172,7 @@ class Reference(Struct, kw_only=True):
     kind: ReferenceKind
     params: dict[str, Finite] = {}
     t_apply: Finite = 0.0
+    sig: Signature = ""  # the operator's, in a secured fleet (bus/signing.py)
 
 
 Prob = Annotated[float, Meta(ge=0.0, le=1.0)]
@@ -204,6 +208,7 @@ class Faults(Struct, kw_only=True):
     rules: list[FaultRule] = []
     seed: int = 0  # with the link and the message's seq, decides every random draw
     t_apply: Finite = 0.0
+    sig: Signature = ""  # the operator's, in a secured fleet (bus/signing.py)
 
 
 STATUS_PERIOD = 0.1  # s of wall time between two sim/status

@@ -27,6 +27,7 @@ from fleetform.bus.messages import (
     encode,
 )
 from fleetform.bus.session import place_process, set_zenoh_runtime
+from fleetform.bus.signing import signed_bytes
 
 T = TypeVar("T")
 
@@ -108,17 +109,23 @@ def ask_all(session: zenoh.Session, key_expr: str, kind: type[T], timeout: float
 
 
 def fetch_configs(session: zenoh.Session, kinds: Iterable[str] = KIND_NAMES,
-                  timeout: float = 1.0) -> dict[str, list[ConfigMessage]]:
-    """Ask every peer serving configuration (agents, the launcher) what it knows, per kind.
+                  timeout: float = 1.0,
+                  verify: Callable[[ConfigMessage], str | None] | None = None
+                  ) -> dict[str, list[ConfigMessage]]:
+    """Ask every peer serving configuration (agents, the launcher) what it knows, per kind,
+    in version order; ``verify(msg)`` (a secured fleet's signature check) drops what it
+    refuses.
 
     This is how a late joiner obtains the current topology, formation, reference and faults
-    without anyone re-sending them."""
+    without anyone re-sending them. Answers of one version that differ are all kept (not the
+    first that came), so an answer that the receiver refuses cannot hide the true one."""
     out: dict[str, list[ConfigMessage]] = {}
     for kind in kinds:
-        seen: dict[int, ConfigMessage] = {}
+        seen: dict[tuple[int, str, bytes], ConfigMessage] = {}
         for msg in ask_all(session, config_kind(kind).key, config_kind(kind).type, timeout):
-            seen.setdefault(msg.version, msg)
-        out[kind] = [seen[v] for v in sorted(seen)]
+            if verify is None or verify(msg) is None:
+                seen.setdefault((msg.version, msg.sig, signed_bytes(msg)), msg)
+        out[kind] = sorted(seen.values(), key=lambda m: m.version)
     return out
 
 

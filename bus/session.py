@@ -48,8 +48,9 @@ def add_zenoh_args(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--secure", metavar="DIR",
                    help="run with the security profile in DIR ('fleet secure init'): this "
                         "process's own identity and config (DIR/<role>.json5): TLS links with "
-                        "mutual authentication, access control by role; tcp/ endpoints given "
-                        "with -e/-l become tls/")
+                        "mutual authentication, access control by role, configuration only "
+                        "as the operator signed it; tcp/ endpoints given with -e/-l become "
+                        "tls/")
     p = parser.add_argument_group("process")
     p.add_argument("--cpus", type=cpu_list, default=None, metavar="LIST",
                    help="run on these CPUs only, as taskset -c spells them: 0, 0,2 or 0-3 "

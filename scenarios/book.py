@@ -7,7 +7,7 @@ answer "which topology (formation, reference, faults) applies at t" with ``activ
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Callable, Iterable
 from typing import TypeVar
 
 from fleetform.bus.messages import KIND_NAMES, ConfigMessage, Reference, Topology, config_kind
@@ -29,8 +29,10 @@ def active_at(msgs: Iterable[M], t: float) -> M | None:
 
 
 def _content(msg: ConfigMessage) -> tuple:
-    """A message without its transport fields (seq, stamp, t: a republication's own)."""
-    return tuple(getattr(msg, f) for f in msg.__struct_fields__ if f not in ("seq", "stamp", "t"))
+    """A message without its transport fields (seq, stamp, t: a republication's own) and
+    its signature (which is about the content, not part of it)."""
+    return tuple(getattr(msg, f) for f in msg.__struct_fields__
+                 if f not in ("seq", "stamp", "t", "sig"))
 
 
 def config_problem(msg: ConfigMessage) -> str | None:
@@ -55,7 +57,10 @@ class ConfigBook:
     joiner handed the same messages reaches the same state.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, verify: Callable[[ConfigMessage], str | None] | None = None) -> None:
+        # verify(msg): why a new message is refused (a secured fleet's signature check,
+        # bus/signing.py), or None; without it every sound message is held
+        self.verify = verify
         self.messages: dict[str, list[ConfigMessage]] = {k: [] for k in KIND_NAMES}
         self.graphs: dict[int, Graph] = {}
         self.changes = 0  # bumped on every accepted message
@@ -72,7 +77,9 @@ class ConfigBook:
             # content is a mistake or a forgery, never an update
             return None if _content(same) == _content(msg) else \
                 f"{kind} version {msg.version} already held with other content"
-        why = config_problem(msg)
+        why = self.verify(msg) if self.verify is not None else None
+        if why is None:
+            why = config_problem(msg)
         if why is not None:
             return why
         if isinstance(msg, Topology):

@@ -25,6 +25,7 @@ from fleetform.bus.messages import (
     STATUS_PERIOD,
     Command,
     CommandBatch,
+    ConfigMessage,
     DecodeError,
     Faults,
     Sensor,
@@ -50,6 +51,7 @@ from fleetform.bus.node import (
     wait_queryable,
 )
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.bus.signing import ConfigVerifier
 from fleetform.control.failsafe import LevelDescent
 from fleetform.scenarios.book import ConfigBook
 from fleetform.scenarios.scenario import ScenarioError, load
@@ -79,6 +81,8 @@ class SimSettings:
     log_level: str
     zenoh: zenoh.Config
     meeting: str
+    # a secured fleet's check of the operator's signature (bus/signing.py), else None
+    verify_config: Callable[[ConfigMessage], str | None] | None = None
 
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> SimSettings:
@@ -101,13 +105,15 @@ class SimSettings:
             raise ValueError("--area must be > 0")
         if args.lockstep_timeout <= 0:
             raise ValueError("--lockstep-timeout must be > 0")
+        zconf = config_from_args(args, "simd")  # checks the profile first
+        verifier = ConfigVerifier.from_profile(args.secure) if args.secure else None
         return cls(n=n, seed=args.seed if args.seed is not None else (sc.fleet.seed if sc else 1),
                    area=area, spawn=sc.spawn() if sc else None, control_hz=control_hz,
                    physics_hz=physics_hz, lockstep=args.clock == "lockstep",
                    duration=args.duration, lockstep_timeout=args.lockstep_timeout,
                    fresh=args.fresh,
-                   log_level=args.log_level, zenoh=config_from_args(args, "simd"),
-                   meeting=meeting_point(args))
+                   log_level=args.log_level, zenoh=zconf, meeting=meeting_point(args),
+                   verify_config=verifier.problem if verifier else None)
 
 
 class Sim:
@@ -125,7 +131,8 @@ class Sim:
         self.lock = threading.Lock()  # clock, command links, hosts: callbacks and the loop
         self.last_cmd_seq = [0] * cfg.n
         self.rejects = Rejects(self.log)
-        self.book = ConfigBook()  # simd only uses the faults of it (command and sensor links)
+        # simd only uses the faults of it (command and sensor links)
+        self.book = ConfigBook(verify=cfg.verify_config)
         self.cmd_links = CommandLinks(cfg.n, self.phys.control_hz)
         self.sensor_links = SensorLinks(cfg.n)
         self.answered_prev: dict[int, int] = {}  # told to agents: who answered, up to seq
@@ -246,7 +253,9 @@ class Sim:
         except DecodeError as exc:
             return self.rejects.reject(str(sample.key_expr), str(exc))
         with self.lock:
-            self.book.add(msg)
+            why = self.book.add(msg)
+        if why:
+            self.rejects.reject(str(sample.key_expr), why)
 
     # -- the tick ------------------------------------------------------------------------
     def _live_agents(self) -> set[int]:
@@ -388,7 +397,9 @@ class Sim:
         self._wait_routed(lambda _live: [keys.FAULTS])  # agents (or fleet up) answer
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
-                self.book.add(m)
+                why = self.book.add(m)
+            if why:
+                self.rejects.reject("late join", why)
         if not cfg.fresh:
             self._resume()
         if self.book.messages["faults"]:

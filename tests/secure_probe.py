@@ -5,6 +5,10 @@
         well-formed fleet/1/state messages at 100 Hz: agent 1 moved 1 m, seq from 10^9
     python -m tests.secure_probe formation DIR ROLE ENDPOINT
         publishes a well-formed Formation (version 10^12) with ROLE's identity, 3 s
+    python -m tests.secure_probe serve DIR ROLE ENDPOINT SECONDS
+        answers configuration queries, as every agent may, with forged topology, formation,
+        reference and faults (version 10^12, signed with ROLE's own key: a compromised
+        agent's), for SECONDS
     python -m tests.secure_probe nocert DIR ENDPOINT
         tries to open a session with no certificate (TLS, then plain TCP) and subscribe;
         prints what happened
@@ -18,7 +22,8 @@ import time
 
 import zenoh
 
-from fleetform.bus.messages import Formation, State, encode
+from fleetform.bus.messages import FaultRule, Faults, Formation, Reference, State, Topology, encode
+from fleetform.bus.signing import ConfigSigner
 
 
 def identity_config(dir_: str, role: str, endpoint: str) -> zenoh.Config:
@@ -59,6 +64,32 @@ def formation(dir_: str, role: str, endpoint: str) -> int:
     return 0
 
 
+def serve(dir_: str, role: str, endpoint: str, seconds: float) -> int:
+    v = 10**12
+    forged = [Topology(seq=1, t=0.0, stamp=1, version=v, name="forged", n=3,
+                       edges=[(1, 0), (2, 1)], pinned={2: 1.0}),
+              Formation(seq=1, t=0.0, stamp=1, version=v + 1, name="forged",
+                        offsets={0: (0.0, 5.0), 1: (5.0, 0.0), 2: (5.0, 5.0)}, altitude=3.0),
+              Reference(seq=1, t=0.0, stamp=1, version=v + 2, kind="goto",
+                        params={"x": 9.0, "y": 9.0}),
+              Faults(seq=1, t=0.0, stamp=1, version=v + 3,
+                     rules=[FaultRule(link="sensor", loss=1.0)])]
+    signer = ConfigSigner(open(f"{dir_}/{role}.key", "rb").read())
+    for m in forged:
+        signer.sign(m)
+    with zenoh.open(identity_config(dir_, role, endpoint)) as s:
+        qs = []
+        for m in forged:
+            key = f"fleet/{type(m).__name__.lower()}"
+
+            def answer(query: zenoh.Query, key: str = key, m=m) -> None:
+                query.reply(key, encode(m))
+            qs.append(s.declare_queryable(key, answer))
+        print("serving forged configuration", flush=True)
+        time.sleep(seconds)
+    return 0
+
+
 def nocert(dir_: str, endpoint: str) -> int:
     for proto in ("tls", "tcp"):
         c = zenoh.Config()
@@ -85,6 +116,8 @@ def main() -> int:
         return impostor(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]))
     if what == "formation":
         return formation(sys.argv[2], sys.argv[3], sys.argv[4])
+    if what == "serve":
+        return serve(sys.argv[2], sys.argv[3], sys.argv[4], float(sys.argv[5]))
     return nocert(sys.argv[2], sys.argv[3])
 
 

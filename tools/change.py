@@ -36,6 +36,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.bus.node import Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.bus.signing import ConfigSigner, ConfigVerifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
 from fleetform.scenarios.scenario import Scenario, load, timeline
@@ -59,10 +60,15 @@ class Change:
     def __init__(self, session: zenoh.Session, args: argparse.Namespace) -> None:
         self.session = session
         self.args = args
-        self.client = FleetClient(session)
+        secure = getattr(args, "secure", None)
+        self.client = FleetClient(session, ConfigSigner.from_profile(secure) if secure
+                                  else None)
+        # secured: what the fleet answers counts only if the operator signed it (a forged
+        # answer would otherwise move the versions, or make a change look superseded)
+        self.verify = ConfigVerifier.from_profile(secure).problem if secure else None
         self.agents = Tokens(session, keys.AGENT_ALIVE)
         held = self._settle()
-        self.known = fetch_configs(session)
+        self.known = fetch_configs(session, verify=self.verify)
         # this session's tag: distinct for two operators, or two commands at once
         self.operator = int(str(session.zid()), 16) & 0xFFFFFFFF
         # above every version anyone holds: one below would be stored and confirmed, and
@@ -96,7 +102,8 @@ class Change:
             mine.setdefault(config_kind(m).name, m)
         own = {m.version for m in msgs}
         out: dict[str, int] = {}
-        for kind, held in fetch_configs(self.session, list(mine), timeout=0.5).items():
+        for kind, held in fetch_configs(self.session, list(mine), timeout=0.5,
+                                        verify=self.verify).items():
             ours = mine[kind]
             winners = [m.version for m in held if m.version not in own
                        and m.version > ours.version and m.t_apply <= ours.t_apply]

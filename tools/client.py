@@ -20,14 +20,17 @@ from fleetform.bus.messages import (
     encode,
 )
 from fleetform.bus.node import KeyRoutes
+from fleetform.bus.signing import ConfigSigner
 from fleetform.tools.mcapio import Run
 
 
 class FleetClient:
-    """Publishes configuration and watches sim/status on an open session."""
+    """Publishes configuration and watches sim/status on an open session; with a
+    ``signer`` (the operator's key, a secured fleet) every message it publishes is signed."""
 
-    def __init__(self, session: zenoh.Session) -> None:
+    def __init__(self, session: zenoh.Session, signer: ConfigSigner | None = None) -> None:
         self.session = session
+        self.signer = signer
         self.status: SimStatus | None = None
         self._status_event = threading.Event()
         self._sub = session.declare_subscriber(keys.SIM_STATUS, self._on_status)
@@ -56,7 +59,15 @@ class FleetClient:
     def sim_time(self, timeout: float = 3.0) -> float:
         return self.fleet_status(timeout).t
 
+    def sign(self, msgs: Iterable[ConfigMessage]) -> None:
+        """Sign ``msgs`` in place (nothing without a signer), before anyone serves them."""
+        if self.signer is not None:
+            for m in msgs:
+                self.signer.sign(m)
+
     def publish(self, msgs: Iterable[ConfigMessage]) -> None:
+        msgs = list(msgs)
+        self.sign(msgs)
         for m in msgs:
             key = config_kind(m).key
             pub = self._pubs.get(key)

@@ -26,6 +26,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
 from fleetform.bus.session import MEETING_POINT, make_config, role_file
+from fleetform.bus.signing import ConfigSigner
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
@@ -333,6 +334,7 @@ def _fly_placed(plan: Plan, args: argparse.Namespace, kids: Supervisor, console:
         else args.meeting
     first = plan.hosts[0] if plan.hosts else None
     profile = ["--secure", args.secure] if args.secure else []
+    signer = ConfigSigner.from_profile(args.secure) if args.secure else None
     routers = []
     for h in plan.hosts:  # one router per simulated host, linked to the first
         links = ["-e", first.endpoint] if h.index else []
@@ -357,6 +359,8 @@ def _fly_placed(plan: Plan, args: argparse.Namespace, kids: Supervisor, console:
             if args.foxglove is not None:
                 fleet.foxglove(args.foxglove, via=first.via if first else None)
                 log.info("Foxglove: open ws://127.0.0.1:%d (docs/foxglove.md)", args.foxglove)
+            client = FleetClient(session, signer)
+            client.sign(plan.msgs)  # signed before it is served or published
             # the launcher serves the timeline too: agents that start fetch it from here
             _queryables = serve_configs(session, lambda kind: [
                 m for m in plan.msgs if config_kind(m).name == kind])
@@ -367,7 +371,6 @@ def _fly_placed(plan: Plan, args: argparse.Namespace, kids: Supervisor, console:
             else:
                 fleet.start_agents(plan.groups, *agent_args, cpus=place.hosts)
             fleet.wait_agents(range(plan.n))
-            client = FleetClient(session)
             fleet.confirm(lambda: client.publish(plan.msgs), {m.version for m in plan.msgs},
                           range(plan.n))
             log.info("%d agents up, scenario %s confirmed", plan.n, plan.scenario.name)

@@ -14,10 +14,12 @@ import time
 
 import numpy as np
 import pytest
+import zenoh
 
 from fleetform.bus.messages import State, decode
+from fleetform.bus.session import make_config
 from fleetform.scenarios import scenario as scenarios
-from fleetform.tools.harness import module_argv
+from fleetform.tools.harness import configs_held_by_kind, module_argv
 from fleetform.tools.mcapio import records, vehicle_messages
 from fleetform.tools.offline import fly
 from tests.conftest import Procs, free_port
@@ -145,3 +147,47 @@ def test_operator_may_change_the_formation_viewer_may_not(profile, procs, watche
             pos = np.array([w.latest[i].pos for i in range(3)])
         return formation_error(pos, np.array(list(formation_offsets("vline", 3).values())))
     w.wait_for(lambda: vline_error() < 0.05, 60, "the vertical line")
+
+
+def test_a_forged_configuration_served_to_late_joiners_is_refused(profile, procs, tmp_path):
+    """A compromised agent identity may serve the configuration (every agent does, for late
+    joiners): its forged topology, formation, reference and faults, signed with its own key
+    and newer than anything, reach a starting host and simd, which refuse them; the
+    operator's scenario then applies, and the forgery is never held."""
+    port = free_port()
+    ep = f"tls/127.0.0.1:{port}"
+    sc = tmp_path / "hold.toml"
+    from tests.integration.test_crashes import HOLD
+    sc.write_text(HOLD)
+    sec = ["--secure", str(profile)]
+    procs.module("router", "tools.cli", "router", "-l", ep, *sec)
+    forger = procs.start("forger", [sys.executable, "-m", "tests.secure_probe", "serve",
+                                    str(profile), "agent-2", ep, "90"])
+    deadline = time.monotonic() + 30
+    while "serving" not in procs.log("forger"):
+        assert forger.poll() is None and time.monotonic() < deadline, procs.log("forger")
+        time.sleep(0.1)
+    procs.module("agents", "agentd.daemon", "--id", "0-2", "-e", ep, *sec)
+    procs.module("simd", "simd.daemon", "--scenario", str(sc), "-e", ep, *sec)
+    deadline = time.monotonic() + 60
+    while not all("the signature is not the operator's" in procs.log(p)
+                  for p in ("agents", "simd")):
+        assert time.monotonic() < deadline, procs.log("agents") + procs.log("simd")
+        time.sleep(0.2)
+    r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-e", ep, *sec),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
+    assert forger.poll() is None, procs.log("forger")  # it served all along
+    conf = make_config(connect=[ep], tls=True, config_file=str(profile / "viewer.json5"))
+    with zenoh.open(conf) as s:
+        held = {}
+        deadline = time.monotonic() + 20
+        while len(held) < 3 and time.monotonic() < deadline:
+            held = configs_held_by_kind(s, timeout=1.0)
+    assert sorted(held) == [0, 1, 2]
+    for i, kinds in held.items():
+        versions = {v for vs in kinds.values() for v in vs}
+        assert versions and max(versions) < 10**12, (i, kinds)
+    named = [line for line in (procs.log("agents") + procs.log("simd")).splitlines()
+             if "version 10000000000" in line]
+    assert named and all("not the operator's" in line for line in named), named
