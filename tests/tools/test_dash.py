@@ -219,3 +219,26 @@ def test_link_loss_counts_follow_the_window_exactly():
             want = 1.0 - got / exp if exp else float("nan")
             have = a.link_loss(j)
             assert (have != have and want != want) or abs(have - want) < 1e-12, (j, have, want)
+
+
+def test_a_secured_dashboard_shows_only_what_the_operator_signed(tmp_path):
+    """With the profile's verifier (fleet dash --secure), a formation a compromised agent
+    answers with (signed with its own key, newer) is counted as rejected and never shown
+    in force; the operator's of the same version still is."""
+    from fleetform.bus.signing import ConfigSigner, ConfigVerifier
+    from fleetform.tools.secure import init
+    init(tmp_path / "p", 3, [[0, 1, 2]], ["127.0.0.1"], "tls/127.0.0.1:7447")
+    operator = ConfigSigner.from_profile(tmp_path / "p")
+    m = FleetModel("tls/127.0.0.1:7447",
+                   verify=ConfigVerifier.from_profile(tmp_path / "p").problem)
+    top, line = msgspec.structs.replace(L1), msgspec.structs.replace(HLINE)
+    operator.sign(top)
+    operator.sign(line)
+    forged = msgspec.structs.replace(HLINE, version=9, name="forged")
+    ConfigSigner((tmp_path / "p" / "agent-2.key").read_bytes()).sign(forged)
+    m.on_config(top, NOW)
+    m.on_config(forged, NOW)  # first, as a fast answer would be
+    m.on_config(msgspec.structs.replace(forged, sig="", name="unsigned"), NOW)
+    m.on_config(line, NOW)
+    assert m.active("formation", 1.0).name == "hline"
+    assert m.rejected == {"dash:fleet/formation": 2}

@@ -8,10 +8,12 @@ from __future__ import annotations
 
 import math
 from collections import Counter, deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 from fleetform.bus.messages import (
     KIND_NAMES,
+    ConfigMessage,
     Faults,
     Formation,
     Reference,
@@ -110,9 +112,12 @@ class Event:
 class FleetModel:
     """Everything the dashboard shows, updated message by message."""
 
-    def __init__(self, endpoint: str = "", source: str = "live") -> None:
+    def __init__(self, endpoint: str = "", source: str = "live",
+                 verify: Callable[[ConfigMessage], str | None] | None = None) -> None:
         self.endpoint = endpoint
         self.source = source
+        self.verify = verify  # a secured fleet's signature check: shown only if the agents
+        # would hold it (bus/signing.py)
         self.agents: dict[int, AgentView] = {}
         self.status: SimStatus | None = None
         self.status_seen = 0.0
@@ -210,7 +215,9 @@ class FleetModel:
         store = self._stores[kind]
         if msg.version in store:
             return
-        if config_problem(msg) is not None:  # no agent holds it: never shown as in force
+        if config_problem(msg) is not None or (self.verify is not None and
+                                               self.verify(msg) is not None):
+            # no agent holds it: never shown as in force
             key = "dash:" + config_kind(msg).key  # counted like undecodable input
             self.rejected[key] = self.rejected.get(key, 0) + 1
             return

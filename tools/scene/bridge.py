@@ -21,15 +21,24 @@ import json
 import queue
 import threading
 import time
+from collections.abc import Callable
 
 import foxglove
 import zenoh
 from foxglove.channels import SceneUpdateChannel
 
 from fleetform.bus import keys
-from fleetform.bus.messages import CONFIG_KINDS, FleetMetrics, encode, json_schema, message_type
+from fleetform.bus.messages import (
+    CONFIG_KINDS,
+    ConfigMessage,
+    FleetMetrics,
+    encode,
+    json_schema,
+    message_type,
+)
 from fleetform.bus.node import Stopper, setup_logging
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
+from fleetform.bus.signing import ConfigVerifier
 from fleetform.tools.dash.app import DashFeed
 from fleetform.tools.dash.model import FleetModel
 from fleetform.tools.scene.draw import fleet_metrics, scene_update
@@ -54,10 +63,11 @@ class Bridge(foxglove.ServerListener):
     scene. ``step()`` is called by the owner's loop; the SDK calls on_subscribe /
     on_unsubscribe from its own thread."""
 
-    def __init__(self, session: zenoh.Session, prefix: str = "", endpoint: str = "") -> None:
+    def __init__(self, session: zenoh.Session, prefix: str = "", endpoint: str = "",
+                 verify: Callable[[ConfigMessage], str | None] | None = None) -> None:
         self.session = session
         self.prefix = prefix
-        self.model = FleetModel(endpoint, "replay " + prefix if prefix else "live")
+        self.model = FleetModel(endpoint, "replay " + prefix if prefix else "live", verify)
         self.feed = DashFeed(session, self.model, prefix)
         self.channels: dict[str, foxglove.Channel] = {}
         self.by_id: dict[int, str] = {}
@@ -197,7 +207,9 @@ def run_foxglove(args: argparse.Namespace) -> int:
     foxglove.set_log_level("WARN")
     stopper = Stopper()
     with zenoh.open(config_from_args(args, "viewer")) as session:
-        bridge = Bridge(session, args.prefix, meeting_point(args))
+        bridge = Bridge(session, args.prefix, meeting_point(args),
+                        ConfigVerifier.from_profile(args.secure).problem if args.secure
+                        else None)
         try:
             server = foxglove.start_server(name="fleetform", host=args.host, port=args.port,
                                            server_listener=bridge)
