@@ -58,7 +58,7 @@ from fleetform.bus.node import (
     wait_linked,
 )
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
-from fleetform.bus.signing import ConfigVerifier
+from fleetform.bus.signing import profile_verifier
 from fleetform.control.backstepping import options_from
 from fleetform.control.contract import load_controller
 from fleetform.control.controllers import BacksteppingConsensus
@@ -110,11 +110,10 @@ class AgentSettings:
             raise ValueError(f"controller {controller.__name__} cannot be built: "
                              f"{type(exc).__name__}: {exc}") from None
         zconf = config_from_args(args, identity(ids))  # checks the profile first
-        verifier = ConfigVerifier.from_profile(args.secure) if args.secure else None
         return cls(ids=ids, control_hz=args.control_hz, controller=controller,
                    options=options, view_every=args.view_every,
                    log_level=args.log_level, zenoh=zconf, meeting=meeting_point(args),
-                   verify_config=verifier.problem if verifier else None)
+                   verify_config=profile_verifier(args.secure))
 
 
 class AgentNode:

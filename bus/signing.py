@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import base64
 import binascii
+from collections.abc import Callable
 from pathlib import Path
 
 import msgspec
@@ -127,3 +128,15 @@ class ConfigVerifier:
         if len(self._verified) < 4096:  # bounded: a flood of forgeries is never remembered
             self._verified.add((msg.sig, body))
         return None
+
+
+def profile_signer(profile: str | Path | None) -> ConfigSigner | None:
+    """The operator's signer under ``--secure DIR``; None without a profile."""
+    return ConfigSigner.from_profile(profile) if profile else None
+
+
+def profile_verifier(profile: str | Path | None
+                     ) -> Callable[[ConfigMessage], str | None] | None:
+    """The signature check of a process given ``--secure DIR`` (``ConfigVerifier.problem``);
+    None without a profile (nothing is checked)."""
+    return ConfigVerifier.from_profile(profile).problem if profile else None

@@ -51,7 +51,7 @@ from fleetform.bus.node import (
     wait_queryable,
 )
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
-from fleetform.bus.signing import ConfigVerifier
+from fleetform.bus.signing import profile_verifier
 from fleetform.control.failsafe import LevelDescent
 from fleetform.scenarios.book import ConfigBook
 from fleetform.scenarios.scenario import ScenarioError, load
@@ -106,14 +106,13 @@ class SimSettings:
         if args.lockstep_timeout <= 0:
             raise ValueError("--lockstep-timeout must be > 0")
         zconf = config_from_args(args, "simd")  # checks the profile first
-        verifier = ConfigVerifier.from_profile(args.secure) if args.secure else None
         return cls(n=n, seed=args.seed if args.seed is not None else (sc.fleet.seed if sc else 1),
                    area=area, spawn=sc.spawn() if sc else None, control_hz=control_hz,
                    physics_hz=physics_hz, lockstep=args.clock == "lockstep",
                    duration=args.duration, lockstep_timeout=args.lockstep_timeout,
                    fresh=args.fresh,
                    log_level=args.log_level, zenoh=zconf, meeting=meeting_point(args),
-                   verify_config=verifier.problem if verifier else None)
+                   verify_config=profile_verifier(args.secure))
 
 
 class Sim:

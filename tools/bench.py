@@ -43,7 +43,7 @@ from fleetform.agentd.core import AgentCore
 from fleetform.bus import keys
 from fleetform.bus.messages import DecodeError, SimStatus, State, decode
 from fleetform.bus.session import make_config, place_process
-from fleetform.bus.signing import ConfigSigner
+from fleetform.bus.signing import profile_signer
 from fleetform.scenarios import scenario as scenarios
 from fleetform.scenarios.scenario import timeline
 from fleetform.tools.client import FleetClient
@@ -161,7 +161,7 @@ def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_di
             watch = StatusWatch(session)
             hosts = fleet.start_agents(groups, cpus=place.hosts)
             fleet.wait_agents(range(n))
-            client = FleetClient(session, ConfigSigner.from_profile(secure) if secure else None)
+            client = FleetClient(session, profile_signer(secure))
             fleet.confirm(lambda: client.publish(msgs), {m.version for m in msgs}, range(n))
             pids = [kids.procs[h].pid for h in hosts]
             cpu0, wall0 = sum(_cpu_s(p) for p in pids), time.monotonic()

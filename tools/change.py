@@ -36,7 +36,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.bus.node import Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
-from fleetform.bus.signing import ConfigSigner, ConfigVerifier
+from fleetform.bus.signing import profile_signer, profile_verifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
 from fleetform.scenarios.scenario import Scenario, load, timeline
@@ -61,11 +61,10 @@ class Change:
         self.session = session
         self.args = args
         secure = getattr(args, "secure", None)
-        self.client = FleetClient(session, ConfigSigner.from_profile(secure) if secure
-                                  else None)
+        self.client = FleetClient(session, profile_signer(secure))
         # secured: what the fleet answers counts only if the operator signed it (a forged
         # answer would otherwise move the versions, or make a change look superseded)
-        self.verify = ConfigVerifier.from_profile(secure).problem if secure else None
+        self.verify = profile_verifier(secure)
         self.agents = Tokens(session, keys.AGENT_ALIVE)
         held = self._settle()
         self.known = fetch_configs(session, verify=self.verify)

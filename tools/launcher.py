@@ -26,7 +26,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
 from fleetform.bus.session import MEETING_POINT, make_config, role_file
-from fleetform.bus.signing import ConfigSigner
+from fleetform.bus.signing import profile_signer
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
@@ -334,7 +334,7 @@ def _fly_placed(plan: Plan, args: argparse.Namespace, kids: Supervisor, console:
         else args.meeting
     first = plan.hosts[0] if plan.hosts else None
     profile = ["--secure", args.secure] if args.secure else []
-    signer = ConfigSigner.from_profile(args.secure) if args.secure else None
+    signer = profile_signer(args.secure)
     routers = []
     for h in plan.hosts:  # one router per simulated host, linked to the first
         links = ["-e", first.endpoint] if h.index else []

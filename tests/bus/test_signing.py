@@ -111,3 +111,9 @@ def test_a_secured_book_holds_only_what_the_operator_signed(profiles):
     assert again.sig != good.sig and book.add(again) is None
     # an unsecured book holds the unsigned message
     assert ConfigBook().add(formation(version=4)) is None
+
+
+def test_without_a_profile_nothing_is_signed_or_checked(profiles):
+    from fleetform.bus.signing import profile_signer, profile_verifier
+    assert profile_signer(None) is None and profile_verifier(None) is None
+    assert profile_verifier(profiles[0])(formation()) is not None  # unsigned: refused

@@ -22,7 +22,7 @@ from fleetform.bus import keys
 from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, State, decode
 from fleetform.bus.node import KeyRoutes, Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
-from fleetform.bus.signing import ConfigVerifier
+from fleetform.bus.signing import profile_verifier
 from fleetform.tools.dash.model import Event, FleetModel
 from fleetform.tools.dash.render import fleet_table, render, sim_line
 
@@ -174,8 +174,7 @@ def run_dash(args: argparse.Namespace) -> int:
         raise ValueError("--refresh must be at least 1 per second")
     stopper = Stopper()
     model = FleetModel(meeting_point(args), "replay " + args.prefix if args.prefix else "live",
-                       verify=ConfigVerifier.from_profile(args.secure).problem
-                       if args.secure else None)
+                       verify=profile_verifier(args.secure))
     start = time.monotonic()
     with zenoh.open(viewer_config(args, args.state_rate)) as session:
         feed = DashFeed(session, model, args.prefix, full_states=args.full_states)

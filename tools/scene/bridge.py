@@ -38,7 +38,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.bus.node import Stopper, setup_logging
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
-from fleetform.bus.signing import ConfigVerifier
+from fleetform.bus.signing import profile_verifier
 from fleetform.tools.dash.app import DashFeed
 from fleetform.tools.dash.model import FleetModel
 from fleetform.tools.scene.draw import fleet_metrics, scene_update
@@ -208,8 +208,7 @@ def run_foxglove(args: argparse.Namespace) -> int:
     stopper = Stopper()
     with zenoh.open(config_from_args(args, "viewer")) as session:
         bridge = Bridge(session, args.prefix, meeting_point(args),
-                        ConfigVerifier.from_profile(args.secure).problem if args.secure
-                        else None)
+                        profile_verifier(args.secure))
         try:
             server = foxglove.start_server(name="fleetform", host=args.host, port=args.port,
                                            server_listener=bridge)
