@@ -23,7 +23,7 @@ from fleetform.tools.harness import configs_held_by_kind, module_argv
 from fleetform.tools.mcapio import records, vehicle_messages
 from fleetform.tools.offline import fly
 from tests.conftest import Procs, free_port
-from tests.integration.test_crashes import hline_error
+from tests.integration.test_crashes import HOLD, hline_error
 
 pytestmark = pytest.mark.integration
 
@@ -110,15 +110,20 @@ def test_the_recorder_records_every_message(secured_run):
         assert all(per[i] == list(range(1, 4501)) for i in range(3)), what
 
 
-def test_operator_may_change_the_formation_viewer_may_not(profile, procs, watcher_factory,
-                                                        tmp_path):
-    port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
+def secured_router(profile, procs, tmp_path):
+    """A secured router on a free port and the 600 s hold scenario's file: (endpoint,
+    scenario file, the --secure arguments)."""
+    ep = f"tls/127.0.0.1:{free_port()}"
     sc = tmp_path / "hold.toml"
-    from tests.integration.test_crashes import HOLD
     sc.write_text(HOLD)
     sec = ["--secure", str(profile)]
     procs.module("router", "tools.cli", "router", "-l", ep, *sec)
+    return ep, sc, sec
+
+
+def test_operator_may_change_the_formation_viewer_may_not(profile, procs, watcher_factory,
+                                                        tmp_path):
+    ep, sc, sec = secured_router(profile, procs, tmp_path)
     procs.module("agents", "agentd.daemon", "--id", "0-2", "-e", ep, *sec)
     procs.module("simd", "simd.daemon", "--scenario", str(sc), "-e", ep, *sec)
     w = watcher_factory(ep, secure=str(profile))
@@ -154,13 +159,7 @@ def test_a_forged_configuration_served_to_late_joiners_is_refused(profile, procs
     joiners): its forged topology, formation, reference and faults, signed with its own key
     and newer than anything, reach a starting host and simd, which refuse them; the
     operator's scenario then applies, and the forgery is never held."""
-    port = free_port()
-    ep = f"tls/127.0.0.1:{port}"
-    sc = tmp_path / "hold.toml"
-    from tests.integration.test_crashes import HOLD
-    sc.write_text(HOLD)
-    sec = ["--secure", str(profile)]
-    procs.module("router", "tools.cli", "router", "-l", ep, *sec)
+    ep, sc, sec = secured_router(profile, procs, tmp_path)
     forger = procs.start("forger", [sys.executable, "-m", "tests.secure_probe", "serve",
                                     str(profile), "agent-2", ep, "90"])
     deadline = time.monotonic() + 30
