@@ -276,6 +276,44 @@ def init(dir_: Path, n: int, groups: list[list[int]], addresses: list[str],
     return names
 
 
+def export(src: Path, roles: list[str], dst: Path, at: Path | None = None) -> list[str]:
+    """What a machine running ``roles`` needs, from the profile ``src`` into ``dst``: each
+    role's certificate, key and Zenoh config (its file paths pointing to ``at``, where the
+    bundle will be on that machine; default ``dst``), the CA's certificate, the operator's
+    certificate (signed configuration is checked against it: bus/signing.py) and
+    fleet.json. Never the CA's key, nor another role's key. Returns the files written."""
+    try:
+        manifest = json.loads((src / "fleet.json").read_text())
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{src} is not a security profile ({exc})") from None
+    unknown = [r for r in roles if r not in manifest.get("roles", [])]
+    if unknown:
+        raise ValueError(f"no role {', '.join(unknown)} in {src} (it has "
+                         f"{', '.join(manifest.get('roles', []))})")
+    if dst.exists() and any(dst.iterdir()):
+        raise ValueError(f"{dst} is not empty")
+    if at is not None and not at.is_absolute():
+        raise ValueError(f"--at must be an absolute path, got {at}")
+    old, new = str(src.resolve()), str(at) if at is not None else str(dst.resolve())
+    dst.mkdir(parents=True, exist_ok=True)
+    os.chmod(dst, 0o700)
+    files = ["ca.pem", "operator.pem"]
+    for role in roles:
+        files += [f"{role}.pem", f"{role}.key"]
+    for name in dict.fromkeys(files):  # the operator's certificate once
+        _write_private(dst / name, (src / name).read_bytes())
+    for role in roles:
+        conf = json.loads((src / f"{role}.json5").read_text())
+        tls = conf["transport"]["link"]["tls"]
+        for k, v in tls.items():
+            if isinstance(v, str) and v.startswith(old + os.sep):
+                tls[k] = new + v[len(old):]
+        _write_private(dst / f"{role}.json5", json.dumps(conf, indent=1).encode())
+    manifest["exported"] = roles
+    _write_private(dst / "fleet.json", json.dumps(manifest, indent=1).encode())
+    return [*dict.fromkeys(files), *(f"{r}.json5" for r in roles), "fleet.json"]
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     s = sub.add_parser("secure", help="security profiles (TLS, mutual auth, access control)")
     ss = s.add_subparsers(dest="secure_command", required=True, metavar="COMMAND")
@@ -294,6 +332,23 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    metavar="ENDPOINT", help="the meeting point the configs name")
     i.add_argument("--force", action="store_true", help="overwrite an existing profile")
     i.set_defaults(func=run_init)
+    e = ss.add_parser("export", help="copy what one machine's roles need into a directory of "
+                                     "its own (never the CA's key)",
+                      description="Copy from the profile DIR what a machine running ROLE... "
+                                  "needs: each role's certificate, key and zenoh config, the "
+                                  "CA's and the operator's certificates (agents and simd check "
+                                  "signed configuration against it) and fleet.json, into OUT, "
+                                  "owner-only. The configs name their files under --at (where "
+                                  "OUT will be on that machine; default OUT itself). Use it "
+                                  "there as '--secure OUT'.")
+    e.add_argument("dir", metavar="DIR", help="the profile ('fleet secure init')")
+    e.add_argument("roles", nargs="+", metavar="ROLE",
+                   help="roles of that machine: agent-3, agents-0-49, simd, router, operator, "
+                        "viewer (DIR/fleet.json lists them)")
+    e.add_argument("--to", required=True, metavar="OUT", help="a new or empty directory")
+    e.add_argument("--at", default=None, metavar="PATH",
+                   help="where OUT will be on the target machine (default: OUT)")
+    e.set_defaults(func=run_export)
 
 
 def run_init(args: argparse.Namespace) -> int:
@@ -309,4 +364,13 @@ def run_init(args: argparse.Namespace) -> int:
     print(f"wrote a security profile for {args.n} agents to {d}: CA and {len(names)} "
           f"identities ({', '.join(names[:6])}{', ...' if len(names) > 6 else ''}), each "
           f"with its zenoh config {d}/<role>.json5 (owner-only)")
+    return 0
+
+
+def run_export(args: argparse.Namespace) -> int:
+    out = Path(args.to)
+    files = export(Path(args.dir), args.roles, out, Path(args.at) if args.at else None)
+    print(f"wrote {len(files)} files for {', '.join(args.roles)} to {out} (owner-only; no CA "
+          f"key{'' if 'operator' in args.roles else ', no operator key'}): use it as "
+          f"--secure {args.at or out}")
     return 0

@@ -190,3 +190,29 @@ def test_a_forged_configuration_served_to_late_joiners_is_refused(profile, procs
     named = [line for line in (procs.log("agents") + procs.log("simd")).splitlines()
              if "version 10000000000" in line]
     assert named and all("not the operator's" in line for line in named), named
+
+
+def test_each_machine_flies_from_its_own_export(profile, procs, watcher_factory, tmp_path):
+    """The router, the host of three agents, simd and the ground station (operator and
+    viewer) each from their own `fleet secure export` (no CA key in any): the operator's
+    scenario applies to 3/3 agents and the line forms."""
+    machines = {"router": ["router"], "agents": ["agents-0-2"], "simd": ["simd"],
+                "ground": ["operator", "viewer"]}
+    for name, roles in machines.items():
+        r = subprocess.run(module_argv("tools.cli", "secure", "export", str(profile), *roles,
+                                       "--to", str(tmp_path / name)),
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 0, r.stderr
+        assert not (tmp_path / name / "ca.key").exists()
+    ep, sc, _ = secured_router(tmp_path / "router", procs, tmp_path)
+    procs.module("agents", "agentd.daemon", "--id", "0-2", "-e", ep, "--secure",
+                 str(tmp_path / "agents"))
+    procs.module("simd", "simd.daemon", "--scenario", str(sc), "-e", ep, "--secure",
+                 str(tmp_path / "simd"))
+    w = watcher_factory(ep, secure=str(tmp_path / "ground"))
+    w.wait_connected()
+    r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-e", ep,
+                                   "--secure", str(tmp_path / "ground")),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
+    w.wait_for(lambda: hline_error(w) < 0.05, 60, "the line forming")
