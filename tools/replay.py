@@ -26,7 +26,12 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 from fleetform.bus import keys
 from fleetform.bus.messages import Liveliness
 from fleetform.bus.node import Stopper
-from fleetform.bus.session import add_zenoh_args, config_holding_meeting_point, meeting_point
+from fleetform.bus.session import (
+    add_zenoh_args,
+    config_holding_meeting_point,
+    meeting_point,
+    role_file,
+)
 from fleetform.tools.mcapio import Record, first_log_time, records, repeats_until
 
 
@@ -163,6 +168,22 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
     return sent
 
 
+def unpermitted(recs: list[Record], prefix: str, config_file: str
+                ) -> tuple[list[str], list[str]]:
+    """Under a security profile the replay speaks as the operator, whose access control
+    drops every put and token outside its keys without a word: (the keys it may not put,
+    the liveliness keys it may not declare), of ``recs`` under ``prefix``."""
+    from fleetform.tools.secure import permitted
+
+    def refused(what: str, alive: bool) -> list[str]:
+        allowed = [zenoh.KeyExpr(k) for k in permitted(config_file, "operator", what)]
+        return sorted({prefix + r.topic for r in recs
+                       if r.topic.startswith(keys.ALIVE_PREFIX + "/") == alive
+                       and not any(a.includes(zenoh.KeyExpr(prefix + r.topic))
+                                   for a in allowed)})
+    return refused("put", False), refused("token", True)
+
+
 def add_parser(sub: argparse._SubParsersAction) -> None:
     rp = sub.add_parser("replay", help="re-publish a recording",
                         description="Re-publish a recording's payloads byte for byte on their "
@@ -194,10 +215,26 @@ def run_replay(args: argparse.Namespace) -> int:
         raise ValueError(f"nothing to replay in {' '.join(args.file)} (check --topics / "
                          "--start-offset)")
     console = Console(stderr=True)
+    if args.secure:
+        puts, tokens = unpermitted(recs, args.prefix, role_file(args, "operator"))
+        if puts:
+            raise ValueError(
+                f"under --secure the replay speaks as the operator, which may not publish "
+                f"{puts[0]}{f' and {len(puts) - 1} other keys' if len(puts) > 1 else ''} of "
+                f"this recording (its access control would drop them): replay with "
+                f"--prefix replay/ and watch with 'fleet dash --secure DIR --prefix replay/'")
+        if tokens:  # a profile made before the operator could declare replay/** tokens
+            console.print(f"replay: not replaying {len(tokens)} liveliness tokens (this "
+                          f"profile's operator may not declare them; 'fleet secure init "
+                          f"--force' makes one that may)")
+            skip = set(tokens)
+            recs = [r for r in recs if args.prefix + r.topic not in skip]
     stopper = Stopper()
     span = (recs[-1].log_time - recs[0].log_time) / 1e9
     total = 0
     conf, holds = config_holding_meeting_point(args)
+    sec = f" --secure {args.secure}" if args.secure else ""
+    record = f" or 'fleet record{sec}'"  # it records fleet/**, not a prefix
     with zenoh.open(conf) as session, keypress() as poll:
         meet = meeting_point(args)
         pubs = publishers(session, recs, args.prefix)
@@ -205,8 +242,9 @@ def run_replay(args: argparse.Namespace) -> int:
                 pubs, stopper, lambda: console.print(
                     f"replay: waiting for a subscriber to {args.prefix or ''}fleet/... "
                     f"({'holding the meeting point ' if holds else 'at '}{meet}: start "
-                    f"'fleet dash{' --prefix ' + args.prefix if args.prefix else ''}' or "
-                    "'fleet record' there)"), timeout=args.wait_listener):
+                    f"'fleet dash{sec}{' --prefix ' + args.prefix if args.prefix else ''}'"
+                    f"{'' if args.prefix else record} there)"),
+                timeout=args.wait_listener):
             if stopper.stopped:
                 return 130
             raise ValueError(f"nobody subscribed to the replayed keys within "

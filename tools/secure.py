@@ -26,12 +26,12 @@ and reply; ask = query):
 - simd: put ``fleet/*/sensor`` and ``sim/status``; sub ``fleet/*/cmd`` and ``fleet/faults``;
   ask ``fleet/faults`` and ``fleet/*/vehicle``; token ``fleet/alive/simd``;
 - operator: put the configuration keys (topology, formation, reference, faults) and
-  ``replay/**``; sub ``sim/status`` and the views; serve and ask the configuration keys; ask
-  ``fleet/*/config``;
+  ``replay/**`` (``fleet replay --prefix replay/``, its tokens too); sub ``sim/status`` and
+  the views; serve and ask the configuration keys; ask ``fleet/*/config``;
 - viewer: only subscribe (``fleet/**``, ``sim/**``, ``replay/**``) and query; its one token
   is the recorder's, ``fleet/alive/recorder``;
-- everyone: liveliness subscriptions and queries on ``fleet/alive/**``; the router may pass
-  everything (it routes; it enforces the same policy on its own links).
+- everyone: liveliness subscriptions and queries on ``fleet/alive/**`` and ``replay/**``; the
+  router may pass everything (it routes; it enforces the same policy on its own links).
 """
 
 from __future__ import annotations
@@ -97,8 +97,11 @@ def roles(n: int, groups: list[list[int]]) -> list[Role]:
     out = [
         Role("simd", put=["fleet/*/sensor", keys.SIM_STATUS], sub=[keys.ALL_CMDS, keys.FAULTS],
              ask=[keys.FAULTS, keys.ALL_VEHICLES, ALIVE], tokens=[keys.SIMD_ALIVE]),
+        # replay/**: fleet replay --prefix replay/, its agents' tokens too (no one flying
+        # watches them: the fleet's liveliness is fleet/alive/**)
         Role("operator", put=[*CONFIG_KEYS, "replay/**"], sub=[keys.SIM_STATUS, keys.ALL_VIEWS],
-             serve=CONFIG_KEYS, ask=[*CONFIG_KEYS, keys.ALL_CONFIG_HELD, ALIVE]),
+             serve=CONFIG_KEYS, ask=[*CONFIG_KEYS, keys.ALL_CONFIG_HELD, ALIVE],
+             tokens=["replay/**"]),
         Role("viewer", sub=EVERYTHING,
              ask=[*CONFIG_KEYS, keys.ALL_CONFIG_HELD, ALIVE, "replay/**"],
              tokens=[keys.ALL_RECORDERS]),
@@ -125,9 +128,10 @@ def access_control(all_roles: list[Role]) -> dict:
         _rule("tell", ["declare_subscriber", "declare_queryable", "liveliness_token",
                        "declare_liveliness_subscriber", "liveliness_query", "query"],
               ["egress"], EVERYTHING),
+        # following liveliness: the fleet's, and a replay's (fleet replay --prefix replay/)
         _rule("alive", ["declare_liveliness_subscriber", "liveliness_query"], ["ingress"],
-              [ALIVE]),
-        _rule("alive-replies", ["reply"], ["egress"], [ALIVE]),
+              [ALIVE, "replay/**"]),
+        _rule("alive-replies", ["reply"], ["egress"], [ALIVE, "replay/**"]),
     ]
     subjects = [{"id": "router", "cert_common_names": ["router"]}]
     policies = [{"id": "router", "rules": ["router"], "subjects": ["router"]}]
@@ -151,6 +155,14 @@ def access_control(all_roles: list[Role]) -> dict:
                          "subjects": [r.name]})
     return {"enabled": True, "default_permission": "deny", "rules": rules,
             "subjects": subjects, "policies": policies}
+
+
+def permitted(config_file: str | Path, role: str, what: str = "put") -> list[str]:
+    """The key expressions ``role`` may send as ``what`` (``put``, ``token``, ...: the rules
+    ``<role>/<what>`` of access_control) by the policy in a profile's config file."""
+    conf = json.loads(Path(config_file).read_text())
+    return [k for rule in conf.get("access_control", {}).get("rules", [])
+            if rule.get("id") == f"{role}/{what}" for k in rule.get("key_exprs", [])]
 
 
 # -- certificates --------------------------------------------------------------------------

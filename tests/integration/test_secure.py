@@ -10,6 +10,7 @@ import os
 import stat
 import subprocess
 import sys
+import threading
 import time
 
 import numpy as np
@@ -216,3 +217,44 @@ def test_each_machine_flies_from_its_own_export(profile, procs, watcher_factory,
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
     w.wait_for(lambda: hline_error(w) < 0.05, 60, "the line forming")
+
+
+def test_a_replay_into_a_secured_fleet_reaches_its_viewers_under_replay(secured_run, profile,
+                                                                       procs, tmp_path):
+    """`fleet replay --secure` speaks as the operator: on the recorded keys it is refused in
+    one line (the access control would drop every state without a word); under replay/
+    a viewer receives every replayed state and sees the agents' tokens come and go."""
+    out = secured_run[0]
+    ep, _, sec = secured_router(profile, procs, tmp_path)
+    replay = ["replay", str(out), "--topics", "fleet/*/state", "fleet/alive/agent/*",
+              "--rate", "10", "-q", "-e", ep, *sec]
+    r = subprocess.run(module_argv("tools.cli", *replay, "--wait-listener", "1"),
+                       capture_output=True, text=True, timeout=60)
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, r.stderr
+    assert "may not publish fleet/0/state and 2 other keys" in r.stderr, r.stderr
+    got: dict[str, list[int]] = {}
+    tokens: set[str] = set()
+    lock = threading.Lock()
+
+    def on_state(sample):
+        with lock:
+            got.setdefault(str(sample.key_expr), []).append(
+                decode(sample.payload.to_bytes(), State).seq)
+
+    def on_token(sample):
+        if sample.kind == zenoh.SampleKind.PUT:
+            with lock:
+                tokens.add(str(sample.key_expr))
+    conf = make_config(connect=[ep], tls=True, config_file=str(profile / "viewer.json5"))
+    with zenoh.open(conf) as s:
+        s.declare_subscriber("replay/fleet/*/state", on_state)
+        s.liveliness().declare_subscriber("replay/fleet/alive/agent/*", on_token)
+        r = subprocess.run(module_argv("tools.cli", *replay, "--prefix", "replay/",
+                                       "--wait-listener", "30"),
+                           capture_output=True, text=True, timeout=120)
+        assert r.returncode == 0, r.stderr
+        time.sleep(0.5)  # the last states in flight
+    with lock:
+        assert {k: v for k, v in got.items()} == {
+            f"replay/fleet/{i}/state": list(range(1, 4501)) for i in range(3)}
+        assert tokens == {f"replay/fleet/alive/agent/{i}" for i in range(3)}

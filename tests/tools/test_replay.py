@@ -59,3 +59,25 @@ def test_space_pauses_and_resumes():
     assert all(t >= pressed[1] for t in times[6:])  # nothing went out while paused
     # after resuming, the recorded spacing goes on from where it stopped (no burst)
     assert times[-1] - times[6] >= 13 * 0.05 * 0.95
+
+
+def test_under_a_profile_what_the_operator_may_not_publish_is_named(tmp_path):
+    """The access control would drop these without a word: the replay names them instead."""
+    import json
+
+    from fleetform.tools.replay import unpermitted
+    from fleetform.tools.secure import init
+
+    init(tmp_path / "p", 2, [[0, 1]], ["127.0.0.1"], "tls/127.0.0.1:7447")
+    conf = tmp_path / "p" / "operator.json5"
+    recs = [Record(t, 10**18 + k, 0, 1, b"") for k, t in enumerate(
+        ["fleet/0/state", "fleet/0-1/cmd", "fleet/formation", "fleet/alive/agent/0"])]
+    assert unpermitted(recs, "", str(conf)) == (["fleet/0-1/cmd", "fleet/0/state"],
+                                                 ["fleet/alive/agent/0"])
+    assert unpermitted(recs, "replay/", str(conf)) == ([], [])
+    # a profile whose operator may not declare replay/** tokens (made before it could)
+    raw = json.loads(conf.read_text())
+    raw["access_control"]["rules"] = [r for r in raw["access_control"]["rules"]
+                                      if r["id"] != "operator/token"]
+    conf.write_text(json.dumps(raw))
+    assert unpermitted(recs, "replay/", str(conf)) == ([], ["replay/fleet/alive/agent/0"])
