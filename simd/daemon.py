@@ -105,6 +105,8 @@ class SimSettings:
             raise ValueError("--area must be > 0")
         if args.lockstep_timeout <= 0:
             raise ValueError("--lockstep-timeout must be > 0")
+        if args.duration is not None and not args.duration > 0:
+            raise ValueError(f"--duration must be > 0, got {args.duration}")
         zconf = config_from_args(args, "simd")  # checks the profile first
         return cls(n=n, seed=args.seed if args.seed is not None else (sc.fleet.seed if sc else 1),
                    area=area, spawn=sc.spawn() if sc else None, control_hz=control_hz,

@@ -30,9 +30,13 @@ def series(run: Run) -> Series:
     ids = run.ids
     ticks = sorted(k for k, row in run.states.items() if all(i in row for i in ids))
     rows = [run.states[k] for k in ticks]
-    t = np.array([rows[k][ids[0]].t for k in range(len(rows))])
-    pos = np.array([[row[i].pos for i in ids] for row in rows]).reshape(-1, len(ids), 3)
-    att = np.array([[row[i].att for i in ids] for row in rows]).reshape(-1, len(ids), 3)
+    if not ids:  # a run that recorded no state (shorter than a tick)
+        rows, ticks = [], []
+    t = np.array([rows[k][ids[0]].t for k in range(len(rows))], dtype=float)
+    pos = np.array([[row[i].pos for i in ids] for row in rows], dtype=float).reshape(
+        len(rows), len(ids), 3)
+    att = np.array([[row[i].att for i in ids] for row in rows], dtype=float).reshape(
+        len(rows), len(ids), 3)
     return Series(ticks, t, pos, att, ids, rows)
 
 

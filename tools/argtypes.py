@@ -26,6 +26,13 @@ def nonneg(text: str) -> float:
     return v
 
 
+def positive(text: str) -> float:
+    v = _number(text)
+    if not (v > 0.0 and v < 1e9):
+        raise argparse.ArgumentTypeError(f"must be > 0, got {v}")
+    return v
+
+
 def window(text: str) -> tuple[float, float]:
     """T0:T1 (sim seconds, T1 > T0): an outage window."""
     a, sep, b = text.partition(":")

@@ -30,7 +30,7 @@ from fleetform.bus.signing import profile_signer
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
-from fleetform.tools.argtypes import nonneg, probability
+from fleetform.tools.argtypes import nonneg, positive, probability
 from fleetform.tools.client import FleetClient, StateLog
 from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
 from fleetform.tools.mcapio import load_run
@@ -47,7 +47,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="shipped scenario name or a TOML file (default paper)")
     u.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
                    help="realtime (default) or lockstep (deterministic, faster than real time)")
-    u.add_argument("--duration", type=float, default=None,
+    u.add_argument("--duration", type=positive, default=None,
                    help="sim seconds to fly (default: the scenario's)")
     u.add_argument("--controller", default=None, metavar="MODULE:CLASS",
                    help="fly this controller instead of the scenario's (docs/controllers.md):"
@@ -301,6 +301,10 @@ def _summary(console: Console, plan: Plan, args: argparse.Namespace, views: Stat
         run, what = load_run(args.record), "every state recorded"
     else:
         run, what = views.run(plan.msgs), "from the 10 Hz views"
+    if not run.ids:
+        console.print(f"no agent state {'recorded' if args.record else 'heard'}: nothing to "
+                      f"summarise (was the flight shorter than a control tick?)")
+        return
     rows = phase_rows(run, plan.scenario.phases or None)[3]
     console.print(phase_table(rows, f"scenario {plan.scenario.name}: {plan.n} agents, "
                                     f"{args.clock} clock - formation error (RMS about the "

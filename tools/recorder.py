@@ -51,6 +51,7 @@ from fleetform.bus.messages import (
 from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 from fleetform.scenarios.book import ConfigBook
+from fleetform.tools.argtypes import positive
 from fleetform.tools.mcapio import REPEATS_UNTIL, mcap_writer
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
@@ -407,7 +408,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                      "JSON with jsonschema schemas, Foxglove-ready). Stops "
                                      "cleanly on Ctrl-C/SIGTERM; flushed every second.")
     rec.add_argument("-o", "--output", required=True, metavar="FILE.mcap")
-    rec.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
+    rec.add_argument("--duration", type=positive, default=None, help="stop after S wall seconds")
     rec.add_argument("--name", type=recorder_name, default=None,
                      help="this recorder's liveliness token is fleet/alive/recorder/NAME "
                           "(default a random name): a launcher waits for its own recorder, "

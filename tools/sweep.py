@@ -32,6 +32,7 @@ from rich.table import Table
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import ScenarioError, load
 from fleetform.tools.analysis import phase_rows
+from fleetform.tools.argtypes import positive
 from fleetform.tools.harness import Supervisor, free_port, module_argv
 from fleetform.tools.launcher import absolute_controller
 from fleetform.tools.mcapio import load_run
@@ -121,7 +122,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="runs per cell, seeds 0..K-1 (default 1)")
     p.add_argument("--controller", default=None, metavar="MODULE:CLASS",
                    help="fly this controller (docs/controllers.md; default: the scenario's)")
-    p.add_argument("--duration", type=float, default=None,
+    p.add_argument("--duration", type=positive, default=None,
                    help="sim seconds per run (default: the scenario's)")
     p.add_argument("-j", "--jobs", type=int, default=None,
                    help="runs at once (default: one per core)")

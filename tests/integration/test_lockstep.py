@@ -129,3 +129,13 @@ def test_stalled_agent_gets_its_vehicle_back_at_the_current_tick(procs, watcher_
     procs.module("agent1", "agentd.daemon", "--id", "1", "-e", ep)
     w.wait_for(lambda: lag() <= 5, 60, "the restarted agent 1 flying at the current tick")
     w.wait_for(lambda: hline_error(w) < 0.01, 120, "the line formed with the new agent 1")
+
+
+def test_a_flight_shorter_than_a_tick_ends_with_a_word_not_a_crash(procs, tmp_path):
+    """No tick flown, no state heard: fleet up says so and exits 0 (it crashed on the
+    summary's empty arrays)."""
+    p = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--duration", "0.001",
+                     "--meeting", f"tcp/127.0.0.1:{free_port()}", "-q", "--log-dir",
+                     str(tmp_path / "logs"))
+    assert p.wait(120) == 0, procs.log("fleet")
+    assert "no agent state heard: nothing to summarise" in procs.log("fleet")

@@ -3,7 +3,7 @@
 import numpy as np
 
 from fleetform.bus.messages import Formation, State, Topology
-from fleetform.tools.analysis import phase_rows, phase_table, settled_after
+from fleetform.tools.analysis import phase_rows, phase_table, series, settled_after
 from fleetform.tools.mcapio import Run
 
 
@@ -73,3 +73,9 @@ def test_a_phase_recorded_from_later_than_its_start_settles_at_most_by_its_first
     # recorded from its start: no such marks
     _, _, _, (whole,) = phase_rows(synthetic_run(), names=["closing"])
     assert not whole["settle_5cm_at_most"] and not whole["settle_1cm_at_most"]
+
+
+def test_a_run_without_states_is_an_empty_series():
+    """A flight shorter than a control tick records no state: no rows, not a crash."""
+    s = series(Run())
+    assert s.ticks == [] and s.t.shape == (0,) and s.pos.shape == (0, 0, 3)

@@ -33,12 +33,27 @@ def run(module, *args, timeout=30):
     ("fleetform.tools.cli", ["up", "--meeting", "udp/x"], "meeting point must look like"),
     ("fleetform.agentd.daemon", ["--id", "1", "--cpus", "4095"], "not CPUs this process may"),
     ("fleetform.tools.cli", ["record", "-o", "x.mcap", "--nice", "30"], "--nice must be 0..19"),
+    ("fleetform.simd.daemon", ["--duration", "-1"], "--duration must be > 0"),
 ])
 def test_bad_input_is_one_line_and_nonzero(module, args, why):
     r = run(module, *args)
     assert r.returncode == 2
     assert why in r.stderr, r.stderr
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("args,why", [
+    (["up", "--duration", "-1"], "argument --duration: must be > 0, got -1.0"),
+    (["up", "--duration", "0"], "argument --duration: must be > 0, got 0.0"),
+    (["sweep", "--duration", "nan"], "argument --duration: must be > 0, got nan"),
+    (["record", "-o", "x.mcap", "--duration", "-5"], "argument --duration: must be > 0"),
+    (["up", "--loss", "2"], "argument --loss: a probability is between 0 and 1"),
+])
+def test_bad_option_values_are_argparse_errors(args, why):
+    """The usage, then the one line that says what is wrong (argparse's own form)."""
+    r = run("fleetform.tools.cli", *args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert why in r.stderr.strip().splitlines()[-1], r.stderr
 
 
 def test_bad_scenario_file(tmp_path):

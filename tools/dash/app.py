@@ -23,6 +23,7 @@ from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, State, 
 from fleetform.bus.node import KeyRoutes, Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_verifier
+from fleetform.tools.argtypes import positive
 from fleetform.tools.dash.model import Event, FleetModel
 from fleetform.tools.dash.render import fleet_table, render, sim_line
 
@@ -156,7 +157,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="no TTY needed: print a text table periodically")
     d.add_argument("--plain-every", type=float, default=2.0, metavar="S",
                    help="seconds between plain reports (default 2)")
-    d.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    d.add_argument("--duration", type=positive, default=None, help="stop after S seconds")
     d.add_argument("--svg", default=None, metavar="FILE.svg",
                    help="at the end, save the last frame as an SVG screenshot")
     d.add_argument("--width", type=int, default=130, help="SVG width in columns")

@@ -39,6 +39,7 @@ from fleetform.bus.messages import (
 from fleetform.bus.node import Stopper, setup_logging
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_verifier
+from fleetform.tools.argtypes import positive
 from fleetform.tools.dash.app import DashFeed
 from fleetform.tools.dash.model import FleetModel
 from fleetform.tools.scene.draw import fleet_metrics, scene_update
@@ -185,7 +186,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prefix", default="", help="serve keys under this prefix (a replay's)")
     p.add_argument("--scene-hz", type=float, default=10.0,
                    help="scene updates per second (default 10; the views come at 10 Hz)")
-    p.add_argument("--duration", type=float, default=None, help="stop after S wall seconds")
+    p.add_argument("--duration", type=positive, default=None, help="stop after S wall seconds")
     p.add_argument("--write-layout", metavar="FILE.json", default=None,
                    help="write the Foxglove layout (3D scene, error plot, link table) and exit")
     p.add_argument("--log-level", default="info")
