@@ -12,6 +12,7 @@ unless a flag overrides them. Multicast scouting is always off.
 from __future__ import annotations
 
 import argparse
+import ipaddress
 import json
 import os
 import socket
@@ -121,7 +122,7 @@ def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | No
     if listen is None and mode == "client":
         listen = []  # a client listens on nothing: it reaches the fleet through its router
     if listen is not None or not config_file:
-        listen = list(listen) if listen is not None else [LOOPBACK_LISTEN]
+        listen = [check_listen(e) for e in listen] if listen is not None else [LOOPBACK_LISTEN]
         conf.insert_json5("listen/endpoints", json.dumps(listen))
     # A peer must keep retrying its meeting point, so daemons start in any order.
     conf.insert_json5("connect/timeout_ms", "-1")
@@ -134,6 +135,22 @@ def make_config(connect: Sequence[str] | None = None, listen: Sequence[str] | No
             raise ValueError(f"--cfg expects KEY:VALUE, got {item!r}")
         conf.insert_json5(key, value)
     return conf
+
+
+def check_listen(endpoint: str) -> str:
+    """``endpoint`` if a process may listen on it; a one-line ValueError for an unspecified
+    address (0.0.0.0, [::]), which listens on every interface of the host: fleetform listens
+    only on addresses it is given (loopback by default; docs/deploy.md)."""
+    locator = endpoint.split("?", 1)[0].split("#", 1)[0]
+    host = locator.partition("/")[2].rpartition(":")[0].strip("[]")
+    try:
+        unspecified = host == "" or ipaddress.ip_address(host).is_unspecified
+    except ValueError:
+        unspecified = False  # a host name: it resolves to the addresses it names
+    if unspecified:
+        raise ValueError(f"will not listen on every interface ({endpoint}): give an address "
+                         "of this host, e.g. tcp/127.0.0.1:7447 (docs/deploy.md)")
+    return endpoint
 
 
 def _as_tls(endpoint: str) -> str:

@@ -96,8 +96,9 @@ class SimSettings:
         n = args.n if args.n is not None else (sc.fleet.n if sc and sc.fleet.n else 3)
         if n < 1:
             raise ValueError(f"-n must be >= 1, got {n}")
-        control_hz = args.control_hz or (sc.control_hz if sc else 100.0)
-        physics_hz = args.physics_hz or (sc.physics_hz if sc else 1000.0)
+        default_hz = (sc.control_hz, sc.physics_hz) if sc else (100.0, 1000.0)
+        control_hz = args.control_hz if args.control_hz is not None else default_hz[0]
+        physics_hz = args.physics_hz if args.physics_hz is not None else default_hz[1]
         if control_hz <= 0 or physics_hz < control_hz:
             raise ValueError("need 0 < --control-hz <= --physics-hz")
         area = args.area if args.area is not None else (sc.fleet.area if sc else 3.0)

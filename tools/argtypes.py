@@ -33,6 +33,37 @@ def positive(text: str) -> float:
     return v
 
 
+def _integer(text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+
+
+def count(text: str) -> int:
+    """A whole number >= 1 (hosts, columns, rows)."""
+    v = _integer(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {v}")
+    return v
+
+
+def seed(text: str) -> int:
+    """A spawn seed (numpy's generators take whole numbers >= 0)."""
+    v = _integer(text)
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"a seed is a whole number >= 0, got {v}")
+    return v
+
+
+def port(text: str) -> int:
+    """A TCP port to listen on, 1 .. 65535."""
+    v = _integer(text)
+    if not 1 <= v <= 65535:
+        raise argparse.ArgumentTypeError(f"a port is 1 .. 65535, got {v}")
+    return v
+
+
 def window(text: str) -> tuple[float, float]:
     """T0:T1 (sim seconds, T1 > T0): an outage window."""
     a, sep, b = text.partition(":")

@@ -23,6 +23,7 @@ from fleetform.bus import keys
 from fleetform.bus.messages import (
     STATUS_PERIOD,
     ConfigMessage,
+    DecodeError,
     FaultRule,
     Faults,
     Formation,
@@ -30,7 +31,9 @@ from fleetform.bus.messages import (
     SimStatus,
     Topology,
     config_kind,
+    decode,
     describe_version,
+    encode,
     make_version,
     version_counter,
 )
@@ -39,8 +42,9 @@ from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_poin
 from fleetform.bus.signing import profile_signer, profile_verifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
+from fleetform.scenarios.book import config_problem
 from fleetform.scenarios.scenario import Scenario, load, timeline
-from fleetform.tools.argtypes import burst, nonneg, probability, window
+from fleetform.tools.argtypes import burst, nonneg, positive, probability, window
 from fleetform.tools.client import FleetClient
 from fleetform.tools.harness import Tokens, configs_held, configs_held_by_kind
 from fleetform.topology.formations import FORMATIONS, formation_offsets
@@ -193,14 +197,26 @@ def _report(msgs: list[ConfigMessage], ok: set[int], missing: set[int]) -> int:
     return 0
 
 
+def refuse_unsound(msgs: list[ConfigMessage]) -> list[ConfigMessage]:
+    """``msgs`` if every agent would take them; else a one-line ValueError saying why. An
+    agent refuses what its decoder does not admit (docs/wire.md bounds every field) or what
+    cannot be flown; published anyway, the change would only time out unconfirmed."""
+    for m in msgs:
+        try:
+            why = config_problem(decode(encode(m), type(m)))
+        except DecodeError as exc:
+            why = str(exc)
+        if why is not None:
+            raise ValueError(f"the agents would refuse this {config_kind(m).name}: {why}")
+    return msgs
+
+
 def _change(args: argparse.Namespace,
             build: Callable[[Change, int, float], list[ConfigMessage]]) -> int:
     """Open a session, build the messages for the fleet's size, publish them confirmed."""
-    if args.timeout <= 0:
-        raise ValueError("--timeout must be > 0")
     with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
-        msgs = build(ch, ch.fleet_size(), ch.t_apply())
+        msgs = refuse_unsound(build(ch, ch.fleet_size(), ch.t_apply()))
         rc = _report(msgs, *ch.publish_confirmed(msgs))
         newer = ch.superseding(msgs)
         for kind, version in sorted(newer.items()):
@@ -290,11 +306,9 @@ def cmd_scenario(args: argparse.Namespace) -> int:
         n = sc.n_agents(args.n if args.n is not None else n)
         return timeline(sc, n, t0=t_apply, versions=ch.versions())
 
-    if args.timeout <= 0:
-        raise ValueError("--timeout must be > 0")
     with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
-        msgs = build(ch, ch.fleet_size(), ch.t_apply())
+        msgs = refuse_unsound(build(ch, ch.fleet_size(), ch.t_apply()))
         t0 = min(m.t_apply for m in msgs)
         rc = _report(msgs, *ch.publish_confirmed(msgs))
         print(f"scenario {sc.name}: {len(msgs)} changes, t={t0:.2f} .. {t0 + sc.duration:.2f} s")
@@ -332,7 +346,7 @@ def _parse_edges(text: str) -> list[tuple[int, int]]:
 
 # -- parsers -------------------------------------------------------------------------------
 def _confirm_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--timeout", type=positive, default=10.0, metavar="S",
                    help="s to wait for every live agent to confirm (default 10); exit 1 "
                         "naming those that did not")
     add_zenoh_args(p)
@@ -351,8 +365,8 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
 
     f = change_parser("formation", "change the running fleet's formation")
     f.add_argument("name", help=f"one of: {', '.join(FORMATIONS)}")
-    f.add_argument("--spacing", type=float, default=1.0, help="m between agents (default 1)")
-    f.add_argument("--altitude", type=float, default=None, help="m (default: keep)")
+    f.add_argument("--spacing", type=positive, default=1.0, help="m between agents (default 1)")
+    f.add_argument("--altitude", type=nonneg, default=None, help="m (default: keep)")
     f.set_defaults(func=cmd_formation)
 
     t = change_parser("topology", "change the running fleet's communication graph")

@@ -25,12 +25,12 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
-from fleetform.bus.session import MEETING_POINT, make_config, role_file
+from fleetform.bus.session import MEETING_POINT, check_listen, make_config, role_file
 from fleetform.bus.signing import profile_signer
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
 from fleetform.tools.analysis import phase_rows, phase_table
-from fleetform.tools.argtypes import nonneg, positive, probability
+from fleetform.tools.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.tools.client import FleetClient, StateLog
 from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
 from fleetform.tools.mcapio import load_run
@@ -59,7 +59,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "of starting one")
     u.add_argument("--log-dir", default=None,
                    help="write each process's log there (default: a new temporary folder)")
-    u.add_argument("--start-timeout", type=float, default=30.0,
+    u.add_argument("--start-timeout", type=positive, default=30.0,
                    help="s to wait for the agents to come up (default 30)")
     u.add_argument("--record", default=None, metavar="FILE.mcap",
                    help="record every message of the run (started before the fleet)")
@@ -70,7 +70,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--jitter", type=nonneg, default=0.0, metavar="MS",
                    help="uniform +-jitter on that delay, ms")
     u.add_argument("--fault-seed", type=int, default=0, help="seed of the link faults")
-    u.add_argument("--seed", type=int, default=None,
+    u.add_argument("--seed", type=seed, default=None,
                    help="spawn seed: where the vehicles start (default: the scenario's)")
     u.add_argument("--agents-per-process", type=int, default=None, metavar="K",
                    help="agents hosted by each agentd process (default: at most one process "
@@ -84,10 +84,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                         "(docs/architecture.md, 'Placement'); none: wherever the OS puts "
                         "them")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
-    u.add_argument("--foxglove", type=int, nargs="?", const=8765, default=None, metavar="PORT",
+    u.add_argument("--foxglove", type=port, nargs="?", const=8765, default=None, metavar="PORT",
                    help="serve the fleet to Foxglove while flying (fleet foxglove on "
                         "ws://127.0.0.1:PORT, default 8765)")
-    u.add_argument("--hosts", type=int, default=None, metavar="K",
+    u.add_argument("--hosts", type=count, default=None, metavar="K",
                    help="simulate K hosts on this machine: host k's router listens on "
                         "127.0.0.(k+2) (the --meeting port), the routers are linked to the "
                         "first, each host's daemons are clients of its own router, the agents "
@@ -166,6 +166,7 @@ def endpoint_port(endpoint: str) -> tuple[str, int]:
     host, _, port = rest.rpartition(":")
     if proto != "tcp" or not port.isdigit():
         raise ValueError(f"meeting point must look like tcp/127.0.0.1:PORT, got {endpoint!r}")
+    check_listen(endpoint)  # the fleet's router listens there
     return host, int(port)
 
 
@@ -224,6 +225,9 @@ class Plan:
                 raise ValueError(str(exc)) from None
             gains.append(f"--controller={sc.controller}")
         groups = host_groups(n, args.agents_per_process)
+        if args.record and not Path(args.record).absolute().parent.is_dir():
+            raise ValueError(f"--record {args.record}: no directory "
+                             f"{Path(args.record).absolute().parent} to write it in")
         return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains, groups)
 
 

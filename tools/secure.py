@@ -46,7 +46,7 @@ from pathlib import Path
 
 from fleetform.bus import keys
 from fleetform.bus.messages import CONFIG_KINDS
-from fleetform.bus.session import MEETING_POINT, PROFILE_FORMAT
+from fleetform.bus.session import MEETING_POINT, PROFILE_FORMAT, check_listen
 
 CONFIG_KEYS = [k.key for k in CONFIG_KINDS]
 ALIVE = "fleet/alive/**"
@@ -368,6 +368,7 @@ def run_init(args: argparse.Namespace) -> int:
 
     if args.n < 1:
         raise ValueError(f"-n must be >= 1, got {args.n}")
+    check_listen(args.meeting)  # the router's config listens there
     d = Path(args.dir)
     if (d / "ca.key").exists() and not args.force:
         raise ValueError(f"{d} already holds a profile (its CA); --force to replace it")

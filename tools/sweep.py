@@ -32,7 +32,7 @@ from rich.table import Table
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import ScenarioError, load
 from fleetform.tools.analysis import phase_rows
-from fleetform.tools.argtypes import positive
+from fleetform.tools.argtypes import nonneg, positive
 from fleetform.tools.harness import Supervisor, free_port, module_argv
 from fleetform.tools.launcher import absolute_controller
 from fleetform.tools.mcapio import load_run
@@ -116,7 +116,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="link delays to fly, ms (default 0,50,100)")
     p.add_argument("--loss", type=_losses, default=[0.0, 0.3], metavar="P,...",
                    help="link loss probabilities to fly (default 0,0.3)")
-    p.add_argument("--jitter", type=float, default=0.0, metavar="MS",
+    p.add_argument("--jitter", type=nonneg, default=0.0, metavar="MS",
                    help="jitter added to every delay, ms (default 0)")
     p.add_argument("--seeds", type=int, default=1, metavar="K",
                    help="runs per cell, seeds 0..K-1 (default 1)")
@@ -130,7 +130,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="where the table and figure go (default sweep-<scenario>)")
     p.add_argument("--keep-runs", action="store_true",
                    help="keep each run's recording (DIR/runs/*.mcap) for fleet replay / report")
-    p.add_argument("--run-timeout", type=float, default=None, metavar="S",
+    p.add_argument("--run-timeout", type=positive, default=None, metavar="S",
                    help="wall seconds a run may take (default 60 + 5 x its duration)")
     p.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=run_sweep)

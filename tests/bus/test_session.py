@@ -1,4 +1,4 @@
-"""bus/session.py: the process flags every daemon shares (--cpus)."""
+"""bus/session.py: the process flags every daemon shares (--cpus), the listen check."""
 
 import argparse
 import os
@@ -6,7 +6,14 @@ import os
 import pytest
 
 from fleetform.bus.node import cli_main
-from fleetform.bus.session import ZENOH_RUNTIME, add_zenoh_args, cpu_list, place_process
+from fleetform.bus.session import (
+    ZENOH_RUNTIME,
+    add_zenoh_args,
+    check_listen,
+    cpu_list,
+    make_config,
+    place_process,
+)
 
 
 @pytest.mark.parametrize("text, cpus", [("0", {0}), ("0,2", {0, 2}), ("1-3", {1, 2, 3}),
@@ -69,3 +76,18 @@ def test_a_profile_of_an_older_fleetform_is_refused_in_one_line(tmp_path):
         role_file(args, "viewer")
     (tmp_path / "fleet.json").write_text(json.dumps({"format": PROFILE_FORMAT, "agents": 3}))
     assert role_file(args, "viewer") == str(tmp_path / "viewer.json5")
+
+
+@pytest.mark.parametrize("endpoint", ["tcp/0.0.0.0:7447", "tcp/[::]:7447", "tls/0.0.0.0:0",
+                                      "tcp/:7447", "tcp/0.0.0.0:7447#iface=lo"])
+def test_listening_on_every_interface_is_refused(endpoint):
+    with pytest.raises(ValueError, match="will not listen on every interface"):
+        check_listen(endpoint)
+    with pytest.raises(ValueError, match="will not listen on every interface"):
+        make_config(listen=["tcp/127.0.0.1:0", endpoint])
+
+
+@pytest.mark.parametrize("endpoint", ["tcp/127.0.0.1:7447", "tcp/127.0.0.3:0", "tcp/[::1]:7447",
+                                      "tls/10.0.0.2:7447", "tcp/localhost:7447"])
+def test_an_address_of_the_host_may_be_listened_on(endpoint):
+    assert check_listen(endpoint) == endpoint

@@ -1,7 +1,9 @@
-"""tools/change.py: when an operator's change applies."""
+"""tools/change.py: when an operator's change applies, and what it refuses to publish."""
 
-from fleetform.bus.messages import STATUS_PERIOD, SimStatus
-from fleetform.tools.change import APPLY_LEAD, apply_time, past_note
+import pytest
+
+from fleetform.bus.messages import STATUS_PERIOD, Formation, Reference, SimStatus, Topology
+from fleetform.tools.change import APPLY_LEAD, apply_time, past_note, refuse_unsound
 
 
 def status(t: float, rtf: float, stamp_ns: int, clock: str = "lockstep") -> SimStatus:
@@ -42,3 +44,29 @@ def test_an_at_already_past_is_told_and_one_ahead_is_not():
     assert note is not None and "already past" in note and "t=30.00" in note
     assert past_note(31.0, status(30.0, 20.0, now)) is None
     assert past_note(12.0, None) is None  # no sim/status heard: nothing to compare with
+
+
+def formation(altitude: float) -> Formation:
+    return Formation(seq=0, t=1.0, stamp=0, version=3, name="hline",
+                     offsets={0: (0.0, 0.0), 1: (1.0, 0.0)}, altitude=altitude, t_apply=1.0)
+
+
+def test_a_sound_change_is_published_as_built():
+    msgs = [formation(2.0), Topology(seq=0, t=1.0, stamp=0, version=4, name="ring", n=2,
+                                     edges=[(0, 1), (1, 0)], pinned={0: 1.0}, t_apply=1.0)]
+    assert refuse_unsound(msgs) is msgs
+
+
+@pytest.mark.parametrize("msg, why", [
+    # the decoder's bounds (docs/wire.md): an agent drops it, the change would time out
+    (formation(-1.0), "formation: Expected `float` >= 0.0"),
+    # decodes, but cannot be flown: not strongly connected
+    (Topology(seq=0, t=1.0, stamp=0, version=4, name="x", n=3, edges=[(0, 1), (1, 2)],
+              pinned={}, t_apply=1.0), "topology"),
+    (Reference(seq=0, t=1.0, stamp=0, version=5, kind="circle", params={"speed": 3.0},
+               t_apply=1.0), "reference"),
+])
+def test_a_change_the_agents_would_refuse_is_refused_before_it_is_published(msg, why):
+    with pytest.raises(ValueError, match="the agents would refuse this") as exc:
+        refuse_unsound([formation(1.0), msg])
+    assert why in str(exc.value)

@@ -10,6 +10,9 @@ import pytest
 
 from tests.conftest import free_port
 
+# a meeting point nobody holds: were a bad value taken, the fleet it starts meets nobody's
+MEETING = f"tcp/127.0.0.1:{free_port()}"
+
 
 def run(module, *args, timeout=30):
     return subprocess.run([sys.executable, "-m", module, *args], capture_output=True,
@@ -34,6 +37,11 @@ def run(module, *args, timeout=30):
     ("fleetform.agentd.daemon", ["--id", "1", "--cpus", "4095"], "not CPUs this process may"),
     ("fleetform.tools.cli", ["record", "-o", "x.mcap", "--nice", "30"], "--nice must be 0..19"),
     ("fleetform.simd.daemon", ["--duration", "-1"], "--duration must be > 0"),
+    # 0 was read as "not given" (the scenario's 100 Hz)
+    ("fleetform.simd.daemon", ["--control-hz", "0", "-e", "tcp/127.0.0.1:1"],
+     "need 0 < --control-hz"),
+    ("fleetform.tools.cli", ["up", "--record", "/nonexistent/dir/run.mcap", "--meeting",
+                             MEETING], "no directory /nonexistent/dir to write it in"),
 ])
 def test_bad_input_is_one_line_and_nonzero(module, args, why):
     r = run(module, *args)
@@ -48,12 +56,33 @@ def test_bad_input_is_one_line_and_nonzero(module, args, why):
     (["sweep", "--duration", "nan"], "argument --duration: must be > 0, got nan"),
     (["record", "-o", "x.mcap", "--duration", "-5"], "argument --duration: must be > 0"),
     (["up", "--loss", "2"], "argument --loss: a probability is between 0 and 1"),
+    # each of these was taken before (--hosts 0 as no --hosts; the others failed later or
+    # not at all); the meeting point is one nobody holds, in case one is taken again
+    (["up", "--hosts", "0", "--meeting", MEETING], "argument --hosts: must be >= 1"),
+    (["up", "--seed", "-1", "--meeting", MEETING], "a seed is a whole number >= 0"),
+    (["up", "--foxglove", "99999", "--meeting", MEETING], "a port is 1 .. 65535"),
+    (["up", "--start-timeout", "0", "--meeting", MEETING],
+     "argument --start-timeout: must be > 0"),
+    (["sweep", "--jitter", "-1"], "argument --jitter: must be >= 0"),
+    (["dash", "--plain", "--plain-every", "0", "-e", "tcp/127.0.0.1:1"],
+     "argument --plain-every: must be > 0"),
+    (["formation", "hline", "--spacing", "0", "-e", "tcp/127.0.0.1:1"],
+     "argument --spacing: must be > 0"),
+    (["formation", "hline", "--altitude", "-1", "-e", "tcp/127.0.0.1:1"],
+     "argument --altitude: must be >= 0"),
 ])
 def test_bad_option_values_are_argparse_errors(args, why):
     """The usage, then the one line that says what is wrong (argparse's own form)."""
     r = run("fleetform.tools.cli", *args)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert why in r.stderr.strip().splitlines()[-1], r.stderr
+
+
+def test_a_profile_listening_on_every_interface_is_refused(tmp_path):
+    r = run("fleetform.tools.cli", "secure", "init", str(tmp_path / "p"), "-n", "2",
+            "--meeting", "tls/0.0.0.0:7447")
+    assert r.returncode == 2 and "will not listen on every interface" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "p").exists()
 
 
 def test_bad_scenario_file(tmp_path):

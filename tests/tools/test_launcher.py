@@ -3,7 +3,13 @@
 import pytest
 
 from fleetform.tools.harness import cpus_arg
-from fleetform.tools.launcher import AGENTS_PER_HOST, Placement, host_groups, placement
+from fleetform.tools.launcher import (
+    AGENTS_PER_HOST,
+    Placement,
+    endpoint_port,
+    host_groups,
+    placement,
+)
 
 
 def test_one_host_is_placed_with_simd_on_the_first_cpu_and_observers_on_the_rest():
@@ -38,3 +44,10 @@ def test_the_default_grouping_puts_a_small_fleet_in_one_host():
 def test_cpus_arg():
     assert cpus_arg({1, 0}) == ["--cpus", "0,1"]
     assert cpus_arg(None) == []
+
+
+def test_the_meeting_point_is_an_address_of_this_host():
+    assert endpoint_port("tcp/127.0.0.1:7447") == ("127.0.0.1", 7447)
+    # the fleet's router listens there: never on every interface
+    with pytest.raises(ValueError, match="will not listen on every interface"):
+        endpoint_port("tcp/0.0.0.0:7447")

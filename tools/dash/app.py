@@ -23,7 +23,7 @@ from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, State, 
 from fleetform.bus.node import KeyRoutes, Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_verifier
-from fleetform.tools.argtypes import positive
+from fleetform.tools.argtypes import count, nonneg, positive
 from fleetform.tools.dash.model import Event, FleetModel
 from fleetform.tools.dash.render import fleet_table, render, sim_line
 
@@ -150,18 +150,18 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     d.add_argument("--full-states", action="store_true",
                    help="watch every agent's fleet/<id>/state instead of its 10 Hz "
                         "fleet/<id>/view (done by itself when agents publish no view)")
-    d.add_argument("--state-rate", type=float, default=20.0, metavar="HZ",
+    d.add_argument("--state-rate", type=nonneg, default=20.0, metavar="HZ",
                    help="with full states: states per second taken from each agent (zenoh "
                         "downsampling; 0 = all; default 20)")
     d.add_argument("--plain", action="store_true",
                    help="no TTY needed: print a text table periodically")
-    d.add_argument("--plain-every", type=float, default=2.0, metavar="S",
+    d.add_argument("--plain-every", type=positive, default=2.0, metavar="S",
                    help="seconds between plain reports (default 2)")
     d.add_argument("--duration", type=positive, default=None, help="stop after S seconds")
     d.add_argument("--svg", default=None, metavar="FILE.svg",
                    help="at the end, save the last frame as an SVG screenshot")
-    d.add_argument("--width", type=int, default=130, help="SVG width in columns")
-    d.add_argument("--height", type=int, default=38, help="SVG height in rows")
+    d.add_argument("--width", type=count, default=130, help="SVG width in columns")
+    d.add_argument("--height", type=count, default=38, help="SVG height in rows")
     add_zenoh_args(d)
     d.set_defaults(func=run_dash)
 
