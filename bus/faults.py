@@ -27,6 +27,21 @@ def matching_rule(rules: Iterable[FaultRule], kind: str, src: int | None, dst: i
     return found
 
 
+def rule_problem(rule: FaultRule, n: int) -> str | None:
+    """Why ``rule`` can match no link of a fleet of ``n`` agents (None if it can): an id
+    outside 0..n-1, or an end the link kind does not have (a sensor link runs simd -> agent,
+    so it has no sending agent; a command link runs agent -> simd). Such a rule is valid on
+    the wire and does nothing, which is never what its author meant."""
+    if rule.link == "sensor" and rule.src is not None:
+        return "a sensor link runs simd -> agent: it has no sending agent (src, --from)"
+    if rule.link == "cmd" and rule.dst is not None:
+        return "a command link runs agent -> simd: it has no receiving agent (dst, --to)"
+    for end, who in (("sending", rule.src), ("receiving", rule.dst)):
+        if who is not None and not 0 <= who < n:
+            return f"{end} agent {who} is not in the fleet (agents 0..{n - 1})"
+    return None
+
+
 def faults_on(faults: Faults | None, kind: str) -> bool:
     """Whether a rule of ``faults`` is for links of ``kind``. Without one every such link
     passes its messages on as sent, with no draw: what ``FaultyLink`` would do, which the hot

@@ -17,6 +17,7 @@ from typing import Any
 
 import msgspec
 
+from fleetform.bus.faults import rule_problem
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, Formation, Reference, Topology
 from fleetform.control.backstepping import Gains, gains_with
 from fleetform.control.reference import ReferenceError, check_reference
@@ -181,6 +182,9 @@ def timeline(sc: Scenario, n: int, t0: float = 0.0, versions: Iterator[int] | No
                     rules = [msgspec.convert(r, FaultRule) for r in ev.faults]
                 except msgspec.ValidationError as exc:
                     raise ScenarioError(f"event at t={ev.t}: bad fault rule: {exc}") from None
+                why = next(filter(None, (rule_problem(r, n) for r in rules)), None)
+                if why:
+                    raise ScenarioError(f"event at t={ev.t}: fault rule matches no link: {why}")
                 out.append(Faults(seq=0, t=t0, stamp=stamp, version=next(numbers), rules=rules,
                                   seed=ev.fault_seed, t_apply=t_apply))
         except (TopologyError, ReferenceError) as exc:

@@ -20,6 +20,7 @@ from collections.abc import Callable
 import zenoh
 
 from fleetform.bus import keys
+from fleetform.bus.faults import rule_problem
 from fleetform.bus.messages import (
     STATUS_PERIOD,
     ConfigMessage,
@@ -287,10 +288,14 @@ def cmd_faults(args: argparse.Namespace) -> int:
         seed = current[-1].seed if current else 0
         if args.action == "set":
             enter, leave, bloss = args.burst or (0.0, 1.0, 1.0)
-            rules.append(FaultRule(link=args.link, src=args.src, dst=args.dst, loss=args.loss,
-                                   burst_enter=enter, burst_leave=leave, burst_loss=bloss,
-                                   delay_ms=args.delay, jitter_ms=args.jitter,
-                                   duplicate=args.duplicate, outages=args.outage or []))
+            rule = FaultRule(link=args.link, src=args.src, dst=args.dst, loss=args.loss,
+                             burst_enter=enter, burst_leave=leave, burst_loss=bloss,
+                             delay_ms=args.delay, jitter_ms=args.jitter,
+                             duplicate=args.duplicate, outages=args.outage or [])
+            why = rule_problem(rule, n)
+            if why:
+                raise ValueError(f"this rule would match no link: {why}")
+            rules.append(rule)
         if args.seed is not None:
             seed = args.seed
         return [Faults(seq=0, t=t_apply, stamp=0, version=next(ch.versions()), rules=rules,

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fleetform.bus.faults import FaultyLink, matching_rule
+from fleetform.bus.faults import FaultyLink, matching_rule, rule_problem
 from fleetform.bus.messages import FaultRule, Faults
 
 
@@ -96,3 +96,21 @@ def test_last_matching_rule_wins(src, dst, expect):
     rules = [FaultRule(dst=0, loss=0.1), FaultRule(src=1, dst=0, loss=0.2)]
     r = matching_rule(rules, "state", src, dst)
     assert (None if r is None else {0.1: 1, 0.2: 2}[r.loss]) == expect
+
+
+@pytest.mark.parametrize("rule, why", [
+    (FaultRule(link="state", src=0, dst=2), None),
+    (FaultRule(link="sensor", dst=1), None),
+    (FaultRule(link="cmd", src=2), None),
+    (FaultRule(link="state", dst=3), "receiving agent 3 is not in the fleet (agents 0..2)"),
+    (FaultRule(link="state", src=5), "sending agent 5 is not in the fleet"),
+    (FaultRule(link="sensor", src=1), "a sensor link runs simd -> agent"),
+    (FaultRule(link="cmd", dst=1), "a command link runs agent -> simd"),
+])
+def test_a_rule_that_can_match_no_link_is_named(rule, why):
+    got = rule_problem(rule, 3)
+    assert got == why if why is None else why in got
+    if why is not None:  # and indeed no link of the fleet matches it
+        links = [("state", j, i) for j in range(3) for i in range(3) if i != j] + \
+            [("sensor", None, i) for i in range(3)] + [("cmd", j, None) for j in range(3)]
+        assert all(matching_rule([rule], *link) is None for link in links)

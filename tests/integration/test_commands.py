@@ -142,6 +142,12 @@ def test_every_confirmed_change_is_the_one_in_force(procs, watcher_factory, tmp_
                                    "--timeout", "20"), capture_output=True, text=True, timeout=90)
     assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
     assert "--at 0.5 is already past" in r.stderr, r.stderr
+    # a fault rule that would match no link of this fleet of three is refused, not published
+    for argv in (["--to", "3"], ["--link", "sensor", "--from", "1"]):
+        r = subprocess.run(module_argv("tools.cli", "faults", "set", "--loss", "0.5", *argv,
+                                       "-e", ep, "--timeout", "20"),
+                           capture_output=True, text=True, timeout=90)
+        assert r.returncode == 2 and "this rule would match no link" in r.stderr, r.stderr
 
 
 def test_a_change_picked_below_the_fleets_newest_says_it_is_not_in_force(

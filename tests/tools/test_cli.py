@@ -85,6 +85,17 @@ def test_a_profile_listening_on_every_interface_is_refused(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1 and not (tmp_path / "p").exists()
 
 
+def test_a_scenario_fault_rule_that_matches_no_link(tmp_path):
+    f = tmp_path / "lossy.toml"
+    f.write_text('name = "lossy"\nduration = 5\n[[events]]\nt = 0\ntopology = "L1"\n'
+                 'formation = "hline"\naltitude = 1\n'
+                 'faults = [{link = "sensor", src = 1, loss = 0.5}]\n')
+    r = run("fleetform.tools.cli", "up", "-n", "3", "--scenario", str(f), "--meeting", MEETING)
+    assert r.returncode == 2 and "fault rule matches no link: a sensor link" in r.stderr, \
+        r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 def test_bad_scenario_file(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text('name = "bad"\nduration = 5\n[[events]]\nt = 0\ntopology = "chain"\n'
