@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import io
+import os
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -298,7 +299,24 @@ class Recovered:
 
 def recover(src: str | Path, dst: str | Path) -> Recovered:
     """Rewrite a recording cut by a crash, or with damaged chunks, into a valid indexed
-    file: every intact chunk kept, every damaged one skipped (and counted)."""
+    file: every intact chunk kept, every damaged one skipped (and counted). ``dst`` is
+    written whole or not at all (a .part file renamed at the end), and never over ``src``:
+    opening it for writing would empty the recording being rescued."""
+    out = Recovered()
+    dst = Path(dst)
+    if dst.exists() and Path(src).exists() and os.path.samefile(src, dst):
+        raise RecordingError(f"-o {dst} is {src} itself: write the recovered copy to another "
+                             "file (the original is what is being rescued)")
+    part = dst.with_name(dst.name + ".part")
+    try:
+        out = _recover_into(src, part)
+        os.replace(part, dst)
+    finally:
+        part.unlink(missing_ok=True)
+    return out
+
+
+def _recover_into(src: str | Path, dst: Path) -> Recovered:
     out = Recovered()
     with open(src, "rb") as fin, open(dst, "wb") as fout:
         w = mcap_writer(fout)

@@ -108,6 +108,25 @@ def test_fleet_mcap_recover_says_what_was_lost(recording, tmp_path):
     assert "skipped 1 damaged chunk(s) holding" in r.stdout and "chunk 4" in r.stdout
 
 
+def test_recover_never_writes_over_the_recording_it_rescues(recording, tmp_path):
+    """-o naming the input (here through a symlink) opened it for writing first, emptying
+    the file being rescued; a recovery that fails leaves an existing -o as it was."""
+    before = recording.read_bytes()
+    alias = tmp_path / "alias.mcap"
+    alias.symlink_to(recording)
+    for out in (recording, alias):
+        with pytest.raises(RecordingError, match="itself: write the recovered copy"):
+            recover(recording, out)
+    assert recording.read_bytes() == before
+    empty, kept = tmp_path / "empty.mcap", tmp_path / "kept.mcap"
+    empty.write_bytes(b"")
+    kept.write_bytes(b"an earlier recovery")
+    with pytest.raises(RecordingError, match="no MCAP header"):
+        recover(empty, kept)
+    assert kept.read_bytes() == b"an earlier recovery"
+    assert sorted(p.name for p in tmp_path.iterdir() if p.name.endswith(".part")) == []
+
+
 def chunks_of(path):
     from mcap.records import Chunk
     from mcap.stream_reader import StreamReader
