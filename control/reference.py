@@ -33,7 +33,14 @@ def check_reference(kind: str, params: Mapping[str, float]) -> dict[str, float]:
     if extra:
         raise ReferenceError(f"reference {kind} has no parameter {sorted(extra)[0]!r} "
                              f"(it takes {', '.join(DEFAULTS[kind])})")
-    full = {**DEFAULTS[kind], **{k: float(v) for k, v in params.items()}}
+    full = dict(DEFAULTS[kind])
+    for k, v in params.items():
+        try:
+            full[k] = float(v)
+        except (TypeError, ValueError):
+            full[k] = math.nan
+        if not math.isfinite(full[k]):
+            raise ReferenceError(f"reference {kind}: {k} must be a finite number, got {v!r}")
     for name in ("period", "duration"):
         if name in full and not full[name] > 0:
             raise ReferenceError(f"reference {kind}: {name} must be > 0")

@@ -10,7 +10,16 @@ from __future__ import annotations
 from collections.abc import Callable, Iterable
 from typing import TypeVar
 
-from fleetform.bus.messages import KIND_NAMES, ConfigMessage, Reference, Topology, config_kind
+from fleetform.bus.messages import (
+    KIND_NAMES,
+    ConfigMessage,
+    DecodeError,
+    Reference,
+    Topology,
+    config_kind,
+    decode,
+    encode,
+)
 from fleetform.control.reference import ReferenceError, check_reference
 from fleetform.topology.graph import Graph, TopologyError
 
@@ -47,6 +56,16 @@ def config_problem(msg: ConfigMessage) -> str | None:
     except (TopologyError, ReferenceError) as exc:
         return str(exc)
     return None
+
+
+def refusal(msg: ConfigMessage) -> str | None:
+    """Why an agent would refuse ``msg`` on arrival, in one line: a field its decoder does
+    not admit (docs/wire.md bounds every one) or ``config_problem``; None if it would hold
+    it. For what a tool is about to publish: a refused change would only go unconfirmed."""
+    try:
+        return config_problem(decode(encode(msg), type(msg)))
+    except DecodeError as exc:
+        return str(exc)
 
 
 class ConfigBook:

@@ -24,7 +24,6 @@ from fleetform.bus.faults import rule_problem
 from fleetform.bus.messages import (
     STATUS_PERIOD,
     ConfigMessage,
-    DecodeError,
     FaultRule,
     Faults,
     Formation,
@@ -32,9 +31,7 @@ from fleetform.bus.messages import (
     SimStatus,
     Topology,
     config_kind,
-    decode,
     describe_version,
-    encode,
     make_version,
     version_counter,
 )
@@ -43,7 +40,7 @@ from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_poin
 from fleetform.bus.signing import profile_signer, profile_verifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
-from fleetform.scenarios.book import config_problem
+from fleetform.scenarios.book import refusal
 from fleetform.scenarios.scenario import Scenario, load, timeline
 from fleetform.tools.argtypes import burst, nonneg, positive, probability, window
 from fleetform.tools.client import FleetClient
@@ -203,10 +200,7 @@ def refuse_unsound(msgs: list[ConfigMessage]) -> list[ConfigMessage]:
     agent refuses what its decoder does not admit (docs/wire.md bounds every field) or what
     cannot be flown; published anyway, the change would only time out unconfirmed."""
     for m in msgs:
-        try:
-            why = config_problem(decode(encode(m), type(m)))
-        except DecodeError as exc:
-            why = str(exc)
+        why = refusal(m)
         if why is not None:
             raise ValueError(f"the agents would refuse this {config_kind(m).name}: {why}")
     return msgs

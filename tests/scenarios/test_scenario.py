@@ -1,0 +1,41 @@
+"""scenarios/scenario.py: a scenario's timeline is refused in one line when the agents would
+refuse any of its messages (before, such a fleet waited 30 s for a confirmation that never
+came)."""
+
+import pytest
+
+from fleetform.scenarios.scenario import ScenarioError, load, timeline
+
+FIRST = 'name = "s"\nduration = 5\n[[events]]\nt = 0\ntopology = "L1"\nformation = "hline"\n'
+
+
+def scenario(tmp_path, text):
+    f = tmp_path / "s.toml"
+    f.write_text(FIRST + text)
+    return load(str(f))
+
+
+@pytest.mark.parametrize("text, why", [
+    ("altitude = -1\n", "event at t=0: the agents would refuse its formation: Expected "
+                        "`float` >= 0.0 - at `$.altitude`"),
+    ("altitude = 1\n[[events]]\nt = 2\naltitude = 2000\n",
+     "event at t=2: the agents would refuse its formation"),
+    ('altitude = 1\nreference = {kind = "circle", radius = "big"}\n',
+     "reference circle: radius must be a finite number, got 'big'"),
+    ('altitude = 1\nreference = {kind = "hold", x = nan}\n',
+     "reference hold: x must be a finite number"),
+    ('altitude = 1\nfaults = [{link = "state", dst = 7, loss = 0.5}]\n',
+     "fault rule matches no link: receiving agent 7 is not in the fleet"),
+])
+def test_what_the_agents_would_refuse_is_refused_at_load(tmp_path, text, why):
+    sc = scenario(tmp_path, text)
+    with pytest.raises(ScenarioError) as exc:
+        timeline(sc, 3)
+    assert why in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_sound_scenario_gives_its_messages(tmp_path):
+    msgs = timeline(scenario(tmp_path, 'altitude = 1\nreference = {kind = "circle"}\n'), 3)
+    assert [type(m).__name__ for m in msgs] == ["Topology", "Formation", "Reference"]
+    assert [m.version for m in msgs] == [1, 2, 3]
+    assert all(timeline(load(name), 3 if name == "paper" else 6) for name in ("paper", "ring"))
