@@ -110,6 +110,18 @@ def wait_for_listener(pubs: dict[str, zenoh.Publisher], stopper: Stopper, say,
     return True
 
 
+def flying_under(session: zenoh.Session, prefix: str, timeout: float = 1.0) -> list[str]:
+    """The live tokens of a fleet's simd, agents and hosts under ``prefix``: a replay onto
+    their keys would hand the recording to them (its commands to the vehicles, its old
+    states to the agents as their neighbours'). Recorders and viewers do not count."""
+    live = (keys.SIMD_ALIVE, keys.AGENT_ALIVE, keys.HOST_ALIVE)
+    found = {str(r.ok.key_expr) for r in
+             session.liveliness().get(prefix + keys.ALIVE_PREFIX + "/**", timeout=timeout)
+             if r.ok is not None}
+    return sorted(k for k in found
+                  if any(zenoh.KeyExpr(prefix + e).intersects(zenoh.KeyExpr(k)) for e in live))
+
+
 def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
            stopper: Stopper, on_progress=None, poll_key=lambda: None,
            pubs: dict[str, zenoh.Publisher] | None = None) -> int:
@@ -249,6 +261,14 @@ def run_replay(args: argparse.Namespace) -> int:
                 return 130
             raise ValueError(f"nobody subscribed to the replayed keys within "
                              f"{args.wait_listener:g} s at {meet}: nothing replayed")
+        flying = [] if holds else flying_under(session, args.prefix)
+        if flying:
+            where = f"under {args.prefix!r}" if args.prefix else "on the fleet's own keys"
+            raise ValueError(
+                f"a fleet is flying at {meet} {where} ({', '.join(flying[:3])}"
+                f"{', ...' if len(flying) > 3 else ''}): the replay would feed its vehicles "
+                f"the recording's commands and its agents old states; replay with --prefix "
+                f"replay/ and watch with 'fleet dash{sec} --prefix replay/'")
         console.print(f"replay: {len(recs)} messages, {span:.1f} s recorded, at x{args.rate:g}")
         show = console.is_terminal and not args.quiet
         while True:

@@ -146,6 +146,37 @@ def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
     assert got == want
 
 
+def test_a_replay_onto_a_flying_fleet_is_refused(lockstep_recording, tmp_path):
+    """Replayed onto the fleet's own keys, a recording's commands would reach the live
+    vehicles and its states the live agents. A fleet's simd token on the bus: refused in
+    one line, nothing published; a recorder's token alone is no fleet: replayed."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    ps = Procs(tmp_path)
+    try:
+        ps.module("router", "tools.cli", "router", "-l", ep)
+        with zenoh.open(make_config(connect=[ep])) as s:
+            deadline = time.monotonic() + 15
+            while not list(s.info.routers_zid()) and time.monotonic() < deadline:
+                time.sleep(0.05)
+            sub = s.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(1 << 17))
+            argv = ["replay", str(lockstep_recording), "--rate", "50", "--topics",
+                    "fleet/*/state", "-q", "-e", ep]
+            token = s.liveliness().declare_token("fleet/alive/simd")
+            r = subprocess.run([*FLEET, *argv], capture_output=True, text=True, timeout=60)
+            assert r.returncode == 2, r.stderr
+            assert "a fleet is flying" in r.stderr and "fleet/alive/simd" in r.stderr
+            assert "--prefix replay/" in r.stderr and len(r.stderr.strip().splitlines()) == 1
+            assert sub.try_recv() is None  # nothing reached the fleet
+            token.undeclare()
+            recorder = s.liveliness().declare_token("fleet/alive/recorder/probe")
+            r = subprocess.run([*FLEET, *argv], capture_output=True, text=True, timeout=60)
+            assert r.returncode == 0, r.stderr
+            assert sub.try_recv() is not None
+            recorder.undeclare()
+    finally:
+        ps.stop()
+
+
 def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     full, cut = tmp_path / "full.mcap", tmp_path / "killed.mcap"
