@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import re
 import signal
 import sys
 import threading
@@ -184,6 +185,18 @@ def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
             q.undeclare()
 
 
+_RUST_SOURCE = re.compile(r"\s+at /\S+?\.rs:\d+\.?")
+
+
+def zenoh_message(exc: zenoh.ZError) -> str:
+    """Zenoh's error for a user: its first line without the Rust source locations it names
+    (``at /root/.cargo/.../tcp.rs:61.``), with what to do when an address is taken."""
+    text = _RUST_SOURCE.sub("", str(exc).splitlines()[0] if str(exc) else repr(exc))
+    if "Address already in use" in text:
+        text += " (another router or fleet holds it: stop it, or pick another port)"
+    return text
+
+
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
     """Parse, place the process (``--cpus``, ``--nice``), set Zenoh's runtimes, run, and
@@ -193,7 +206,10 @@ def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.Argument
     try:
         place_process(getattr(args, "cpus", None), getattr(args, "nice", 0))
         return run(args)
-    except (ValueError, OSError, zenoh.ZError) as exc:
+    except zenoh.ZError as exc:
+        print(f"{parser.prog}: error: {zenoh_message(exc)}", file=sys.stderr)
+        return 2
+    except (ValueError, OSError) as exc:
         print(f"{parser.prog}: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

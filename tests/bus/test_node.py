@@ -109,3 +109,18 @@ def test_transmit_batching_sets_the_policy_of_zenohs_transmit_threads_only():
         finally:
             batching.keep(False, time.monotonic())
         assert {os.sched_getscheduler(t) for t in tx} == {os.SCHED_OTHER}
+
+
+def test_a_zenoh_error_is_said_without_its_rust_sources():
+    import zenoh
+
+    from fleetform.bus.node import zenoh_message
+    raw = ("Can not create a new TCP listener bound to tcp/127.0.0.1:7447: [127.0.0.1:7447: "
+           "Address already in use (os error 98) at /root/.cargo/git/checkouts/zenoh-9c599d5e"
+           "f3e0480e/cc83980/io/zenoh-link-commons/src/tcp.rs:61.] at /root/.cargo/git/"
+           "checkouts/zenoh-9c599d5ef3e0480e/cc83980/io/zenoh-links/zenoh-link-tcp/src/"
+           "unicast.rs:338.")
+    said = zenoh_message(zenoh.ZError(raw))
+    assert said.startswith("Can not create a new TCP listener bound to tcp/127.0.0.1:7447: "
+                           "[127.0.0.1:7447: Address already in use (os error 98)]")
+    assert ".rs:" not in said and ".cargo" not in said and "pick another port" in said

@@ -96,6 +96,18 @@ def test_a_scenario_fault_rule_that_matches_no_link(tmp_path):
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+def test_a_router_on_a_port_in_use_says_so_in_one_line():
+    import socket
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        r = run("fleetform.tools.cli", "router", "-l", f"tcp/127.0.0.1:{port}")
+    assert r.returncode == 2 and "Address already in use" in r.stderr, r.stderr
+    assert "pick another port" in r.stderr and ".rs:" not in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 def test_bad_scenario_file(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text('name = "bad"\nduration = 5\n[[events]]\nt = 0\ntopology = "chain"\n'
