@@ -69,6 +69,12 @@ LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-ti
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 CMD_CHUNK = 16  # realtime: a host sends its commands in messages of at most this many agents
 REFETCH = 0.25  # s between asks for configuration the fleet has and this host lacks
+# s after linking during which a hosted id's token held by another process is looked for
+# (a fresh session's liveliness query reaches nobody for about 0.2 s: measured), then s such a
+# token may take to go before this one refuses the id (a process killed a moment ago, as in
+# a restart after a crash, loses its token when the router sees its link close)
+TAKEN_SETTLE = 1.0
+TAKEN_WAIT = 3.0
 
 
 def identity(ids: tuple[int, ...]) -> str:
@@ -499,14 +505,23 @@ class Host:
 
     def run(self) -> int:
         self._declare()
-        wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
-        self._late_join()
-        self._declare_tokens()
-        threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
-        self.log.info("%s up (meeting point %s)", f"agent {self.ids[0]}" if self.single
-                      else f"{len(self.ids)} agents {keys.ids_spec(self.ids)}", self.cfg.meeting)
-        last_wait_log = time.monotonic()
-        try:
+        try:  # from here on the inbox's wake-ups run: stopped on every way out
+            wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
+            linked = time.monotonic()
+            self._late_join()
+            taken = self._taken(linked)
+            if taken:
+                raise ValueError(
+                    f"agent{'s' if len(taken) > 1 else ''} {keys.ids_spec(taken)} already "
+                    f"flying at {self.cfg.meeting} (another process holds "
+                    f"{keys.agent_alive(taken[0])}): two agents of one id would both command its "
+                    f"vehicle; stop that one first, or start other --id")
+            self._declare_tokens()
+            threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
+            self.log.info("%s up (meeting point %s)", f"agent {self.ids[0]}" if self.single
+                          else f"{len(self.ids)} agents {keys.ids_spec(self.ids)}",
+                          self.cfg.meeting)
+            last_wait_log = time.monotonic()
             while not self.stopper.stopped:
                 sample = self.inbox.get()
                 if sample is None:  # a wake-up: periodic work, then wait again
@@ -529,6 +544,22 @@ class Host:
         finally:
             self.inbox.close()
         return 0
+
+    def _taken(self, linked: float, settle: float = TAKEN_SETTLE, wait: float = TAKEN_WAIT
+               ) -> list[int]:
+        """The hosted ids whose liveliness token another process holds: asked until
+        ``settle`` s after the session ``linked`` (monotonic time), and a token seen given
+        ``wait`` s more to go."""
+        while True:
+            live = {keys.id_of(str(r.ok.key_expr)) for r in
+                    self.session.liveliness().get(keys.AGENT_ALIVE, timeout=0.5)
+                    if r.ok is not None}
+            taken = sorted(live.intersection(self.ids))
+            waited = time.monotonic() - linked
+            if self.stopper.stopped or waited >= settle + wait or \
+                    (not taken and waited >= settle):
+                return taken
+            time.sleep(0.1)
 
     def _flying(self) -> bool:
         return self.simd_live and all(n.last_sensor_seq for n in self.nodes.values())

@@ -100,6 +100,12 @@ def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
     reconverged = time.monotonic() - t_restart
     assert reconverged < 40
     assert "late join: got topology" in procs.log("agent2b")
+    # a second agent 2 (another terminal, the same command) is refused: two agents of one
+    # id would both command vehicle 2 and both speak for it to its neighbours
+    dup = procs.module("agent2c", "agentd.daemon", "--id", "1-2", "-e", ep)
+    assert dup.wait(30) == 2, procs.log("agent2c")
+    assert "agents 1-2 already flying" in procs.log("agent2c")
+    assert hline_error(w) < 0.01
 
 
 @pytest.mark.parametrize("clock", ["realtime", "lockstep"])
