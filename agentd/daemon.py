@@ -52,6 +52,7 @@ from fleetform.bus.node import (
     cli_main,
     decode_config,
     fetch_configs,
+    held_elsewhere,
     let_transport_send,
     serve_configs,
     setup_logging,
@@ -69,12 +70,6 @@ LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-ti
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 CMD_CHUNK = 16  # realtime: a host sends its commands in messages of at most this many agents
 REFETCH = 0.25  # s between asks for configuration the fleet has and this host lacks
-# s after linking during which a hosted id's token held by another process is looked for
-# (a fresh session's liveliness query reaches nobody for about 0.2 s: measured), then s such a
-# token may take to go before this one refuses the id (a process killed a moment ago, as in
-# a restart after a crash, loses its token when the router sees its link close)
-TAKEN_SETTLE = 1.0
-TAKEN_WAIT = 3.0
 
 
 def identity(ids: tuple[int, ...]) -> str:
@@ -509,7 +504,9 @@ class Host:
             wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
             linked = time.monotonic()
             self._late_join()
-            taken = self._taken(linked)
+            taken = sorted(keys.id_of(k) for k in held_elsewhere(
+                self.session, keys.AGENT_ALIVE, linked, lambda: self.stopper.stopped,
+                lambda k: keys.id_of(k) in self.nodes))
             if taken:
                 raise ValueError(
                     f"agent{'s' if len(taken) > 1 else ''} {keys.ids_spec(taken)} already "
@@ -544,22 +541,6 @@ class Host:
         finally:
             self.inbox.close()
         return 0
-
-    def _taken(self, linked: float, settle: float = TAKEN_SETTLE, wait: float = TAKEN_WAIT
-               ) -> list[int]:
-        """The hosted ids whose liveliness token another process holds: asked until
-        ``settle`` s after the session ``linked`` (monotonic time), and a token seen given
-        ``wait`` s more to go."""
-        while True:
-            live = {keys.id_of(str(r.ok.key_expr)) for r in
-                    self.session.liveliness().get(keys.AGENT_ALIVE, timeout=0.5)
-                    if r.ok is not None}
-            taken = sorted(live.intersection(self.ids))
-            waited = time.monotonic() - linked
-            if self.stopper.stopped or waited >= settle + wait or \
-                    (not taken and waited >= settle):
-                return taken
-            time.sleep(0.1)
 
     def _flying(self) -> bool:
         return self.simd_live and all(n.last_sensor_seq for n in self.nodes.values())

@@ -162,6 +162,29 @@ def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
     return True
 
 
+# s after linking during which a token of one's own identity held by another process is
+# looked for (a fresh session's liveliness query reaches nobody for about 0.2 s: measured),
+# then s such a token may take to go (a process killed a moment ago, as in a restart after a
+# crash, loses its tokens when the router sees its link close)
+HELD_SETTLE = 1.0
+HELD_WAIT = 3.0
+
+
+def held_elsewhere(session: zenoh.Session, key_expr: str, linked: float,
+                   should_stop: Callable[[], bool], mine: Callable[[str], bool] = lambda k: True,
+                   settle: float = HELD_SETTLE, wait: float = HELD_WAIT) -> list[str]:
+    """The liveliness tokens under ``key_expr`` for which ``mine(key)`` that another process
+    holds (ask before declaring one's own): asked until ``settle`` s after the session
+    ``linked`` (monotonic time), and a token seen given ``wait`` s more to go."""
+    while True:
+        found = sorted(k for r in session.liveliness().get(key_expr, timeout=0.5)
+                       if r.ok is not None and mine(k := str(r.ok.key_expr)))
+        waited = time.monotonic() - linked
+        if should_stop() or waited >= settle + wait or (not found and waited >= settle):
+            return found
+        time.sleep(0.1)
+
+
 def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
                    timeout: float) -> bool:
     """Wait until a queryable on each of ``key_exprs`` is known to this session (True) or

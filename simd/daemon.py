@@ -45,6 +45,7 @@ from fleetform.bus.node import (
     cli_main,
     decode_config,
     fetch_configs,
+    held_elsewhere,
     let_transport_send,
     setup_logging,
     wait_linked,
@@ -155,7 +156,7 @@ class Sim:
         sess = self.session
         self.routes = KeyRoutes(sess)
         self.tx_batching = TransmitBatching()
-        self.token = sess.liveliness().declare_token(keys.SIMD_ALIVE)
+        self.token: zenoh.LivelinessToken | None = None  # once linked: _wait_ready
         if self.cfg.lockstep:
             # received on the loop's own thread: no hand-off on the lockstep's critical path
             self.inbox: Inbox | None = Inbox(sess, keys.ALL_CMDS, wake_key="fleet/simd/cmd",
@@ -388,6 +389,7 @@ class Sim:
         cfg, p = self.cfg, self.phys
         wait_linked(self.session, lambda: self.stopper.stopped, on_wait=lambda: self.log.info(
             "waiting for the meeting point %s", cfg.meeting))
+        linked = time.monotonic()
         if cfg.lockstep:
             last_log = 0.0
             while not self.stopper.stopped and len(self._live_agents()) < p.n:
@@ -397,6 +399,13 @@ class Sim:
                                   sorted(set(range(p.n)) - self._live_agents()))
                 time.sleep(0.02)
         self._wait_routed(lambda _live: [keys.FAULTS])  # agents (or fleet up) answer
+        # another simd's token: asked once the agents' tokens were seen (lockstep), so this
+        # session's liveliness queries reach the fleet; before any sensor, so none is fed twice
+        if held_elsewhere(self.session, keys.SIMD_ALIVE, linked, lambda: self.stopper.stopped):
+            raise ValueError(f"a simd already runs at {cfg.meeting} (another process holds "
+                             f"{keys.SIMD_ALIVE}): two would both feed every vehicle's agent; "
+                             "stop that one first")
+        self.token = self.session.liveliness().declare_token(keys.SIMD_ALIVE)
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
                 why = self.book.add(m)

@@ -143,6 +143,12 @@ def test_simd_killed_and_restarted_resumes_every_vehicle(procs, watcher_factory,
     assert lowest > 0.8, lowest  # nobody went back to the ground (they hold 1 m)
     assert back < 3.0, back
     assert "resumed vehicles [0, 1, 2]" in procs.log("simd2")
+    # a second simd on the same fleet is refused: two would both feed every agent
+    dup = procs.module("simd3", "simd.daemon", "--scenario", str(sc), "--clock", clock,
+                       "-e", ep)
+    assert dup.wait(30) == 2, procs.log("simd3")
+    assert "a simd already runs" in procs.log("simd3")
+    assert hline_error(w) < 0.01
 
 
 def test_hung_agent_is_reported_dropped_and_rejoins(procs, watcher_factory, tmp_path):
