@@ -170,15 +170,16 @@ def endpoint_port(endpoint: str) -> tuple[str, int]:
     return host, int(port)
 
 
-def check_free(endpoint: str) -> None:
+def check_free(endpoint: str, what: str = "meeting point",
+               instead: str = "pick another with --meeting tcp/127.0.0.1:PORT") -> None:
     host, port = endpoint_port(endpoint)
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is not "in use"
         try:
             s.bind((host, port))
         except OSError:
-            raise ValueError(f"meeting point {endpoint} is in use (another fleet running?); "
-                             "pick another with --meeting tcp/127.0.0.1:PORT") from None
+            raise ValueError(f"{what} {endpoint} is in use (another fleet running?); "
+                             f"{instead}") from None
 
 
 def absolute_controller(spec: str) -> str:
@@ -275,6 +276,10 @@ def run_up(args: argparse.Namespace) -> int:
             check_free("tcp/" + h.endpoint.split("/", 1)[1])
     elif not args.no_router:
         check_free(args.meeting)
+    if args.foxglove is not None:
+        # else the bridge fails to bind while fleet up names the port: someone else's server
+        check_free(f"tcp/127.0.0.1:{args.foxglove}", "--foxglove port",
+                   "pick another with --foxglove PORT")
     log_dir = Path(args.log_dir) if args.log_dir else Path(
         tempfile.mkdtemp(prefix="fleetform-logs-"))
     if not args.quiet:

@@ -108,6 +108,21 @@ def test_a_router_on_a_port_in_use_says_so_in_one_line():
     assert len(r.stderr.strip().splitlines()) == 1
 
 
+def test_fleet_up_with_a_foxglove_port_in_use_says_so_before_it_starts():
+    """It started the fleet and printed 'Foxglove: open ws://127.0.0.1:PORT', a port held
+    by someone else, while its bridge had failed to bind."""
+    import socket
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        r = run("fleetform.tools.cli", "up", "--meeting", MEETING, "--foxglove", str(port),
+                "--clock", "lockstep", "--duration", "1", "-q")
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"--foxglove port tcp/127.0.0.1:{port} is in use" in r.stderr
+    assert len(r.stderr.strip().splitlines()) == 1
+
+
 def test_bad_scenario_file(tmp_path):
     f = tmp_path / "bad.toml"
     f.write_text('name = "bad"\nduration = 5\n[[events]]\nt = 0\ntopology = "chain"\n'
