@@ -173,9 +173,9 @@ HELD_WAIT = 3.0
 def held_elsewhere(session: zenoh.Session, key_expr: str, linked: float,
                    should_stop: Callable[[], bool], mine: Callable[[str], bool] = lambda k: True,
                    settle: float = HELD_SETTLE, wait: float = HELD_WAIT) -> list[str]:
-    """The liveliness tokens under ``key_expr`` for which ``mine(key)`` that another process
-    holds (ask before declaring one's own): asked until ``settle`` s after the session
-    ``linked`` (monotonic time), and a token seen given ``wait`` s more to go."""
+    """The keys of the liveliness tokens under ``key_expr`` (those ``mine`` accepts) that
+    another process holds; ask before declaring one's own. Asked until ``settle`` s after
+    the session ``linked`` (monotonic time); a token seen is given ``wait`` s more to go."""
     while True:
         found = sorted(k for r in session.liveliness().get(key_expr, timeout=0.5)
                        if r.ok is not None and mine(k := str(r.ok.key_expr)))
