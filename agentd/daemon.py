@@ -505,8 +505,8 @@ class Host:
             linked = time.monotonic()
             self._late_join()
             taken = sorted(keys.id_of(k) for k in held_elsewhere(
-                self.session, keys.AGENT_ALIVE, linked, lambda: self.stopper.stopped,
-                lambda k: keys.id_of(k) in self.nodes))
+                self.session, lambda k: k.startswith(keys.ALIVE_PREFIX + "/agent/") and
+                keys.id_of(k) in self.nodes, linked, lambda: self.stopper.stopped))
             if taken:
                 raise ValueError(
                     f"agent{'s' if len(taken) > 1 else ''} {keys.ids_spec(taken)} already "

@@ -18,6 +18,7 @@ from typing import TypeVar
 
 import zenoh
 
+from fleetform.bus import keys
 from fleetform.bus.messages import (
     CONFIG_KINDS,
     KIND_NAMES,
@@ -162,25 +163,30 @@ def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
     return True
 
 
-# s after linking during which a token of one's own identity held by another process is
-# looked for (a fresh session's liveliness query reaches nobody for about 0.2 s: measured),
-# then s such a token may take to go (a process killed a moment ago, as in a restart after a
-# crash, loses its tokens when the router sees its link close)
+# A fresh session's liveliness query reaches nobody for about 0.2 s after it links
+# (measured): until a query finds some token of the fleet, or HELD_SETTLE s after linking, an
+# empty answer proves nothing. A token of one's own identity found is given HELD_WAIT s to go
+# (a process killed a moment ago, as in a restart after a crash, loses its tokens when the
+# router sees its link close).
 HELD_SETTLE = 1.0
 HELD_WAIT = 3.0
 
 
-def held_elsewhere(session: zenoh.Session, key_expr: str, linked: float,
-                   should_stop: Callable[[], bool], mine: Callable[[str], bool] = lambda k: True,
-                   settle: float = HELD_SETTLE, wait: float = HELD_WAIT) -> list[str]:
-    """The keys of the liveliness tokens under ``key_expr`` (those ``mine`` accepts) that
-    another process holds; ask before declaring one's own. Asked until ``settle`` s after
-    the session ``linked`` (monotonic time); a token seen is given ``wait`` s more to go."""
+def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: float,
+                   should_stop: Callable[[], bool], settle: float = HELD_SETTLE,
+                   wait: float = HELD_WAIT) -> list[str]:
+    """The keys of the fleet's liveliness tokens (``fleet/alive/**``) that ``mine`` accepts:
+    held by another process, since this one asks before declaring its own. Asked until an
+    answer names any token of the fleet (the query reached it) or ``settle`` s after the
+    session ``linked`` (monotonic time); a token found is given ``wait`` s more to go."""
     while True:
-        found = sorted(k for r in session.liveliness().get(key_expr, timeout=0.5)
-                       if r.ok is not None and mine(k := str(r.ok.key_expr)))
+        seen = {str(r.ok.key_expr) for r in
+                session.liveliness().get(keys.ALIVE_PREFIX + "/**", timeout=0.5)
+                if r.ok is not None}
+        found = sorted(k for k in seen if mine(k))
         waited = time.monotonic() - linked
-        if should_stop() or waited >= settle + wait or (not found and waited >= settle):
+        if should_stop() or waited >= settle + wait or \
+                (not found and (seen or waited >= settle)):
             return found
         time.sleep(0.1)
 

@@ -401,7 +401,8 @@ class Sim:
         self._wait_routed(lambda _live: [keys.FAULTS])  # agents (or fleet up) answer
         # another simd's token: asked once the agents' tokens were seen (lockstep), so this
         # session's liveliness queries reach the fleet; before any sensor, so none is fed twice
-        if held_elsewhere(self.session, keys.SIMD_ALIVE, linked, lambda: self.stopper.stopped):
+        if held_elsewhere(self.session, lambda k: k == keys.SIMD_ALIVE, linked,
+                          lambda: self.stopper.stopped):
             raise ValueError(f"a simd already runs at {cfg.meeting} (another process holds "
                              f"{keys.SIMD_ALIVE}): two would both feed every vehicle's agent; "
                              "stop that one first")
