@@ -5,11 +5,15 @@ from __future__ import annotations
 import argparse
 
 
-def _number(text: str) -> float:
+def _parsed(text: str, kind: type, what: str):
     try:
-        return float(text)
+        return kind(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        raise argparse.ArgumentTypeError(f"not {what}: {text!r}") from None
+
+
+def _number(text: str) -> float:
+    return _parsed(text, float, "a number")
 
 
 def probability(text: str) -> float:
@@ -34,10 +38,7 @@ def positive(text: str) -> float:
 
 
 def _integer(text: str) -> int:
-    try:
-        return int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a whole number: {text!r}") from None
+    return _parsed(text, int, "a whole number")
 
 
 def count(text: str) -> int:
