@@ -72,7 +72,14 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
         # every process on the fleet's Zenoh runtimes (bus/session.py ZENOH_RUNTIME), read
         # before its first session: the receive runtime took the link runtimes' work (on
         # Zenoh's defaults acc-0 and net-0 run from the first session on)
-        names = {role: set(thread_names(pid).values()) for role, pid in seen.items()}
+        # (a process is placed as it starts; its receive runtime starts when it links, a
+        # moment later: simd, started last, may not have linked yet when the CPUs match)
+        deadline = time.monotonic() + 60
+        while True:
+            names = {role: set(thread_names(pid).values()) for role, pid in seen.items()}
+            if all("rx-0" in t for t in names.values()) or time.monotonic() > deadline:
+                break
+            time.sleep(0.2)
         for role, threads in names.items():
             assert "rx-0" in threads and not threads & {"acc-0", "net-0"}, (role, threads)
         # the recorder also yields by priority: nice 10 above the fleet
