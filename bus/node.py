@@ -172,6 +172,13 @@ HELD_SETTLE = 1.0
 HELD_WAIT = 3.0
 
 
+def alive_tokens(session: zenoh.Session, prefix: str = "", timeout: float = 0.5) -> set[str]:
+    """The keys of the liveliness tokens under ``prefix`` + ``fleet/alive/**`` now."""
+    return {str(r.ok.key_expr) for r in
+            session.liveliness().get(prefix + keys.ALIVE_PREFIX + "/**", timeout=timeout)
+            if r.ok is not None}
+
+
 def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: float,
                    should_stop: Callable[[], bool], settle: float = HELD_SETTLE,
                    wait: float = HELD_WAIT) -> list[str]:
@@ -180,9 +187,7 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
     answer names any token of the fleet (the query reached it) or ``settle`` s after the
     session ``linked`` (monotonic time); a token found is given ``wait`` s more to go."""
     while True:
-        seen = {str(r.ok.key_expr) for r in
-                session.liveliness().get(keys.ALIVE_PREFIX + "/**", timeout=0.5)
-                if r.ok is not None}
+        seen = alive_tokens(session)
         found = sorted(k for k in seen if mine(k))
         waited = time.monotonic() - linked
         if should_stop() or waited >= settle + wait or \

@@ -68,6 +68,15 @@ def refusal(msg: ConfigMessage) -> str | None:
         return str(exc)
 
 
+def first_refusal(msgs: Iterable[ConfigMessage]) -> tuple[ConfigMessage, str] | None:
+    """The first of ``msgs`` an agent would refuse, and why (``refusal``); None if none."""
+    for m in msgs:
+        why = refusal(m)
+        if why is not None:
+            return m, why
+    return None
+
+
 class ConfigBook:
     """Every configuration message this agent (or tool) knows, by kind.
 

@@ -29,7 +29,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.control.backstepping import Gains, gains_with
 from fleetform.control.reference import ReferenceError, check_reference
-from fleetform.scenarios.book import refusal
+from fleetform.scenarios.book import first_refusal
 from fleetform.topology.formations import check_offsets, formation_offsets
 from fleetform.topology.graph import Graph, TopologyError
 from fleetform.topology.named import named_topology, pinning
@@ -198,9 +198,9 @@ def timeline(sc: Scenario, n: int, t0: float = 0.0, versions: Iterator[int] | No
                                   seed=ev.fault_seed, t_apply=t_apply))
         except (TopologyError, ReferenceError) as exc:
             raise ScenarioError(f"scenario {sc.name!r}, event at t={ev.t}: {exc}") from None
-    for m in out:  # and what the agents' decoders admit (published anyway: unconfirmed)
-        why = refusal(m)
-        if why is not None:
-            raise ScenarioError(f"scenario {sc.name!r}, event at t={m.t_apply - t0:g}: the "
-                                f"agents would refuse its {config_kind(m).name}: {why}")
+    refused = first_refusal(out)  # what the agents' decoders admit (else: unconfirmed)
+    if refused is not None:
+        m, why = refused
+        raise ScenarioError(f"scenario {sc.name!r}, event at t={m.t_apply - t0:g}: the "
+                            f"agents would refuse its {config_kind(m).name}: {why}")
     return out

@@ -40,7 +40,7 @@ from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_poin
 from fleetform.bus.signing import profile_signer, profile_verifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
-from fleetform.scenarios.book import refusal
+from fleetform.scenarios.book import first_refusal
 from fleetform.scenarios.scenario import Scenario, load, timeline
 from fleetform.tools.argtypes import burst, nonneg, positive, probability, window
 from fleetform.tools.client import FleetClient
@@ -199,10 +199,10 @@ def refuse_unsound(msgs: list[ConfigMessage]) -> list[ConfigMessage]:
     """``msgs`` if every agent would take them; else a one-line ValueError saying why. An
     agent refuses what its decoder does not admit (docs/wire.md bounds every field) or what
     cannot be flown; published anyway, the change would only time out unconfirmed."""
-    for m in msgs:
-        why = refusal(m)
-        if why is not None:
-            raise ValueError(f"the agents would refuse this {config_kind(m).name}: {why}")
+    refused = first_refusal(msgs)
+    if refused is not None:
+        m, why = refused
+        raise ValueError(f"the agents would refuse this {config_kind(m).name}: {why}")
     return msgs
 
 
@@ -307,7 +307,7 @@ def cmd_scenario(args: argparse.Namespace) -> int:
 
     with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
-        msgs = refuse_unsound(build(ch, ch.fleet_size(), ch.t_apply()))
+        msgs = build(ch, ch.fleet_size(), ch.t_apply())  # timeline refused the unsound
         t0 = min(m.t_apply for m in msgs)
         rc = _report(msgs, *ch.publish_confirmed(msgs))
         print(f"scenario {sc.name}: {len(msgs)} changes, t={t0:.2f} .. {t0 + sc.duration:.2f} s")

@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import logging
 import os
-import socket
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -25,7 +24,13 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
-from fleetform.bus.session import MEETING_POINT, check_listen, make_config, role_file
+from fleetform.bus.session import (
+    MEETING_POINT,
+    check_listen,
+    endpoint_free,
+    make_config,
+    role_file,
+)
 from fleetform.bus.signing import profile_signer
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
@@ -172,14 +177,9 @@ def endpoint_port(endpoint: str) -> tuple[str, int]:
 
 def check_free(endpoint: str, what: str = "meeting point",
                instead: str = "pick another with --meeting tcp/127.0.0.1:PORT") -> None:
-    host, port = endpoint_port(endpoint)
-    with socket.socket() as s:
-        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # TIME_WAIT is not "in use"
-        try:
-            s.bind((host, port))
-        except OSError:
-            raise ValueError(f"{what} {endpoint} is in use (another fleet running?); "
-                             f"{instead}") from None
+    endpoint_port(endpoint)  # a meeting point's form, and never every interface
+    if not endpoint_free(endpoint):
+        raise ValueError(f"{what} {endpoint} is in use (another fleet running?); {instead}")
 
 
 def absolute_controller(spec: str) -> str:
@@ -226,9 +226,9 @@ class Plan:
                 raise ValueError(str(exc)) from None
             gains.append(f"--controller={sc.controller}")
         groups = host_groups(n, args.agents_per_process)
-        if args.record and not Path(args.record).absolute().parent.is_dir():
-            raise ValueError(f"--record {args.record}: no directory "
-                             f"{Path(args.record).absolute().parent} to write it in")
+        folder = Path(args.record).absolute().parent if args.record else None
+        if folder is not None and not folder.is_dir():
+            raise ValueError(f"--record {args.record}: no directory {folder} to write it in")
         return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains, groups)
 
 

@@ -302,7 +302,6 @@ def recover(src: str | Path, dst: str | Path) -> Recovered:
     file: every intact chunk kept, every damaged one skipped (and counted). ``dst`` is
     written whole or not at all (a .part file renamed at the end), and never over ``src``:
     opening it for writing would empty the recording being rescued."""
-    out = Recovered()
     dst = Path(dst)
     if dst.exists() and Path(src).exists() and os.path.samefile(src, dst):
         raise RecordingError(f"-o {dst} is {src} itself: write the recovered copy to another "

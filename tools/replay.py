@@ -25,7 +25,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fleetform.bus import keys
 from fleetform.bus.messages import Liveliness
-from fleetform.bus.node import Stopper
+from fleetform.bus.node import Stopper, alive_tokens
 from fleetform.bus.session import (
     add_zenoh_args,
     config_holding_meeting_point,
@@ -115,10 +115,7 @@ def flying_under(session: zenoh.Session, prefix: str, timeout: float = 1.0) -> l
     their keys would hand the recording to them (its commands to the vehicles, its old
     states to the agents as their neighbours'). Recorders and viewers do not count."""
     live = (keys.SIMD_ALIVE, keys.AGENT_ALIVE, keys.HOST_ALIVE)
-    found = {str(r.ok.key_expr) for r in
-             session.liveliness().get(prefix + keys.ALIVE_PREFIX + "/**", timeout=timeout)
-             if r.ok is not None}
-    return sorted(k for k in found
+    return sorted(k for k in alive_tokens(session, prefix, timeout)
                   if any(zenoh.KeyExpr(prefix + e).intersects(zenoh.KeyExpr(k)) for e in live))
 
 
