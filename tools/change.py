@@ -35,7 +35,7 @@ from fleetform.bus.messages import (
     make_version,
     version_counter,
 )
-from fleetform.bus.node import Stopper, fetch_configs
+from fleetform.bus.node import HELD_SETTLE, Stopper, fetch_configs, wait_linked
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_signer, profile_verifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
@@ -50,7 +50,7 @@ from fleetform.topology.graph import Graph
 from fleetform.topology.named import TOPOLOGIES, named_topology, pinning
 
 APPLY_LEAD = 0.1  # s of wall time between publishing a change and applying it
-SETTLE = 3.0  # s to wait for every live agent to answer before picking versions
+SETTLE = 3.0  # s at most to wait for every live agent to answer before picking versions
 REPUBLISH = 0.5  # s between publications while an agent has not confirmed
 
 
@@ -67,6 +67,13 @@ class Change:
         # secured: what the fleet answers counts only if the operator signed it (a forged
         # answer would otherwise move the versions, or make a change look superseded)
         self.verify = profile_verifier(secure)
+        # --timeout bounds the whole command: finding the fleet, then the confirmations (a
+        # command to no fleet said so after 7 s whatever --timeout was)
+        self.deadline = time.monotonic() + args.timeout
+        if not wait_linked(session, lambda: False, timeout=args.timeout):
+            raise ValueError(f"cannot reach {meeting_point(args)} within {args.timeout:g} s: "
+                             "is a fleet running? (fleet up), or check --connect")
+        self._linked = time.monotonic()
         self.agents = Tokens(session, keys.AGENT_ALIVE)
         held = self._settle()
         self.known = fetch_configs(session, verify=self.verify)
@@ -79,11 +86,16 @@ class Change:
                      for v in vs]
         self._counters = itertools.count(max(counters, default=0) + 1)
 
+    def left(self) -> float:
+        """s left of --timeout (never negative)."""
+        return max(self.deadline - time.monotonic(), 0.0)
+
     def _settle(self, timeout: float = SETTLE) -> dict[int, dict[str, set[int]]]:
         """Wait until every live agent answers for what it holds (a fresh session learns
         the agents' queryables a moment after it links; a query sent before reaches no
-        one). Returns what they hold."""
-        deadline = time.monotonic() + timeout
+        one). Returns what they hold; early when no agent is there (no token found
+        ``HELD_SETTLE`` s after linking: a fresh query reaches no one for a moment)."""
+        deadline = min(time.monotonic() + timeout, self.deadline)
         while True:
             held = configs_held_by_kind(self.session, timeout=0.3)
             live = self.agents.ids()
@@ -91,6 +103,9 @@ class Change:
             # two of three, and the command confirmed "2/2"
             if (live and live <= held.keys() and self.agents.heard_all()) \
                     or time.monotonic() >= deadline:
+                return held
+            if not live and not held and time.monotonic() - self._linked >= HELD_SETTLE \
+                    and self.agents.heard_all():
                 return held
             time.sleep(0.05)
 
@@ -119,7 +134,7 @@ class Change:
     def fleet_size(self) -> int:
         if self.known.get("topology"):
             return self.known["topology"][-1].n
-        st = self.client.wait_status(3.0)
+        st = self.client.wait_status(min(3.0, self.left()))
         if st is None:
             raise ValueError(f"no fleet answers at {meeting_point(self.args)} (no sim/status, "
                              "no topology): is one running? (fleet up)")
@@ -129,17 +144,19 @@ class Change:
         if self.args.at is not None:
             # a fresh session hears its first sim/status a moment after it links (a status
             # every STATUS_PERIOD); none within a second: no simd to compare with
-            note = past_note(self.args.at, self.client.wait_status(1.0))
+            note = past_note(self.args.at, self.client.wait_status(min(1.0, self.left())))
             if note:
                 print(f"fleet: {note}", file=sys.stderr)
             return self.args.at
-        return apply_time(self.client.fleet_status(), time.time_ns())
+        return apply_time(self.client.fleet_status(max(min(3.0, self.left()), 0.5)),
+                          time.time_ns())
 
     def publish_confirmed(self, msgs: list[ConfigMessage]) -> tuple[set[int], set[int]]:
         """Publish until every live agent holds every message: (confirmed, not confirmed)."""
         want = {m.version for m in msgs}
         stopper = Stopper()
-        deadline = time.monotonic() + self.args.timeout
+        # what finding the fleet left of --timeout, but one round of asking at least
+        deadline = max(self.deadline, time.monotonic() + REPUBLISH)
         while True:
             self.client.publish(msgs)
             end = min(time.monotonic() + REPUBLISH, deadline)
@@ -346,8 +363,9 @@ def _parse_edges(text: str) -> list[tuple[int, int]]:
 # -- parsers -------------------------------------------------------------------------------
 def _confirm_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--timeout", type=positive, default=10.0, metavar="S",
-                   help="s to wait for every live agent to confirm (default 10); exit 1 "
-                        "naming those that did not")
+                   help="s this command waits in all, to reach the fleet and for every "
+                        "live agent to confirm (default 10); exit 1 naming those that did "
+                        "not")
     add_zenoh_args(p)
 
 

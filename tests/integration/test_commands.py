@@ -2,6 +2,7 @@
 operators at once never pick the same version, and at the end every agent flies the last
 configuration. Under load: a busy loop takes one core for the whole test."""
 
+import argparse
 import re
 import subprocess
 import sys
@@ -89,6 +90,29 @@ def test_a_command_to_a_fleet_with_nobody_listening_fails_in_one_line():
                            capture_output=True, text=True, timeout=60)
     assert r.returncode != 0
     assert "no fleet answers" in r.stderr or "not confirmed" in r.stdout, r.stdout + r.stderr
+
+
+def test_finding_no_fleet_is_bounded_by_the_timeout():
+    """--timeout bounds the whole command, finding the fleet included: with nobody at the
+    meeting point it says it cannot reach it; with a router and no fleet, that no fleet
+    answers. (It used to say so after about 7 s of fixed waits whatever --timeout was; the
+    bound here is loose, the message is what fails on the old code.)"""
+    from fleetform.tools.change import Change, add_parsers
+    parser = argparse.ArgumentParser()
+    add_parsers(parser.add_subparsers(dest="cmd"))
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    args = parser.parse_args(["formation", "vline", "-e", ep, "--timeout", "1"])
+    with zenoh.open(make_config(connect=[ep])) as session:
+        start = time.monotonic()
+        with pytest.raises(ValueError, match="cannot reach .* within 1 s"):
+            Change(session, args)
+        assert time.monotonic() - start < 4.0
+    with zenoh.open(make_config(connect=[], listen=[ep], mode="router")), \
+            zenoh.open(make_config(connect=[ep])) as session:
+        start = time.monotonic()
+        with pytest.raises(ValueError, match="no fleet answers"):
+            Change(session, args).fleet_size()
+        assert time.monotonic() - start < 4.0
 
 
 def configured_lockstep_fleet(procs, watcher_factory, tmp_path):
