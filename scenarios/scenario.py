@@ -204,3 +204,10 @@ def timeline(sc: Scenario, n: int, t0: float = 0.0, versions: Iterator[int] | No
         raise ScenarioError(f"scenario {sc.name!r}, event at t={m.t_apply - t0:g}: the "
                             f"agents would refuse its {config_kind(m).name}: {why}")
     return out
+
+
+def after_the_end(msgs: list[ConfigMessage], duration: float,
+                  t0: float = 0.0) -> list[ConfigMessage]:
+    """The messages of ``msgs`` that apply at or after the flight's end (``t0 + duration``):
+    published and held, never in force in that flight."""
+    return [m for m in msgs if m.t_apply >= t0 + duration]

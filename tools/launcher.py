@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import logging
 import os
+import sys
 import tempfile
 import time
 from dataclasses import dataclass, field
@@ -33,7 +34,13 @@ from fleetform.bus.session import (
 )
 from fleetform.bus.signing import profile_signer
 from fleetform.control.contract import ControllerError, load_controller
-from fleetform.scenarios.scenario import Scenario, ScenarioError, load, timeline
+from fleetform.scenarios.scenario import (
+    Scenario,
+    ScenarioError,
+    after_the_end,
+    load,
+    timeline,
+)
 from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.tools.client import FleetClient, StateLog
@@ -282,6 +289,15 @@ def run_up(args: argparse.Namespace) -> int:
                    "pick another with --foxglove PORT")
     log_dir = Path(args.log_dir) if args.log_dir else Path(
         tempfile.mkdtemp(prefix="fleetform-logs-"))
+    late = after_the_end(plan.msgs, plan.duration)
+    if late:
+        # not an error (a user may mean it), but a flight that ends before them is not
+        # the scenario its file describes
+        what = ", ".join(f"{config_kind(m).name} at t={m.t_apply:g} s" for m in late[:3])
+        more = f" and {len(late) - 3} more" if len(late) > 3 else ""
+        print(f"fleet: warning: {what}{more} of scenario {plan.scenario.name!r} come after the "
+              f"flight ends at t={plan.duration:g} s and never apply (lengthen it with "
+              "--duration)", file=sys.stderr)
     if not args.quiet:
         console.print(f"fleet: {plan.n} agents in {len(plan.groups)} process"
                       f"{'es' if len(plan.groups) > 1 else ''}, scenario "

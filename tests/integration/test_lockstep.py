@@ -139,3 +139,5 @@ def test_a_flight_shorter_than_a_tick_ends_with_a_word_not_a_crash(procs, tmp_pa
                      str(tmp_path / "logs"))
     assert p.wait(120) == 0, procs.log("fleet")
     assert "no agent state heard: nothing to summarise" in procs.log("fleet")
+    # the paper's switches at 15 and 25 s are told never to apply in so short a flight
+    assert "come after the flight ends at t=0.001 s and never apply" in procs.log("fleet")

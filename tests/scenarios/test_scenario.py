@@ -4,7 +4,7 @@ came)."""
 
 import pytest
 
-from fleetform.scenarios.scenario import ScenarioError, load, timeline
+from fleetform.scenarios.scenario import ScenarioError, after_the_end, load, timeline
 
 FIRST = 'name = "s"\nduration = 5\n[[events]]\nt = 0\ntopology = "L1"\nformation = "hline"\n'
 
@@ -39,3 +39,13 @@ def test_a_sound_scenario_gives_its_messages(tmp_path):
     assert [type(m).__name__ for m in msgs] == ["Topology", "Formation", "Reference"]
     assert [m.version for m in msgs] == [1, 2, 3]
     assert all(timeline(load(name), 3 if name == "paper" else 6) for name in ("paper", "ring"))
+
+
+def test_the_changes_a_shortened_flight_never_reaches_are_named():
+    """The paper's switches at 15 and 25 s: a flight of 20 s never reaches the second, one of
+    the scenario's own 45 s reaches both, and a scenario published at t0 counts from it."""
+    msgs = timeline(load("paper"), 3)
+    assert {m.t_apply for m in after_the_end(msgs, 20.0)} == {25.0}
+    assert after_the_end(msgs, 45.0) == []
+    assert {m.t_apply for m in after_the_end(timeline(load("paper"), 3, t0=100.0), 20.0,
+                                             t0=100.0)} == {125.0}
