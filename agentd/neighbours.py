@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from fleetform.bus.faults import FaultyLink, faults_on
+from fleetform.bus.faults import LinkSet, faults_on
 from fleetform.bus.messages import Faults, State
 
 SUB_SETTLE = 0.25  # s for a new subscription to reach its publisher (wall time)
@@ -33,10 +33,9 @@ class NeighbourTracker:
     def __init__(self, agent_id: int, control_hz: float) -> None:
         self.id = agent_id
         self.dt = 1.0 / control_hz
-        self.links: dict[int, FaultyLink] = {}
+        self.links = LinkSet("state", agent_id)
         self.newest: dict[int, State] = {}
         self.held: list[State] = []  # received, not yet offered to their link
-        self._pending = False  # a link holds a delayed state (as simd's SensorLinks keep it)
         self.seq: dict[int, int] = {}  # last seq accepted per neighbour (before faults)
         self.heard: set[int] = set()  # neighbours heard since subscribed
         self.live: set[int] = set()  # neighbours whose liveliness token is up
@@ -78,7 +77,7 @@ class NeighbourTracker:
         self._forget(j)
 
     def _forget(self, j: int) -> None:
-        self.links.pop(j, None)
+        self.links.drop(j)
         self.newest.pop(j, None)
         self.heard.discard(j)
         self.held = [st for st in self.held if st.id != j]
@@ -106,31 +105,25 @@ class NeighbourTracker:
         """The newest state of each neighbour usable at tick time t: what was sent before
         this tick enters its link now, with the faults in force now; then what the links
         deliver by one tick ago."""
+        links = self.links
         if self.held:
             keep = []
             clear = not faults_on(faults, "state")
-            links = self.links
             sent_by = t - self.dt + 1e-9
             for st in self.held:
                 if st.t > sent_by:
                     keep.append(st)  # sent at this tick or later: from the next tick on
                     continue
-                link = links.get(st.id)
-                if link is None:
-                    link = links[st.id] = FaultyLink("state", st.id, self.id)
-                if clear and not link.pending():
+                if clear and not links.holds(st.id):
                     # no fault on state links, none delayed on this one: the link would give
                     # it back at once (held states of one neighbour are in seq order)
                     self._take(st)
                 else:
-                    link.offer(st, st.seq, st.t, faults)
-                    self._pending = True
+                    links.offer(st.id, st, st.seq, st.t, faults)
             self.held = keep
-        if self._pending:  # else no link holds anything to ask for
-            for link in self.links.values():
-                for st in link.due(t - self.dt):
-                    self._take(st)
-            self._pending = any(link.pending() for link in self.links.values())
+        if links.pending():  # else no link holds anything to ask for
+            for st in links.due(t - self.dt):
+                self._take(st)
         return self.newest
 
     def _take(self, st: State) -> None:
@@ -140,4 +133,4 @@ class NeighbourTracker:
 
     def lost(self) -> dict[int, int]:
         """States lost on each incoming link so far (the link layer's count)."""
-        return {j: link.lost for j, link in self.links.items() if link.lost}
+        return self.links.lost()

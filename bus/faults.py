@@ -117,3 +117,59 @@ class FaultyLink:
 
     def clear(self) -> None:
         self._queue.clear()
+
+
+class LinkSet:
+    """A receiver's incoming links of one kind, one per peer, made when first offered to.
+    Only links offered to since they last emptied are asked what is due: a receiver asks
+    several times a tick, and asking every link each time cost more than the step it fed."""
+
+    def __init__(self, kind: str, me: int | None, peers_send: bool = True) -> None:
+        # links peer -> me (states, commands) or, with peers_send False, me -> peer (simd's
+        # sensors: it applies the faults of links it sends on); me None is simd
+        self.kind, self.me, self.peers_send = kind, me, peers_send
+        self.links: dict[int, FaultyLink] = {}
+        self._busy: set[int] = set()
+
+    def _link(self, peer: int) -> FaultyLink:
+        link = self.links.get(peer)
+        if link is None:
+            ends = (peer, self.me) if self.peers_send else (self.me, peer)
+            link = self.links[peer] = FaultyLink(self.kind, *ends)
+        return link
+
+    def offer(self, peer: int, item: object, seq: int, t_sent: float,
+              faults: Faults | None) -> None:
+        self._link(peer).offer(item, seq, t_sent, faults)
+        self._busy.add(peer)
+
+    def holds(self, peer: int) -> bool:
+        """Whether ``peer``'s link holds a message (offered, not yet due)."""
+        link = self.links.get(peer)
+        return link is not None and link.pending()
+
+    def pending(self) -> bool:
+        """Whether some link may hold a message."""
+        return bool(self._busy)
+
+    def due(self, t: float) -> list:
+        """Every message usable at sim time t, peer by peer (in peer order), each link's in
+        the order they became due."""
+        out: list = []
+        idle = []
+        for peer in sorted(self._busy):
+            link = self.links[peer]
+            out.extend(link.due(t))
+            if not link.pending():
+                idle.append(peer)
+        self._busy.difference_update(idle)
+        return out
+
+    def drop(self, peer: int) -> None:
+        """Forget ``peer``'s link and what it holds."""
+        self.links.pop(peer, None)
+        self._busy.discard(peer)
+
+    def lost(self) -> dict[int, int]:
+        """Messages lost so far on each link that lost any, in peer order."""
+        return {p: self.links[p].lost for p in sorted(self.links) if self.links[p].lost}

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from fleetform.bus.faults import FaultyLink, faults_on
+from fleetform.bus.faults import LinkSet, faults_on
 from fleetform.bus.messages import Command, Faults, Sensor, VehicleSnapshot
 from fleetform.control.vehicle import STATE_SIZE, VehicleParams, X, Z
 from fleetform.simd.model import accelerations, rk4_hold
@@ -147,26 +147,21 @@ class SensorLinks:
     its agent, a delayed one is published when it falls due (with its own, older tick)."""
 
     def __init__(self, n: int) -> None:
-        self.links = [FaultyLink("sensor", None, v) for v in range(n)]
-        self._pending = False  # a link holds a delayed sensor
+        self.links = LinkSet("sensor", None, peers_send=False)
 
     def send(self, sensors: list[Sensor], faults: Faults | None, t: float) -> list[Sensor]:
         """Offer this tick's sensors; return every sensor due now, vehicle by vehicle."""
-        if not self._pending and not faults_on(faults, "sensor") and \
+        if not self.links.pending() and not faults_on(faults, "sensor") and \
                 all(s.t <= t + 1e-9 for s in sensors):
             # no fault on sensor links and nothing delayed: each link would give its sensor
             # back at once
             return sorted(sensors, key=_by_id)
-        out: list[Sensor] = []
         for s in sensors:
-            self.links[s.id].offer(s, s.seq, s.t, faults)
-        for link in self.links:
-            out.extend(link.due(t))
-        self._pending = any(link.pending() for link in self.links)
-        return out
+            self.links.offer(s.id, s, s.seq, s.t, faults)
+        return self.links.due(t)
 
     def lost(self) -> dict[int, int]:
-        return {v: link.lost for v, link in enumerate(self.links) if link.lost}
+        return self.links.lost()
 
 
 class CommandLinks:
@@ -174,22 +169,18 @@ class CommandLinks:
     command leaves the vehicle on its previous input, a delayed one applies when due."""
 
     def __init__(self, n: int, control_hz: float) -> None:
-        self.links = [FaultyLink("cmd", v, None) for v in range(n)]
-        self.dt = 1.0 / control_hz
-        # links offered to or still holding a delayed command: simd asks for what is due
-        # several times a tick, and asking all N links each time cost more than the rest
-        self._busy: set[int] = set()
-        # offered with no fault on command links to an idle link: what that link would give
-        # back once due, without its heap
+        self.n = n
+        self.links = LinkSet("cmd", None)
+        # offered with no fault on command links to a link holding nothing: what that link
+        # would give back once due, without its heap
         self._clear: list[Command] = []
 
     def offer(self, cmd: Command, faults: Faults | None) -> None:
-        if 0 <= cmd.id < len(self.links):
-            if cmd.id not in self._busy and not faults_on(faults, "cmd"):
+        if 0 <= cmd.id < self.n:
+            if not self.links.holds(cmd.id) and not faults_on(faults, "cmd"):
                 self._clear.append(cmd)
                 return
-            self.links[cmd.id].offer(cmd, cmd.seq, cmd.t, faults)
-            self._busy.add(cmd.id)
+            self.links.offer(cmd.id, cmd, cmd.seq, cmd.t, faults)
 
     def due(self, t: float) -> list[Command]:
         """Commands to hold from sim time t on (a command answers the tick it was computed
@@ -201,21 +192,14 @@ class CommandLinks:
                 if c.t <= t + 1e-9:
                     out.append(c)
                 else:  # not due yet (a restarted simd's clock): into its link
-                    self.links[c.id].offer(c, c.seq, c.t, None)
-                    self._busy.add(c.id)
-        idle = []
-        for v in sorted(self._busy):
-            link = self.links[v]
-            out.extend(link.due(t))
-            if not link.pending():
-                idle.append(v)
-        self._busy.difference_update(idle)
+                    self.links.offer(c.id, c, c.seq, c.t, None)
+        out.extend(self.links.due(t))
         # vehicle by vehicle; stable, and a vehicle's clear commands are older than any its
         # link holds
         return sorted(out, key=_by_id)
 
     def lost(self) -> dict[int, int]:
-        return {v: link.lost for v, link in enumerate(self.links) if link.lost}
+        return self.links.lost()
 
 
 def random_spawn(n: int, seed: int, area: float) -> np.ndarray:

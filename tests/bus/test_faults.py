@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from fleetform.bus.faults import FaultyLink, matching_rule, rule_problem
+from fleetform.bus.faults import FaultyLink, LinkSet, matching_rule, rule_problem
 from fleetform.bus.messages import FaultRule, Faults
 
 
@@ -114,3 +114,30 @@ def test_a_rule_that_can_match_no_link_is_named(rule, why):
         links = [("state", j, i) for j in range(3) for i in range(3) if i != j] + \
             [("sensor", None, i) for i in range(3)] + [("cmd", j, None) for j in range(3)]
         assert all(matching_rule([rule], *link) is None for link in links)
+
+
+def test_a_link_set_gives_what_its_links_give_peer_by_peer_and_forgets_a_dropped_peer():
+    """Each peer's messages come as its own FaultyLink would give them (the same seeded
+    draws: the links are named after their true ends), peers in order; a link that emptied
+    is not asked again until offered to; a dropped peer's held messages are gone."""
+    f = Faults(seq=1, t=0.0, stamp=0, version=1, seed=3,
+               rules=[FaultRule(link="state", delay_ms=20.0, jitter_ms=15.0, loss=0.3)])
+    links = LinkSet("state", 0)
+    plain = {j: FaultyLink("state", j, 0) for j in (1, 2, 5)}
+    for seq in range(1, 60):
+        for j in (5, 1, 2):  # offered out of peer order
+            links.offer(j, (j, seq), seq, seq * 0.01, f)
+            plain[j].offer((j, seq), seq, seq * 0.01, f)
+        t = seq * 0.01
+        assert links.due(t) == [m for j in sorted(plain) for m in plain[j].due(t)]
+        assert links.holds(2) == plain[2].pending()
+    assert links.lost() == {j: plain[j].lost for j in sorted(plain) if plain[j].lost}
+    assert list(links.lost()) == sorted(links.lost())
+    links.drop(1)
+    rest = links.due(10.0)
+    assert rest and all(j != 1 for j, _ in rest)
+    assert not links.pending() and links.due(20.0) == []
+    # sensor links run simd -> agent: the peer is the receiving end
+    sent = LinkSet("sensor", None, peers_send=False)
+    sent.offer(4, "x", 1, 0.0, None)
+    assert (sent.links[4].src, sent.links[4].dst) == (None, 4)

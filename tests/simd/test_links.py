@@ -86,23 +86,34 @@ def test_sensor_links_as_plain_links(plan):
 class PlainTracker(NeighbourTracker):
     """Every state through its link (the tracker without its fast path)."""
 
+    def __init__(self, agent_id, control_hz):
+        super().__init__(agent_id, control_hz)
+        self.plain: dict[int, FaultyLink] = {}
+
     def view(self, t, faults):
         keep = []
         for st in self.held:
             if st.t > t - self.dt + 1e-9:
                 keep.append(st)
                 continue
-            link = self.links.get(st.id)
+            link = self.plain.get(st.id)
             if link is None:
-                link = self.links[st.id] = FaultyLink("state", st.id, self.id)
+                link = self.plain[st.id] = FaultyLink("state", st.id, self.id)
             link.offer(st, st.seq, st.t, faults)
         self.held = keep
-        for j, link in self.links.items():
+        for j, link in self.plain.items():
             for st in link.due(t - self.dt):
                 cur = self.newest.get(j)
                 if cur is None or st.tick > cur.tick or st.seq < cur.seq:
                     self.newest[j] = st
         return self.newest
+
+    def lost(self):
+        return {j: link.lost for j, link in self.plain.items() if link.lost}
+
+    def _forget(self, j):
+        super()._forget(j)
+        self.plain.pop(j, None)
 
 
 @settings(max_examples=150, deadline=None)
