@@ -308,8 +308,9 @@ class Fleet:
         # its own name: another recorder already running must not pass for it
         name = keys.new_recorder_name()
         token = keys.recorder_alive(name)
+        # the caller chose the path (fleet up checked it before anything started)
         self.sup.module("recorder", "tools.cli", "record", "-o", str(path), "-q",
-                        "--name", name, *args,
+                        "--overwrite", "--name", name, *args,
                         *(via or ["-e", self.meeting]), *self.profile)
         self.vital.append("recorder")
         tokens = Tokens(self.session, token)

@@ -74,7 +74,10 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     u.add_argument("--start-timeout", type=positive, default=30.0,
                    help="s to wait for the agents to come up (default 30)")
     u.add_argument("--record", default=None, metavar="FILE.mcap",
-                   help="record every message of the run (started before the fleet)")
+                   help="record every message of the run (started before the fleet); an "
+                        "existing FILE is refused unless --overwrite")
+    u.add_argument("--overwrite", action="store_true",
+                   help="let --record replace an existing FILE")
     u.add_argument("--loss", type=probability, default=0.0, metavar="P",
                    help="loss probability on every agent-to-agent link from the start")
     u.add_argument("--delay", type=nonneg, default=0.0, metavar="MS",
@@ -233,9 +236,12 @@ class Plan:
                 raise ValueError(str(exc)) from None
             gains.append(f"--controller={sc.controller}")
         groups = host_groups(n, args.agents_per_process)
-        folder = Path(args.record).absolute().parent if args.record else None
-        if folder is not None and not folder.is_dir():
-            raise ValueError(f"--record {args.record}: no directory {folder} to write it in")
+        if args.record:
+            from fleetform.tools.recorder import check_output  # (pulls in the scene's API)
+            try:
+                check_output(args.record, overwrite=args.overwrite)
+            except ValueError as exc:
+                raise ValueError(f"--record {exc}") from None
         return cls(sc, args.scenario, n, msgs, args.duration or sc.duration, gains, groups)
 
 

@@ -24,6 +24,7 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from importlib.metadata import version
+from pathlib import Path
 from typing import BinaryIO
 
 import msgspec
@@ -425,6 +426,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                           "whose control loops it must not delay; it stays lossless by "
                           "pushing back on publishers, not by priority (applied with --cpus, "
                           "before the session opens)")
+    rec.add_argument("--overwrite", action="store_true",
+                     help="replace FILE.mcap (or FILE_0.mcap, ... with a split) if it exists "
+                          "(default: refuse, as losing a recording is never a side effect)")
     rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record, gains_json=None)
@@ -456,6 +460,7 @@ def run_record(args: argparse.Namespace) -> int:
     if args.split_duration is not None and not args.split_duration > 0:
         raise ValueError(f"--split-duration must be > 0, got {args.split_duration}")
     split = bool(args.split_size or args.split_duration)
+    check_output(args.output, split, args.overwrite)
     with zenoh.open(config_from_args(args, "viewer")) as session, \
             (nullcontext(None) if split else open(args.output, "wb")) as f:
         sink = SplitSink(args.output, meta, 1 << 20, args.split_size, args.split_duration) \
@@ -477,6 +482,19 @@ def run_record(args: argparse.Namespace) -> int:
     print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
           f"({st.gaps} missing by seq)", file=sys.stderr)
     return 0
+
+
+def check_output(path: str, split: bool = False, overwrite: bool = False) -> None:
+    """Refuse in one line (ValueError) a recording that cannot be written there, or one that
+    would replace an existing file without ``overwrite`` (``ros2 bag record`` refuses an
+    existing output too)."""
+    folder = Path(path).absolute().parent
+    if not folder.is_dir():
+        raise ValueError(f"{path}: no directory {folder} to write it in")
+    first = split_name(path, 0) if split else path
+    if not overwrite and Path(first).exists():
+        raise ValueError(f"{first} exists: pick another name, or pass --overwrite to "
+                         "replace it")
 
 
 def recorder_name(text: str) -> str:

@@ -159,6 +159,7 @@ def _check(args: argparse.Namespace):
 def run_argv(args: argparse.Namespace, sc_seed: int, cell: Cell, out: Path) -> list[str]:
     argv = ["up", "--clock", "lockstep", "-q", "--scenario", args.scenario,
             "--meeting", f"tcp/127.0.0.1:{free_port()}", "--record", str(out),
+            "--overwrite",
             "--delay", str(cell.delay_ms), "--loss", str(cell.loss), "--jitter",
             str(args.jitter), "--fault-seed", str(cell.seed), "--seed", str(sc_seed + cell.seed),
             "--log-dir", str(out.parent / f"{cell.name}.logs")]

@@ -42,6 +42,8 @@ def run(module, *args, timeout=30):
      "need 0 < --control-hz"),
     ("fleetform.tools.cli", ["up", "--record", "/nonexistent/dir/run.mcap", "--meeting",
                              MEETING], "no directory /nonexistent/dir to write it in"),
+    ("fleetform.tools.cli", ["record", "-o", "/nonexistent/dir/run.mcap", "-e", MEETING],
+     "no directory /nonexistent/dir to write it in"),
 ])
 def test_bad_input_is_one_line_and_nonzero(module, args, why):
     r = run(module, *args)
@@ -189,3 +191,31 @@ def test_the_fleet_command_starts_without_the_physics_kernels():
                           timeout=60, start_new_session=True)
     assert done.returncode == 0, done.stderr
     assert done.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("argv", [["up", "--record", "{f}", "--meeting", MEETING],
+                                  ["record", "-o", "{f}", "-e", MEETING],
+                                  ["record", "-o", "{f}", "--split-size", "1M", "-e", MEETING]])
+def test_an_existing_recording_is_not_replaced_without_overwrite(tmp_path, argv):
+    """fleet up --record and fleet record refuse a file that exists (with a split, its
+    first part) before anything starts, and leave it as it was."""
+    f = tmp_path / "run.mcap"
+    split = "--split-size" in argv
+    existing = tmp_path / "run_0.mcap" if split else f
+    existing.write_bytes(b"an earlier recording")
+    r = run("fleetform.tools.cli", *[a.format(f=f) for a in argv])
+    assert r.returncode == 2, r.stdout + r.stderr
+    assert f"{existing} exists: pick another name, or pass --overwrite" in r.stderr, r.stderr
+    assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    assert existing.read_bytes() == b"an earlier recording"
+
+
+def test_overwrite_lets_a_recording_replace_an_existing_file(tmp_path):
+    from fleetform.tools.recorder import check_output
+
+    f = tmp_path / "run.mcap"
+    f.write_bytes(b"old")
+    check_output(str(f), overwrite=True)
+    check_output(str(tmp_path / "new.mcap"))
+    with pytest.raises(ValueError, match="exists"):
+        check_output(str(f))
