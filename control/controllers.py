@@ -123,7 +123,9 @@ class BacksteppingConsensus:
         self._carry_memo = (ref, t, value)
         return value
 
-    def consensus(self, x, v, delta_i, xj, vj, aj, dj, b_i, r, r_dot, r_ddot) -> Vec2:
+    def consensus(self, x: Vec2, v: Vec2, delta_i: Vec2, xj: list[Vec2], vj: list[Vec2],
+                  aj: list[Vec2], dj: list[Vec2], b_i: float, r: Vec2, r_dot: Vec2,
+                  r_ddot: Vec2) -> Vec2:
         g = self.gains
         if g.law == "tanh":
             return self._tanh(x, v, delta_i, xj, dj, b_i, r)
@@ -173,5 +175,7 @@ class TanhConsensus(BacksteppingConsensus):
     v_i = -k tanh(sum_j a_ij ((x_i - d_i) - (x_j - d_j)) - b_i (r + d_i - x_i)), tracked
     by a velocity loop; the same altitude and attitude loops as the default."""
 
-    def consensus(self, x, v, delta_i, xj, vj, aj, dj, b_i, r, r_dot, r_ddot) -> Vec2:
+    def consensus(self, x: Vec2, v: Vec2, delta_i: Vec2, xj: list[Vec2], vj: list[Vec2],
+                  aj: list[Vec2], dj: list[Vec2], b_i: float, r: Vec2, r_dot: Vec2,
+                  r_ddot: Vec2) -> Vec2:
         return self._tanh(x, v, delta_i, xj, dj, b_i, r)

@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -13,6 +14,9 @@ from fleetform.bus.messages import Formation, State, Topology
 from fleetform.scenarios.book import active_at
 from fleetform.tools.mcapio import Run
 from fleetform.topology.formations import formation_error, pairwise_error
+
+if TYPE_CHECKING:
+    from rich.table import Table
 
 
 @dataclass
@@ -175,7 +179,7 @@ def fmt_cm(v: float | None) -> str:
         f"{cm:.0f} cm"
 
 
-def phase_table(rows: list[dict], title: str):
+def phase_table(rows: list[dict], title: str) -> Table:
     """The phase table as a rich Table, the same in ``fleet report`` and ``fleet up``."""
     from rich.table import Table
 

@@ -138,7 +138,8 @@ class StatusWatch:
 # -- a fleet under the harness -------------------------------------------------------------
 def fly(port: int, n: int, scenario: str, clock: str, sim_seconds: float, log_dir: Path,
         per_process: int | None = None, record: Path | None = None,
-        during=None, secure: Path | None = None) -> dict:
+        during: Callable[[zenoh.Session, Supervisor], object] | None = None,
+        secure: Path | None = None) -> dict:
     """Router, (recorder), agents as ``fleet up`` hosts them, the scenario confirmed, simd
     for ``sim_seconds``. Returns simd's final status and the agents' CPU and memory;
     ``during(session, kids)`` runs while it flies; ``secure``: with that profile."""

@@ -15,7 +15,7 @@ import argparse
 import itertools
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 
 import zenoh
 
@@ -127,7 +127,7 @@ class Change:
                 out[kind] = max(winners)
         return out
 
-    def versions(self):
+    def versions(self) -> Iterator[int]:
         """Fresh versions, in order (each above every version known)."""
         return (make_version(c, self.operator) for c in self._counters)
 

@@ -16,6 +16,7 @@ import sys
 import termios
 import time
 import tty
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 
 import msgspec
@@ -66,7 +67,7 @@ def select_records(paths: str | list[str], topics: list[str] | None, start_offse
 
 
 @contextmanager
-def keypress():
+def keypress() -> Iterator[Callable[[], str | None]]:
     """Non-blocking single-key reads from a TTY stdin (cbreak); yields a poll function."""
     if not sys.stdin.isatty():
         yield lambda: None
@@ -93,7 +94,8 @@ def publishers(session: zenoh.Session, recs: list[Record], prefix: str
             for n in names}
 
 
-def wait_for_listener(pubs: dict[str, zenoh.Publisher], stopper: Stopper, say,
+def wait_for_listener(pubs: dict[str, zenoh.Publisher], stopper: Stopper,
+                      say: Callable[[str], None],
                       timeout: float | None = None) -> bool:
     """Until someone subscribes to any replayed key (True), a stop, or ``timeout``; says
     every 5 s what it waits for. Nothing is published to nobody."""
@@ -120,7 +122,9 @@ def flying_under(session: zenoh.Session, prefix: str, timeout: float = 1.0) -> l
 
 
 def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
-           stopper: Stopper, on_progress=None, poll_key=lambda: None,
+           stopper: Stopper,
+           on_progress: Callable[[int, float, bool], None] | None = None,
+           poll_key: Callable[[], str | None] = lambda: None,
            pubs: dict[str, zenoh.Publisher] | None = None) -> int:
     """Publish ``recs`` once with their timing; returns how many were published."""
     pubs = {} if pubs is None else pubs

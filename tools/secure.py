@@ -43,10 +43,15 @@ import json
 import os
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from fleetform.bus import keys
 from fleetform.bus.messages import CONFIG_KINDS
 from fleetform.bus.session import MEETING_POINT, PROFILE_FORMAT, check_listen
+
+if TYPE_CHECKING:  # imported where used: fleet secure alone needs cryptography
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
 
 CONFIG_KEYS = [k.key for k in CONFIG_KINDS]
 ALIVE = "fleet/alive/**"
@@ -185,7 +190,7 @@ def _pem_cert(cert) -> bytes:
     return cert.public_bytes(serialization.Encoding.PEM)
 
 
-def make_ca(dir_: Path):
+def make_ca(dir_: Path) -> tuple[ec.EllipticCurvePrivateKey, x509.Certificate]:
     """A new certificate authority (EC P-256), kept in DIR/ca.pem and DIR/ca.key."""
     from cryptography import x509
     from cryptography.hazmat.primitives import hashes
@@ -212,7 +217,8 @@ def make_ca(dir_: Path):
     return key, cert
 
 
-def make_identity(dir_: Path, role: str, ca_key, ca_cert, addresses: list[str]) -> None:
+def make_identity(dir_: Path, role: str, ca_key: ec.EllipticCurvePrivateKey,
+                  ca_cert: x509.Certificate, addresses: list[str]) -> None:
     """DIR/<role>.pem and DIR/<role>.key: the role as the certificate's common name, valid
     for both ends of a TLS link, naming the addresses it may be reached at."""
     from cryptography import x509

@@ -125,7 +125,7 @@ class DashFeed:
 MAX_VIEWED = 64  # agents whose state stream is thinned for the dashboard
 
 
-def viewer_config(args: argparse.Namespace, rate_hz: float):
+def viewer_config(args: argparse.Namespace, rate_hz: float) -> zenoh.Config:
     """The dashboard's session: should it watch full state streams, each is thinned to
     ``rate_hz`` by zenoh itself (ingress downsampling, one rule per key: a rule's rate is
     shared by every key it matches). That saves decoding and drawing, not zenoh's own

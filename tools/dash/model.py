@@ -232,7 +232,7 @@ class FleetModel:
             return self.status.t
         return max((a.state.t for a in self.agents.values() if a.state), default=0.0)
 
-    def active(self, kind: str, t: float | None = None):
+    def active(self, kind: str, t: float | None = None) -> ConfigMessage | None:
         return active_at(self._stores[kind].values(), self.sim_time() if t is None else t)
 
     def formation_error(self, i: int) -> float:
