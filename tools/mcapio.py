@@ -71,15 +71,28 @@ def mcap_writer(stream: BinaryIO, chunk_size: int = 1 << 20) -> Writer:
     return Writer(stream, chunk_size=chunk_size, compression=CompressionType.ZSTD)
 
 
+MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first (and last) bytes of every MCAP file
+
+
 class RecordingError(ValueError):
     """A file that is not a readable MCAP recording; one-line reason."""
 
     @classmethod
     def unreadable(cls, path: str | Path, exc: Exception) -> RecordingError:
-        """The one line for a file that cannot be opened or is not a complete MCAP."""
-        if isinstance(exc, OSError):
+        """The one line for a file that cannot be opened or is not a complete MCAP (an
+        OSError raised by ``open`` names why it cannot be opened; one raised while reading,
+        such as a seek before the start of a file too short for an MCAP's footer, does not)."""
+        if isinstance(exc, FileNotFoundError | PermissionError | IsADirectoryError):
             return cls(f"cannot open {path}: {exc.strerror}")
-        return cls(f"{path} is not a complete MCAP file ({exc}); try 'fleet mcap recover'")
+        try:
+            with open(path, "rb") as f:
+                start = f.read(len(MCAP_MAGIC))
+        except OSError as err:
+            return cls(f"cannot open {path}: {err.strerror}")
+        if start != MCAP_MAGIC:  # not a recording at all: recover could not help
+            return cls(f"{path} is not an MCAP file (it does not begin as one)")
+        why = "too short for its footer" if isinstance(exc, OSError) else str(exc)
+        return cls(f"{path} is not a complete MCAP file ({why}); try 'fleet mcap recover'")
 
 
 @dataclass
@@ -131,7 +144,7 @@ def check(path: str | Path) -> list[Damage]:
     with f:
         try:
             summary = make_reader(f).get_summary()
-        except (McapError, ValueError, EOFError) as exc:
+        except (McapError, ValueError, EOFError, OSError) as exc:
             raise RecordingError.unreadable(path, exc) from None
         if summary is None:
             raise RecordingError(f"{path} has no summary (cut by a crash?); try 'fleet mcap "
@@ -177,7 +190,7 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
             for _schema, channel, msg in reader.iter_messages(log_time_order=True):
                 yield Record(channel.topic, msg.log_time, msg.publish_time, msg.sequence,
                              bytes(msg.data))
-        except (McapError, ValueError, EOFError) as exc:
+        except (McapError, ValueError, EOFError, OSError) as exc:
             raise RecordingError.unreadable(path, exc) from None
 
 

@@ -99,6 +99,30 @@ def test_every_reader_refuses_a_damaged_file_in_one_line(recording, tmp_path, co
     assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
 
 
+@pytest.mark.parametrize("content,why", [
+    (b"not a recording at all\n", "is not an MCAP file (it does not begin as one)"),
+    (b"", "is not an MCAP file"),
+    # the magic and nothing else: a seek before the start of the file, an OSError that
+    # read "[Errno 22] Invalid argument" with no file named
+    (b"\x89MCAP0\r\n", "is not a complete MCAP file (too short for its footer); try "
+                        "'fleet mcap recover'"),
+])
+def test_a_file_that_is_no_recording_is_named_as_such(tmp_path, content, why):
+    """Not an MCAP at all (recover cannot help, so it is not suggested), or an MCAP cut
+    before its footer: one line naming the file, from every reader."""
+    f = tmp_path / "x.mcap"
+    f.write_bytes(content)
+    for argv in (["report", str(f)], ["plot", str(f), "-o", str(tmp_path / "x.png")]):
+        r = subprocess.run(module_argv("tools.cli", *argv), capture_output=True, text=True,
+                           timeout=60)
+        assert r.returncode == 2, r.stderr
+        assert f"{f} {why}" in r.stderr, r.stderr
+        assert "recover" in why or "recover" not in r.stderr
+        assert "Traceback" not in r.stderr and len(r.stderr.strip().splitlines()) == 1
+    with pytest.raises(RecordingError, match="MCAP file"):
+        list(records(f))
+
+
 def test_fleet_mcap_recover_says_what_was_lost(recording, tmp_path):
     damage(recording, 3)
     fixed = tmp_path / "fixed.mcap"
