@@ -501,7 +501,8 @@ class Host:
     def run(self) -> int:
         self._declare()
         try:  # from here on the inbox's wake-ups run: stopped on every way out
-            wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)  # ask linked peers
+            # ask linked peers (the checks below); not linked yet, it runs on and says so
+            reached = wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)
             linked = time.monotonic()
             self._late_join()
             taken = sorted(keys.id_of(k) for k in held_elsewhere(
@@ -515,9 +516,9 @@ class Host:
                     f"vehicle; stop that one first, or start other --id")
             self._declare_tokens()
             threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
-            self.log.info("%s up (meeting point %s)", f"agent {self.ids[0]}" if self.single
+            self.log.info("%s up (meeting point %s%s)", f"agent {self.ids[0]}" if self.single
                           else f"{len(self.ids)} agents {keys.ids_spec(self.ids)}",
-                          self.cfg.meeting)
+                          self.cfg.meeting, "" if reached else ": not reached yet")
             last_wait_log = time.monotonic()
             while not self.stopper.stopped:
                 sample = self.inbox.get()
@@ -579,6 +580,9 @@ class Host:
     def _waiting_for(self) -> str:
         what = []
         sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
+        if not (list(self.session.info.routers_zid()) or list(self.session.info.peers_zid())):
+            return (f"the meeting point {self.cfg.meeting} (nobody there: start a fleet with "
+                    "'fleet up', or 'fleet router' + 'simd')")
         if not self.simd_live:
             what.append(f"simd (no sensor on {sensor_key}; is a fleet running at "
                         f"{self.cfg.meeting}? start one with 'fleet up' or 'fleet router' + "

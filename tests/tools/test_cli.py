@@ -1,5 +1,6 @@
 """Command-line behaviour: help, one-line errors with a non-zero exit, no tracebacks."""
 
+import contextlib
 import os
 import signal
 import subprocess
@@ -148,25 +149,41 @@ def test_fleet_up_help_lists_options():
         assert opt in r.stdout
 
 
-def test_agentd_alone_says_what_it_waits_for(tmp_path):
+@pytest.mark.parametrize("router", [False, True])
+def test_agentd_alone_says_what_it_waits_for(tmp_path, router):
+    """Nobody at the meeting point: it says so (it said "waiting for simd", as if it had
+    reached a fleet). A router and no simd: it names simd and the missing configuration."""
+    import zenoh
+
+    from fleetform.bus.session import make_config
+
     ep = f"tcp/127.0.0.1:{free_port()}"
-    log = open(tmp_path / "agentd.log", "wb")
-    p = subprocess.Popen([sys.executable, "-m", "fleetform.agentd.daemon", "--id", "2", "-e", ep],
-                         stdout=log, stderr=subprocess.STDOUT, start_new_session=True)
-    try:
-        deadline = time.monotonic() + 15
-        text = ""
-        while time.monotonic() < deadline and "waiting for" not in text:
-            time.sleep(0.2)
-            text = (tmp_path / "agentd.log").read_text()
-        assert "waiting for simd" in text and ep in text
-        assert "a formation on fleet/formation" in text
-        os.killpg(p.pid, signal.SIGTERM)  # stops cleanly on SIGTERM
-        assert p.wait(10) == 0
-    finally:
-        if p.poll() is None:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait()
+    with contextlib.ExitStack() as stack:
+        if router:
+            stack.enter_context(zenoh.open(make_config(connect=[], listen=[ep], mode="router")))
+        log = stack.enter_context(open(tmp_path / "agentd.log", "wb"))
+        p = subprocess.Popen([sys.executable, "-m", "fleetform.agentd.daemon", "--id", "2",
+                              "-e", ep], stdout=log, stderr=subprocess.STDOUT,
+                             start_new_session=True)
+        try:
+            deadline = time.monotonic() + 15
+            text = ""
+            while time.monotonic() < deadline and "waiting for" not in text:
+                time.sleep(0.2)
+                text = (tmp_path / "agentd.log").read_text()
+            if router:
+                assert "waiting for simd" in text and ep in text
+                assert "a formation on fleet/formation" in text
+                assert "not reached yet" not in text
+            else:
+                assert f"(meeting point {ep}: not reached yet)" in text
+                assert f"waiting for the meeting point {ep} (nobody there" in text
+            os.killpg(p.pid, signal.SIGTERM)  # stops cleanly on SIGTERM
+            assert p.wait(10) == 0
+        finally:
+            if p.poll() is None:
+                os.killpg(p.pid, signal.SIGKILL)
+                p.wait()
 
 
 def test_dash_without_a_terminal_refuses_in_one_line():
