@@ -515,9 +515,10 @@ class Sim:
         # the last status speaks for the whole run: its speed and every latency sample
         self._publish_status(p.t / max(wall, 1e-9), latency_over=len(self.latency_us))
         p50, p99 = self.latency_percentiles(len(self.latency_us))
+        latency = (f"sensor-to-command latency p50 {p50:.3f} ms, p99 {p99:.3f} ms"
+                   if self.latency_us else "no command answered a sensor")
         self.log.info("stopped at t=%.2f s (tick %d) after %.2f s of wall time: %.1fx real "
-                      "time; sensor-to-command latency p50 %.3f ms, p99 %.3f ms", p.t, p.tick,
-                      wall, p.t / max(wall, 1e-9), p50, p99)
+                      "time; %s", p.t, p.tick, wall, p.t / max(wall, 1e-9), latency)
         return 0
 
 
