@@ -145,8 +145,9 @@ class LinkSet:
 
     def holds(self, peer: int) -> bool:
         """Whether ``peer``'s link holds a message (offered, not yet due)."""
-        link = self.links.get(peer)
-        return link is not None and link.pending()
+        # a link holding something was offered to since it last emptied: the set answers
+        # the common case (nothing held) without a call
+        return peer in self._busy and self.links[peer].pending()
 
     def pending(self) -> bool:
         """Whether some link may hold a message."""
