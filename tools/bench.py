@@ -975,7 +975,9 @@ def render(res: dict, rt_s: float) -> str:
         want = {"3": 20.0, "10": 8.0, "100": 1.0}.get(n)
         rows.append((f"lockstep N={n} ({'paper' if n == '3' else 'ring'}, {r['processes']} "
                      "process" + ("es" if r["processes"] > 1 else "") + ", recorder on)",
-                     f"{r['rtf']:.1f}x real time{_runs(r.get('rtf_runs'))}",
+                     # two decimals near 1x: "1.0x ... not met" said nothing
+                     f"{r['rtf']:.{2 if r['rtf'] < 10 else 1}f}x real time"
+                     f"{_runs(r.get('rtf_runs'))}",
                      f">= {want:g}x" if want else "",
                      _mark(r["rtf"] >= want) if want else ""))
         if n in floor:

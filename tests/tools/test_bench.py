@@ -93,7 +93,11 @@ def test_a_repeated_figure_is_the_median_run_and_shows_its_range():
     text = bench.render({"lockstep": {"3": ls}}, 20.0)
     assert "| 18.0x real time (median of 3: 15.2-21.5x) | >= 20x | **not met** |" in text
     one = bench.median_run(1, lambda: {"rtf": 8.5, "processes": 1})
-    assert "| 8.5x real time | >= 8x | met |" in bench.render({"lockstep": {"10": one}}, 20.0)
+    assert "| 8.50x real time | >= 8x | met |" in bench.render({"lockstep": {"10": one}}, 20.0)
+    # near the 1x target two decimals: "1.0x ... not met" was 0.954x
+    near = {"rtf": 0.954, "processes": 2}
+    assert "| 0.95x real time | >= 1x | **not met** |" in \
+        bench.render({"lockstep": {"100": near}}, 20.0)
 
 
 def test_paired_rounds_report_their_median_ratio_and_range():
