@@ -231,10 +231,32 @@ def zenoh_message(exc: zenoh.ZError) -> str:
     return text
 
 
+class _Version(argparse.Action):
+    """``--version``: fleetform's version and the Zenoh it flies on, looked up only when
+    asked (importlib.metadata would add about 2 MB to every process: fleetform/__init__)."""
+
+    def __init__(self, option_strings: list[str], dest: str, **kw: object) -> None:
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print the version of fleetform and of eclipse-zenoh, and exit")
+
+    def __call__(self, parser: argparse.ArgumentParser, *_: object) -> None:
+        from importlib.metadata import PackageNotFoundError, version
+
+        import fleetform
+        try:
+            z = version("eclipse-zenoh")
+        except PackageNotFoundError:
+            z = "?"
+        print(f"{parser.prog} (fleetform) {fleetform.__version__}, eclipse-zenoh {z}, "
+              f"Python {sys.version.split()[0]}")
+        parser.exit()
+
+
 def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.ArgumentParser,
              argv: list[str] | None = None) -> int:
-    """Parse, place the process (``--cpus``, ``--nice``), set Zenoh's runtimes, run, and
-    turn expected errors into one line on stderr and exit status 2."""
+    """Parse (with ``--version``), place the process (``--cpus``, ``--nice``), set Zenoh's
+    runtimes, run, and turn expected errors into one line on stderr and exit status 2."""
+    parser.add_argument("--version", action=_Version)
     args = parser.parse_args(argv)
     set_zenoh_runtime()
     try:

@@ -143,6 +143,18 @@ def test_help_explains(module):
     assert ("COMMAND" if module.endswith("cli") else "--connect") in r.stdout
 
 
+@pytest.mark.parametrize("module,prog", [("fleetform.agentd.daemon", "agentd"),
+                                         ("fleetform.simd.daemon", "simd"),
+                                         ("fleetform.tools.cli", "fleet")])
+def test_version_names_fleetform_and_zenoh(module, prog):
+    from importlib.metadata import version
+
+    r = run(module, "--version")
+    assert r.returncode == 0, r.stderr
+    assert r.stdout.startswith(f"{prog} (fleetform) {version('fleetform')}, "
+                               f"eclipse-zenoh {version('eclipse-zenoh')}, Python 3."), r.stdout
+
+
 def test_fleet_up_help_lists_options():
     r = run("fleetform.tools.cli", "up", "--help")
     for opt in ("-n", "--scenario", "--clock", "--meeting"):
