@@ -256,7 +256,10 @@ def cli_main(run: Callable[[argparse.Namespace], int], parser: argparse.Argument
              argv: list[str] | None = None) -> int:
     """Parse (with ``--version``), place the process (``--cpus``, ``--nice``), set Zenoh's
     runtimes, run, and turn expected errors into one line on stderr and exit status 2."""
-    parser.add_argument("--version", action=_Version)
+    try:
+        parser.add_argument("--version", action=_Version)
+    except argparse.ArgumentError:
+        pass  # the same parser run again (tests), or one with a --version of its own
     args = parser.parse_args(argv)
     set_zenoh_runtime()
     try:
