@@ -77,6 +77,20 @@ def vehicle(agent_id: int) -> str:
 ALL_VEHICLES = "fleet/*/vehicle"
 
 
+def id_part(part: str) -> int | None:
+    """The agent id a key part names (``fleet/<id>/...``), or None. Only the canonical
+    form counts, ASCII digits without a leading zero: ``fleet/01/cmd`` or a key with a
+    digit ``int()`` takes or refuses (``١``, ``²``) names no agent, so one agent has one key
+    and a peer's odd key cannot raise where keys are read."""
+    if part.isascii() and part.isdigit() and (part == "0" or part[0] != "0"):
+        return int(part)
+    return None
+
+
+def _ascii_digits(text: str) -> bool:
+    return text.isascii() and text.isdigit()
+
+
 def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
     """The canonical name of a set of agent ids: ranges and single ids, ``0-9,20``."""
     out: list[str] = []
@@ -98,7 +112,7 @@ def parse_ids(spec: str, limit: int = 9999) -> list[int]:
     ids: set[int] = set()
     for part in str(spec).split(","):
         a, sep, b = part.strip().partition("-")
-        if not a.isdigit() or (sep and not b.isdigit()):
+        if not _ascii_digits(a) or (sep and not _ascii_digits(b)):
             raise ValueError(f"agent ids are ranges and ids like 0-9,20; bad part {part!r}")
         lo, hi = int(a), int(b) if sep else int(a)
         if hi < lo or hi > limit:
@@ -141,6 +155,6 @@ def id_of(key: str) -> int | None:
     """The agent id in ``fleet/<id>/...`` or ``fleet/alive/agent/<id>``, else None."""
     parts = str(key).split("/")
     for cand in (parts[1] if len(parts) > 2 else "", parts[-1]):
-        if cand.isdigit():
-            return int(cand)
+        if (found := id_part(cand)) is not None:
+            return found
     return None

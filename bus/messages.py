@@ -407,7 +407,7 @@ def message_type(key: str) -> type | None:
     """The Struct a key carries (per-agent and per-host keys, configuration, status,
     liveliness)."""
     parts = str(key).split("/")
-    if len(parts) == 3 and parts[0] == keys.PREFIX and parts[1].isdigit():
+    if len(parts) == 3 and parts[0] == keys.PREFIX and keys.id_part(parts[1]) is not None:
         return _PER_AGENT.get(parts[2])
     if len(parts) == 3 and parts[0] == keys.PREFIX and keys.is_ids_spec(parts[1]):
         return _PER_HOST.get(parts[2])

@@ -204,7 +204,7 @@ def endpoint_free(endpoint: str) -> bool:
     """Whether a ``tcp/HOST:PORT`` endpoint could be listened on here (nobody holds it)."""
     proto, _, rest = endpoint.partition("/")
     host, _, port = rest.rpartition(":")
-    if proto not in ("tcp", "tls") or not port.isdigit():
+    if proto not in ("tcp", "tls") or not (port.isascii() and port.isdigit()):
         return False
     with socket.socket() as s:
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)

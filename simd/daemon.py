@@ -188,12 +188,15 @@ class Sim:
         part = key.split("/")[1]
         now = time.perf_counter_ns()
         try:
-            if part.isdigit():
+            lone = keys.id_part(part)
+            if lone is not None:
                 cmds = [decode(sample.payload.to_bytes(), Command)]
-                allowed = frozenset((int(part),))
+                allowed = frozenset((lone,))
             else:
                 allowed = self._cmd_ids.get(key)
                 if allowed is None:
+                    if not keys.is_ids_spec(part):  # fleet/01/cmd, fleet/1-1/cmd: no host's
+                        raise ValueError(f"{part!r} names no agent or host")
                     allowed = self._cmd_ids[key] = frozenset(keys.parse_ids(part))
                 cmds = decode(sample.payload.to_bytes(), CommandBatch).commands
         except (DecodeError, ValueError) as exc:
@@ -232,9 +235,10 @@ class Sim:
     def _on_host(self, sample: zenoh.Sample) -> None:
         """A host of several agents came or went: batch its sensors, or stop batching."""
         name = str(sample.key_expr).rsplit("/", 1)[-1]
-        try:
-            ids = tuple(keys.parse_ids(name))
-        except ValueError:
+        # a host's own name only (0-1, never 0-01: its batches would go to a key no host
+        # reads), of two ids or more (one agent is a lone agent, with its own keys)
+        ids = tuple(keys.parse_ids(name)) if keys.is_ids_spec(name) else ()
+        if len(ids) < 2:
             return self.rejects.reject(str(sample.key_expr), "not a host of agent ids")
         with self.lock:
             if sample.kind == zenoh.SampleKind.PUT:

@@ -80,6 +80,26 @@ CONFIG_GARBAGE = [
     b'{"seq":1,"t":0,"stamp":1,"version":1000005,"rules":[{"loss":7}]}',
     b"[1,2,3]",
 ]
+# Keys that look like an agent's or a host's and are not (a leading zero, a digit int()
+# takes or refuses, a range that is one id): well-formed, fresh messages on them must reach
+# no vehicle and no agent, and odd liveliness tokens must break no reader.
+ODD_KEYS = ["fleet/01/cmd", "fleet/\u0661/cmd", "fleet/\u00b2/cmd", "fleet/0-01/cmd",
+            "fleet/1-1/cmd", "fleet/01/state", "fleet/\u0661/view"]
+ODD_TOKENS = ["fleet/alive/agent/\u00b2", "fleet/alive/agent/01", "fleet/alive/agent/\u0661",
+              "fleet/alive/host/0-01", "fleet/alive/host/2"]
+
+
+def odd(key: str, seq: int) -> bytes:
+    """A message for agent 1 that its own key would carry, fresh (a seq above any real one)."""
+    if key.endswith("/cmd"):
+        cmd = {"seq": seq, "t": 0.0, "stamp": 1, "id": 1, "sensor_seq": 1, "tick": 0,
+               "u": [0.0, 0.0, 0.0, 0.0]}
+        if "-" in key.split("/")[1]:
+            return json.dumps({"seq": seq, "t": 0.0, "stamp": 1, "commands": [cmd]}).encode()
+        return json.dumps(cmd).encode()
+    return json.dumps(dict(GOOD_STATE, id=1, seq=seq, pos=[9.0, 9.0, 9.0])).encode()
+
+
 CONFIG_KEYS = ["fleet/topology", "fleet/topology", "fleet/formation", "fleet/reference",
                "fleet/reference", "fleet/faults", "fleet/formation"]
 
@@ -95,10 +115,15 @@ def main() -> int:
     with zenoh.open(make_config(connect=[endpoint])) as s:
         pubs = {k: s.declare_publisher(k) for k, _ in keys}
         cpubs = {k: s.declare_publisher(k) for k in set(CONFIG_KEYS)}
+        opubs = {k: s.declare_publisher(k) for k in ODD_KEYS}
+        tokens = [s.liveliness().declare_token(k) for k in ODD_TOKENS]  # noqa: F841 - held
         t0 = time.monotonic()
         while time.monotonic() - t0 < seconds:
             for _ in range(max(int(rate / 100), 1)):
-                if rng.random() < 0.1:
+                if rng.random() < 0.05:
+                    k = ODD_KEYS[rng.randrange(len(ODD_KEYS))]
+                    opubs[k].put(odd(k, 10**9 + sent))
+                elif rng.random() < 0.1:
                     k = rng.randrange(len(CONFIG_KEYS))
                     cpubs[CONFIG_KEYS[k]].put(CONFIG_GARBAGE[k])
                 else:

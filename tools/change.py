@@ -256,11 +256,12 @@ def cmd_topology(args: argparse.Namespace) -> int:
     if not args.edges and args.name not in TOPOLOGIES:
         raise ValueError(f"unknown topology {args.name!r} (known: {', '.join(TOPOLOGIES)}; "
                          "or --edges)")
+    edges = _parse_edges(args.edges) if args.edges else None  # refused before connecting
 
     def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
         pins = pinning(_pin_arg(args.pin), n)
-        if args.edges:
-            g = Graph.build(n, _parse_edges(args.edges), pins)
+        if edges is not None:
+            g = Graph.build(n, edges, pins)
         else:
             g = named_topology(args.name, n, pins)
         return [Topology(seq=0, t=t_apply, stamp=0, version=next(ch.versions()),
@@ -354,7 +355,8 @@ def _parse_edges(text: str) -> list[tuple[int, int]]:
     edges = []
     for part in text.split(","):
         j, sep, i = part.partition(">")
-        if not sep or not j.strip().isdigit() or not i.strip().isdigit():
+        j, i = j.strip(), i.strip()
+        if not sep or not (j + i).isascii() or not j.isdigit() or not i.isdigit():
             raise ValueError(f"--edges takes J>I,... (i listens to j); bad part {part!r}")
         edges.append((int(j), int(i)))
     return edges

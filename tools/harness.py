@@ -214,8 +214,10 @@ class Tokens:
     def ids(self) -> set[int]:
         """The ids at the end of the keys (``fleet/alive/agent/<id>``)."""
         with self._lock:
-            return {int(k.rsplit("/", 1)[-1]) for k in self.keys
-                    if k.rsplit("/", 1)[-1].isdigit()}
+            from fleetform.bus.keys import id_part
+
+            found = (id_part(k.rsplit("/", 1)[-1]) for k in self.keys)
+            return {i for i in found if i is not None}
 
     def heard_all(self, timeout: float = 0.5) -> bool:
         """Whether this set holds every token a liveliness query finds now (the query

@@ -179,7 +179,7 @@ def placement(groups: list[list[int]], cpus: set[int], mode: str = "auto") -> Pl
 def endpoint_port(endpoint: str) -> tuple[str, int]:
     proto, _, rest = endpoint.partition("/")
     host, _, port = rest.rpartition(":")
-    if proto != "tcp" or not port.isdigit():
+    if proto != "tcp" or not (port.isascii() and port.isdigit()):
         raise ValueError(f"meeting point must look like tcp/127.0.0.1:PORT, got {endpoint!r}")
     check_listen(endpoint)  # the fleet's router listens there
     return host, int(port)

@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 
+from fleetform.bus import keys
 from fleetform.bus.messages import (
     Command,
     CommandBatch,
@@ -215,7 +216,7 @@ def vehicle_messages(recs: Iterable[Record], what: str) -> Iterator[Sensor | Com
         if len(parts) != 3 or parts[0] != "fleet" or parts[2] != what:
             continue
         try:
-            if parts[1].isdigit():
+            if keys.id_part(parts[1]) is not None:
                 yield decode(r.data, lone)
             else:
                 b = decode(r.data, batch)

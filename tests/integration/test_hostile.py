@@ -58,3 +58,38 @@ def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
     assert status is not None and any(k.endswith("/cmd") for k in status.rejected)
     # the flood was still running when the fleet finished: it really flew under it
     assert flood_alive_at_end
+
+
+def test_odd_liveliness_tokens_stop_no_daemon_from_starting(procs, tmp_path):
+    """Tokens that look like an agent's and are not (superscript and Arabic-Indic digits, a
+    leading zero, a host range that is no host's) are nobody's: an agentd asking who holds
+    its id read them with int() and exited ("invalid literal for int()"), so one peer's
+    odd token kept every agent from starting."""
+    import time
+
+    import zenoh
+
+    from fleetform.bus.session import make_config
+    from tests.hostile import ODD_TOKENS
+
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    procs.module("router", "tools.cli", "router", "-l", ep)
+    with zenoh.open(make_config(connect=[ep])) as s:
+        held = [s.liveliness().declare_token(k) for k in ODD_TOKENS]
+        agent = procs.module("agent1", "agentd.daemon", "--id", "1", "-e", ep)
+        host = procs.module("host", "agentd.daemon", "--id", "0,2", "-e", ep)
+        sim = procs.module("simd", "simd.daemon", "-n", "3", "-e", ep)
+        deadline = time.monotonic() + 60
+        while not all(w in procs.log(name) for name, w in
+                      (("agent1", "agent 1 up"), ("host", "2 agents 0,2 up"),
+                       ("simd", "3 vehicles"))):
+            for p, name in ((agent, "agent1"), (host, "host"), (sim, "simd")):
+                assert p.poll() is None, procs.log(name)
+            assert time.monotonic() < deadline, procs.log("agent1") + procs.log("simd")
+            time.sleep(0.2)
+        time.sleep(1.0)  # the tokens' callbacks have run in every daemon
+        for p, name in ((agent, "agent1"), (host, "host"), (sim, "simd")):
+            assert p.poll() is None, procs.log(name)
+            assert "Traceback" not in procs.log(name), procs.log(name)
+        for t in held:
+            t.undeclare()

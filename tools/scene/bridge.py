@@ -99,7 +99,7 @@ class Bridge(foxglove.ServerListener):
 
     def _on_alive(self, key: str) -> None:
         parts = key.split("/")
-        if len(parts) == 4 and parts[2] == "agent" and parts[3].isdigit():
+        if len(parts) == 4 and parts[2] == "agent" and keys.id_part(parts[3]) is not None:
             for k in AGENT_KEYS:
                 self.advertise(f"fleet/{parts[3]}/{k}")
         elif len(parts) == 4 and parts[2] == "host" and keys.is_ids_spec(parts[3]):

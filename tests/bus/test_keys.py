@@ -1,0 +1,54 @@
+"""The key grammar every process reads: an agent's id in its keys and tokens, a host's set of
+ids (``0-9,20``), and what names neither."""
+
+import pytest
+from hypothesis import given
+from hypothesis import strategies as hs
+
+from fleetform.bus import keys
+from fleetform.bus.messages import SensorBatch, State, message_type
+
+
+@given(hs.sets(hs.integers(0, 9999), min_size=1, max_size=60))
+def test_a_set_of_ids_has_one_canonical_spec_that_reads_back(ids):
+    spec = keys.ids_spec(ids)
+    assert keys.parse_ids(spec) == sorted(ids)
+    assert keys.is_ids_spec(spec)
+
+
+@pytest.mark.parametrize("part,want", [("0", 0), ("7", 7), ("120", 120)])
+def test_an_agent_id_is_canonical_ascii_digits(part, want):
+    assert keys.id_part(part) == want
+
+
+@pytest.mark.parametrize("part", ["", "07", "00", "-1", "1-2", "\u00b2", "\u0661", "1.0",
+                                  " 1"])
+def test_anything_else_names_no_agent(part):
+    """A leading zero or a digit int() takes (Arabic-Indic) would give an agent a second
+    key; one int() refuses (superscript) raised ValueError where keys are read."""
+    assert keys.id_part(part) is None
+
+
+@pytest.mark.parametrize("key,want", [
+    ("fleet/3/state", 3), ("fleet/alive/agent/12", 12), ("fleet/alive/agent/0", 0),
+    ("fleet/01/cmd", None), ("fleet/alive/agent/\u00b2", None),
+    ("fleet/alive/agent/\u0661", None), ("fleet/topology", None), ("sim/status", None),
+])
+def test_id_of_reads_only_canonical_ids(key, want):
+    assert keys.id_of(key) == want
+
+
+@pytest.mark.parametrize("spec", ["\u00b2", "\u0661", "1-\u00b2", "x", "", "1,,2", "3-1",
+                                  "1-"])
+def test_a_bad_id_list_is_one_line(spec):
+    with pytest.raises(ValueError, match=r"agent ids are ranges|bad id range") as exc:
+        keys.parse_ids(spec)
+    assert "\n" not in str(exc.value)
+
+
+def test_only_canonical_keys_carry_messages():
+    assert message_type("fleet/1/state") is State
+    assert message_type("fleet/0-9/sensor") is SensorBatch
+    for key in ("fleet/01/state", "fleet/\u0661/state", "fleet/1-1/sensor",
+                "fleet/0-01/sensor", "fleet/9,0/sensor"):
+        assert message_type(key) is None, key
