@@ -63,6 +63,7 @@ SILENT_AFTER = 0.5  # s of wall time without a command from a fed, live agent: "
 READY_WAIT = 2.0  # s at most to wait for the fleet's subscriptions before tick 0
 ROUTE_WAIT = 1.0  # s at most to wait for live agents' queryables before asking them
 TOKEN_WAIT = 0.3  # s at most to wait for any agent's token (none: nobody to ask)
+CMD_KEYS_KEPT = 4096  # host command keys whose ids are remembered (as KeyRoutes bounds its own)
 
 
 @dataclass
@@ -197,7 +198,9 @@ class Sim:
                 if allowed is None:
                     if not keys.is_ids_spec(part):  # fleet/01/cmd, fleet/1-1/cmd: no host's
                         raise ValueError(f"{part!r} names no agent or host")
-                    allowed = self._cmd_ids[key] = frozenset(keys.parse_ids(part))
+                    allowed = frozenset(keys.parse_ids(part))
+                    if len(self._cmd_ids) < CMD_KEYS_KEPT:  # a peer inventing keys: no more
+                        self._cmd_ids[key] = allowed
                 cmds = decode(sample.payload.to_bytes(), CommandBatch).commands
         except (DecodeError, ValueError) as exc:
             return self.rejects.reject(key, str(exc))
