@@ -60,6 +60,13 @@ def view(agent_id: int) -> str:
     return f"fleet/{agent_id}/view"
 
 
+def is_own_state_key(key: str, agent_id: int, prefix: str = "") -> bool:
+    """Whether ``key`` is agent ``agent_id``'s own state or view key (under ``prefix``, a
+    replay's). A state arriving on another key is nobody's: the agents refuse it (a
+    neighbour's state only on its own key), and so does every viewer."""
+    return key.startswith(prefix) and key[len(prefix):] in (state(agent_id), view(agent_id))
+
+
 def config_held(agent_id: int) -> str:
     """Queryable of the configuration versions an agent holds (ConfigHeld)."""
     return f"fleet/{agent_id}/config"

@@ -89,7 +89,7 @@ class StateLog:
 
     def __init__(self, session: zenoh.Session, n: int) -> None:
         self.n = n
-        self._raw: list[bytes] = []
+        self._raw: list[tuple[str, bytes]] = []  # (key, payload) as heard
         self._latest_raw: dict[str, bytes] = {}
         self.lock = threading.Lock()
         # A ring channel drained by ``poll`` (no Python callback per message); the caller
@@ -105,8 +105,8 @@ class StateLog:
         with self.lock:
             while (sample := self._sub.try_recv()) is not None:
                 b = sample.payload.to_bytes()
-                self._raw.append(b)
                 key = str(sample.key_expr)
+                self._raw.append((key, b))
                 self._routes.seen(key)
                 self._latest_raw[key] = b
 
@@ -114,12 +114,10 @@ class StateLog:
     def latest(self) -> dict[int, State]:
         self.poll()
         out = {}
-        for b in list(self._latest_raw.values()):
-            try:
-                st = decode(b, State)
-            except DecodeError:
-                continue
-            out[st.id] = st
+        for key, b in list(self._latest_raw.items()):
+            st = _own_state(key, b)
+            if st is not None:
+                out[st.id] = st
         return out
 
     def close(self) -> None:
@@ -133,12 +131,19 @@ class StateLog:
         configuration messages the fleet flew: the input of the phase table."""
         self.poll()
         run = Run()
-        for b in list(self._raw):
-            try:
-                st = decode(b, State)
-            except DecodeError:
-                continue
-            run.states.setdefault(st.tick, {})[st.id] = st
+        for key, b in list(self._raw):
+            st = _own_state(key, b)
+            if st is not None:
+                run.states.setdefault(st.tick, {})[st.id] = st
         for m in configs:
             getattr(run, config_kind(m).plural).append(m)
         return run
+
+
+def _own_state(key: str, payload: bytes) -> State | None:
+    """The state ``payload`` holds if it is its agent's own (heard on that agent's key)."""
+    try:
+        st = decode(payload, State)
+    except DecodeError:
+        return None
+    return st if keys.is_own_state_key(key, st.id) else None

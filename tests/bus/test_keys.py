@@ -52,3 +52,13 @@ def test_only_canonical_keys_carry_messages():
     for key in ("fleet/01/state", "fleet/\u0661/state", "fleet/1-1/sensor",
                 "fleet/0-01/sensor", "fleet/9,0/sensor"):
         assert message_type(key) is None, key
+
+
+def test_a_state_is_its_agents_only_on_its_own_keys():
+    assert keys.is_own_state_key("fleet/3/state", 3)
+    assert keys.is_own_state_key("fleet/3/view", 3)
+    assert keys.is_own_state_key("replay/fleet/3/view", 3, "replay/")
+    for key, i, prefix in (("fleet/3/view", 1, ""), ("fleet/03/view", 3, ""),
+                           ("fleet/3/cmd", 3, ""), ("fleet/3/view", 3, "replay/"),
+                           ("other/fleet/3/view", 3, "replay/")):
+        assert not keys.is_own_state_key(key, i, prefix), (key, i, prefix)

@@ -104,3 +104,29 @@ def test_a_configuration_put_it_missed_is_learned_by_asking_again(monkeypatch):
             time.sleep(0.1)
             feed.drain(time.time())
         assert 9 in model.faults
+
+
+def test_a_state_on_a_key_not_its_agents_is_not_shown():
+    """Agent 0's state on agent 1's view key (or on a key in no agent's form) is nobody's: the
+    dashboard (and fleet foxglove, which reads through the same feed) counts it rejected and
+    shows agent 0 where its own key puts it."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
+            zenoh.open(make_config(connect=[ep])) as viewer:
+        model = FleetModel(ep)
+        feed = DashFeed(viewer, model)
+        feed._fetched = time.monotonic() + 1e9  # no configuration queries: nobody serves them
+        own, other = fleet.declare_publisher(keys.view(0)), fleet.declare_publisher(keys.view(1))
+        odd = fleet.declare_publisher("fleet/00/view")
+        time.sleep(0.5)  # subscriptions reach the publisher
+        own.put(encode(state(0, 0, 1)))
+        forged = state(0, 10, 2)
+        forged.pos = (9.0, 9.0, 9.0)
+        other.put(encode(forged))
+        odd.put(encode(forged))
+        deadline = time.monotonic() + 10
+        while len(model.rejected) < 2 and time.monotonic() < deadline:
+            time.sleep(0.05)
+            feed.drain(time.time())
+    assert model.agents[0].state.pos != (9.0, 9.0, 9.0) and 1 not in model.agents
+    assert {"dash:fleet/1/view", "dash:fleet/00/view"} <= set(model.rejected)

@@ -103,6 +103,10 @@ def test_recorded_messages_give_a_scene_at_each_round_of_views():
     assert metrics.formation == "hline" and metrics.formation_error_cm == 0.0
     assert [ln.link for ln in metrics.links] == ["1->0", "2->1", "0->2"]
     assert s.take("fleet/2/view", b"{garbage", NOW) is None  # hostile bytes are not drawn
+    # a state on a key not its agent's (agent 1's on agent 2's key) is nobody's
+    far = msgspec.structs.replace(st, id=1, tick=40, pos=(9.0, 9.0, 9.0))
+    assert s.take("fleet/2/view", encode(far), NOW) is None
+    assert s.model.agents[1].state.pos != (9.0, 9.0, 9.0)
     assert s.take("fleet/0/view", msgspec.json.encode({"seq": 1}), NOW) is None
 
 

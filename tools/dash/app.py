@@ -66,13 +66,17 @@ class DashFeed:
     def _drain_states(self, sub: zenoh.Subscriber, now: float) -> int:
         m, n = self.model, 0
         while (s := sub.try_recv()) is not None:
-            self.routes.seen(str(s.key_expr))
+            key = str(s.key_expr)
+            self.routes.seen(key)
             try:
-                m.on_state(decode(s.payload.to_bytes(), State), now)
-                n += 1
+                st = decode(s.payload.to_bytes(), State)
             except DecodeError:
-                m.rejected["dash:" + str(s.key_expr)] = m.rejected.get(
-                    "dash:" + str(s.key_expr), 0) + 1
+                st = None
+            if st is not None and keys.is_own_state_key(key, st.id, self.prefix):
+                m.on_state(st, now)
+                n += 1
+            else:  # garbage, or a state on a key not its agent's (fleet/3/view for agent 1)
+                m.rejected["dash:" + key] = m.rejected.get("dash:" + key, 0) + 1
         return n
 
     def _maybe_fall_back(self, now: float) -> None:

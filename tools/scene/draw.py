@@ -219,7 +219,7 @@ class SceneFromMessages:
         try:
             if key.endswith("/view"):
                 st = decode(data, State)
-                if st.tick < 0 or st.id < 0:
+                if st.tick < 0 or st.id < 0 or not keys.is_own_state_key(key, st.id):
                     return None  # no agent sends that
                 due = self._round >= 0 and st.tick > self._round and bool(m.agents)
                 scene = self._draw(now) if due else None
