@@ -248,6 +248,9 @@ class Run:
     statuses: list[SimStatus] = field(default_factory=list)
     counts: dict[str, int] = field(default_factory=dict)
     undecodable: dict[str, int] = field(default_factory=dict)
+    # states heard on a key that is not their agent's (fleet/1/state holding agent 0's):
+    # nobody's, as the agents and viewers treat them; not used
+    foreign: dict[str, int] = field(default_factory=dict)
 
     @property
     def ids(self) -> list[int]:
@@ -262,7 +265,10 @@ def load_run(path: str | Path) -> Run:
         try:
             if r.topic.endswith("/state"):
                 st = decode(r.data, State)
-                run.states.setdefault(st.tick, {})[st.id] = st
+                if keys.is_own_state_key(r.topic, st.id):
+                    run.states.setdefault(st.tick, {})[st.id] = st
+                else:
+                    run.foreign[r.topic] = run.foreign.get(r.topic, 0) + 1
             elif (kind := config_kind_of_key(r.topic)) is not None:
                 m = decode(r.data, kind.type)
                 if (r.topic, m.version) not in seen_versions:  # republished: keep one

@@ -36,6 +36,7 @@ def report(path: str) -> dict:
                         "rules": [msgspec.structs.asdict(r) for r in f.rules]}
                        for f in run.faults],
             "messages": run.counts, "undecodable": run.undecodable,
+            "foreign_states": run.foreign,
             "metadata": metadata(path).get("fleetform", {})}
 
 
@@ -71,4 +72,6 @@ def run_report(args: argparse.Namespace) -> int:
     con.print(lt)
     if rep["undecodable"]:
         con.print(f"undecodable payloads: {rep['undecodable']}")
+    if rep["foreign_states"]:
+        con.print(f"states on a key not their agent's (not used): {rep['foreign_states']}")
     return 0

@@ -177,3 +177,26 @@ def test_recordings_are_written_at_the_fleets_zstd_level(recording, tmp_path):
             assert c.data == zstandard.ZstdCompressor(level=ZSTD_LEVEL).compress(raw)
             differs += c.data != zstandard.compress(raw)
     assert differs  # the check can tell the levels apart on these chunks
+
+
+def test_a_recorded_state_on_another_agents_key_is_not_used(tmp_path):
+    """fleet report / plot read a recording as the agents read the bus: agent 0's state
+    recorded on fleet/1/state (a peer's forgery, kept as it came) is counted, not used."""
+    from fleetform.tools.mcapio import load_run
+    from fleetform.tools.report import report
+
+    path = tmp_path / "run.mcap"
+    with open(path, "wb") as f:
+        sink = McapSink(f, {"scenario": "test"})
+        for tick in range(50):
+            for i in range(3):
+                sink.write(f"fleet/{i}/state", encode(state(i, tick + 1, tick)),
+                           10**18 + tick * 10**7)
+        forged = state(0, 10**6, 10)
+        forged.pos = (99.0, 99.0, 99.0)
+        sink.write("fleet/1/state", encode(forged), 10**18 + 10 * 10**7 + 1)
+        sink.finish()
+    run = load_run(path)
+    assert run.states[10][0].pos == (10.0, 0.0, 1.0)  # its own
+    assert run.foreign == {"fleet/1/state": 1}
+    assert report(str(path))["foreign_states"] == {"fleet/1/state": 1}
