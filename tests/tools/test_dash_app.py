@@ -1,6 +1,7 @@
 """The dashboard's zenoh side: it watches the agents' view stream, and falls back to their
 full state streams when a flying fleet publishes no views (agents run with --view-every 0)."""
 
+import contextlib
 import time
 
 import zenoh
@@ -24,16 +25,23 @@ def status(tick, seq):
                      physics_hz=1000, control_hz=100, rtf=1.0, vehicles=[0], live_agents=[0])
 
 
-def fly(views: bool, ticks: int, alive: bool = True):
-    """A fake fleet of one agent (with its liveliness token, if ``alive``) publishing states
-    (and every 10th as a view, if asked) and sim status, watched by a DashFeed; returns the
-    model and the feed."""
+@contextlib.contextmanager
+def watched_fleet():
+    """A session standing for the fleet and a DashFeed watching it: (fleet, model, feed)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
             zenoh.open(make_config(connect=[ep])) as viewer:
         model = FleetModel(ep)
         feed = DashFeed(viewer, model)
         feed._fetched = time.monotonic() + 1e9  # no configuration queries: nobody serves them
+        yield fleet, model, feed
+
+
+def fly(views: bool, ticks: int, alive: bool = True):
+    """A fake fleet of one agent (with its liveliness token, if ``alive``) publishing states
+    (and every 10th as a view, if asked) and sim status, watched by a DashFeed; returns the
+    model and the feed."""
+    with watched_fleet() as (fleet, model, feed):
         pub_state, pub_view = fleet.declare_publisher(keys.state(0)), \
             fleet.declare_publisher(keys.view(0))
         pub_status = fleet.declare_publisher(keys.SIM_STATUS)
@@ -110,12 +118,7 @@ def test_a_state_on_a_key_not_its_agents_is_not_shown():
     """Agent 0's state on agent 1's view key (or on a key in no agent's form) is nobody's: the
     dashboard (and fleet foxglove, which reads through the same feed) counts it rejected and
     shows agent 0 where its own key puts it."""
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    with zenoh.open(make_config(connect=[], listen=[ep])) as fleet, \
-            zenoh.open(make_config(connect=[ep])) as viewer:
-        model = FleetModel(ep)
-        feed = DashFeed(viewer, model)
-        feed._fetched = time.monotonic() + 1e9  # no configuration queries: nobody serves them
+    with watched_fleet() as (fleet, model, feed):
         own, other = fleet.declare_publisher(keys.view(0)), fleet.declare_publisher(keys.view(1))
         odd = fleet.declare_publisher("fleet/00/view")
         time.sleep(0.5)  # subscriptions reach the publisher
