@@ -84,12 +84,17 @@ def vehicle(agent_id: int) -> str:
 ALL_VEHICLES = "fleet/*/vehicle"
 
 
+MAX_ID = 9999  # the highest agent id (bus.messages.Id)
+
+
 def id_part(part: str) -> int | None:
     """The agent id a key part names (``fleet/<id>/...``), or None. Only the canonical
     form counts, ASCII digits without a leading zero: ``fleet/01/cmd`` or a key with a
     digit ``int()`` takes or refuses (``١``, ``²``) names no agent, so one agent has one key
     and a peer's odd key cannot raise where keys are read."""
-    if part.isascii() and part.isdigit() and (part == "0" or part[0] != "0"):
+    if part.isascii() and part.isdigit() and (part == "0" or part[0] != "0") and \
+            len(part) <= len(str(MAX_ID)) and int(part) <= MAX_ID:
+        # (the length first: int() of more than 4300 digits raises, a peer's long key too)
         return int(part)
     return None
 
@@ -114,13 +119,15 @@ def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
     return ",".join(out)
 
 
-def parse_ids(spec: str, limit: int = 9999) -> list[int]:
+def parse_ids(spec: str, limit: int = MAX_ID) -> list[int]:
     """``0-9,20`` -> [0, ..., 9, 20]; ValueError with a one-line reason."""
     ids: set[int] = set()
     for part in str(spec).split(","):
         a, sep, b = part.strip().partition("-")
         if not _ascii_digits(a) or (sep and not _ascii_digits(b)):
             raise ValueError(f"agent ids are ranges and ids like 0-9,20; bad part {part!r}")
+        if max(len(a), len(b)) > len(str(limit)):  # int() of 4300 digits or more raises
+            raise ValueError(f"bad id range {part[:20]!r}... (ids 0..{limit}, low-high)")
         lo, hi = int(a), int(b) if sep else int(a)
         if hi < lo or hi > limit:
             raise ValueError(f"bad id range {part!r} (ids 0..{limit}, low-high)")

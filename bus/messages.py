@@ -20,7 +20,7 @@ from fleetform.bus import keys
 # Any physical quantity we carry is far below 1e6 in SI units; NaN and inf fail ge/le.
 Finite = Annotated[float, Meta(ge=-1e6, le=1e6)]
 NonNeg = Annotated[float, Meta(ge=0.0, le=1e6)]
-Id = Annotated[int, Meta(ge=0, le=9999)]
+Id = Annotated[int, Meta(ge=0, le=keys.MAX_ID)]
 Seq = Annotated[int, Meta(ge=0)]
 Signature = Annotated[str, Meta(max_length=256)]  # base64 of an ECDSA P-256 signature (DER)
 Vec2 = tuple[Finite, Finite]

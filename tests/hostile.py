@@ -86,7 +86,8 @@ CONFIG_GARBAGE = [
 ODD_KEYS = ["fleet/01/cmd", "fleet/\u0661/cmd", "fleet/\u00b2/cmd", "fleet/0-01/cmd",
             "fleet/1-1/cmd", "fleet/01/state", "fleet/\u0661/view"]
 ODD_TOKENS = ["fleet/alive/agent/\u00b2", "fleet/alive/agent/01", "fleet/alive/agent/\u0661",
-              "fleet/alive/host/0-01", "fleet/alive/host/2"]
+              "fleet/alive/host/0-01", "fleet/alive/host/2", "fleet/alive/agent/" + "7" * 5000,
+              "fleet/alive/host/0-" + "9" * 5000]
 
 
 def odd(key: str, seq: int) -> bytes:

@@ -22,10 +22,11 @@ def test_an_agent_id_is_canonical_ascii_digits(part, want):
 
 
 @pytest.mark.parametrize("part", ["", "07", "00", "-1", "1-2", "\u00b2", "\u0661", "1.0",
-                                  " 1"])
+                                  " 1", "10000", "1" * 5000])
 def test_anything_else_names_no_agent(part):
     """A leading zero or a digit int() takes (Arabic-Indic) would give an agent a second
-    key; one int() refuses (superscript) raised ValueError where keys are read."""
+    key; one int() refuses (superscript, or more than 4300 digits) raised ValueError where
+    keys are read; above 9999 is no agent's id."""
     assert keys.id_part(part) is None
 
 
@@ -39,7 +40,7 @@ def test_id_of_reads_only_canonical_ids(key, want):
 
 
 @pytest.mark.parametrize("spec", ["\u00b2", "\u0661", "1-\u00b2", "x", "", "1,,2", "3-1",
-                                  "1-"])
+                                  "1-", "0-10000", "1" * 5000, "0-" + "9" * 5000])
 def test_a_bad_id_list_is_one_line(spec):
     with pytest.raises(ValueError, match=r"agent ids are ranges|bad id range") as exc:
         keys.parse_ids(spec)
