@@ -54,6 +54,7 @@ from fleetform.bus.node import (
     fetch_configs,
     held_elsewhere,
     let_transport_send,
+    linked,
     serve_configs,
     setup_logging,
     wait_linked,
@@ -503,11 +504,11 @@ class Host:
         try:  # from here on the inbox's wake-ups run: stopped on every way out
             # ask linked peers (the checks below); not linked yet, it runs on and says so
             reached = wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)
-            linked = time.monotonic()
+            linked_at = time.monotonic()
             self._late_join()
             taken = sorted(keys.id_of(k) for k in held_elsewhere(
                 self.session, lambda k: k.startswith(keys.ALIVE_PREFIX + "/agent/") and
-                keys.id_of(k) in self.nodes, linked, lambda: self.stopper.stopped))
+                keys.id_of(k) in self.nodes, linked_at, lambda: self.stopper.stopped))
             if taken:
                 raise ValueError(
                     f"agent{'s' if len(taken) > 1 else ''} {keys.ids_spec(taken)} already "
@@ -580,7 +581,7 @@ class Host:
     def _waiting_for(self) -> str:
         what = []
         sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
-        if not (list(self.session.info.routers_zid()) or list(self.session.info.peers_zid())):
+        if not linked(self.session):
             return (f"the meeting point {self.cfg.meeting} (nobody there: start a fleet with "
                     "'fleet up', or 'fleet router' + 'simd')")
         if not self.simd_live:

@@ -85,6 +85,11 @@ ALL_VEHICLES = "fleet/*/vehicle"
 
 
 MAX_ID = 9999  # the highest agent id (bus.messages.Id)
+_ID_DIGITS = len(str(MAX_ID))
+
+
+def _ascii_digits(text: str) -> bool:
+    return text.isascii() and text.isdigit()
 
 
 def id_part(part: str) -> int | None:
@@ -92,15 +97,11 @@ def id_part(part: str) -> int | None:
     form counts, ASCII digits without a leading zero: ``fleet/01/cmd`` or a key with a
     digit ``int()`` takes or refuses (``١``, ``²``) names no agent, so one agent has one key
     and a peer's odd key cannot raise where keys are read."""
-    if part.isascii() and part.isdigit() and (part == "0" or part[0] != "0") and \
-            len(part) <= len(str(MAX_ID)) and int(part) <= MAX_ID:
-        # (the length first: int() of more than 4300 digits raises, a peer's long key too)
-        return int(part)
+    # the length before int(): int() of more than 4300 digits raises, a peer's long key too
+    if _ascii_digits(part) and (part == "0" or part[0] != "0") and len(part) <= _ID_DIGITS:
+        found = int(part)
+        return found if found <= MAX_ID else None
     return None
-
-
-def _ascii_digits(text: str) -> bool:
-    return text.isascii() and text.isdigit()
 
 
 def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
@@ -140,6 +141,16 @@ def is_ids_spec(part: str) -> bool:
         return bool(part) and ids_spec(parse_ids(part)) == part
     except ValueError:
         return False
+
+
+def host_ids(part: str) -> tuple[int, ...] | None:
+    """The ids a host's key part names (``0-9,20``), or None: only the canonical form of two
+    ids or more is a host's (``0-01`` would be a second key for it; one id is a lone agent,
+    with its own keys)."""
+    if not is_ids_spec(part):
+        return None
+    ids = tuple(parse_ids(part))
+    return ids if len(ids) >= 2 else None
 
 
 def host_sensor(ids: list[int] | tuple[int, ...]) -> str:

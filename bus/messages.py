@@ -445,6 +445,16 @@ def decode(payload: bytes | memoryview, kind: type[T]) -> T:
         raise DecodeError(str(exc).splitlines()[0]) from None
 
 
+def own_state(key: str, payload: bytes | memoryview, prefix: str = "") -> State | None:
+    """The State ``payload`` holds if it arrived on its own agent's state or view key (under
+    ``prefix``, a replay's); None for garbage or a state on another key (nobody's)."""
+    try:
+        st = decode(payload, State)
+    except DecodeError:
+        return None
+    return st if keys.is_own_state_key(key, st.id, prefix) else None
+
+
 def json_schema(kind: type) -> dict:
     """JSON schema of ``kind`` with ``type: object`` at the root (what Foxglove needs)."""
     raw = msgspec.json.schema(kind)

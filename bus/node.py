@@ -146,13 +146,18 @@ def serve_configs(session: zenoh.Session,
     return qs
 
 
+def linked(session: zenoh.Session) -> bool:
+    """Whether the session is linked to a router or a peer now."""
+    return bool(list(session.info.routers_zid()) or list(session.info.peers_zid()))
+
+
 def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
                 timeout: float | None = None, on_wait: Callable[[], None] | None = None,
                 every: float = 5.0) -> bool:
     """Wait until the session is linked to a router or a peer (True), ``timeout`` s pass or
     ``should_stop()``; ``on_wait`` is called every ``every`` s of waiting (to say so)."""
     start = last = time.monotonic()
-    while not (list(session.info.routers_zid()) or list(session.info.peers_zid())):
+    while not linked(session):
         now = time.monotonic()
         if should_stop() or (timeout is not None and now - start >= timeout):
             return False

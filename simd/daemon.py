@@ -137,8 +137,8 @@ class Sim:
         self.rejects = Rejects(self.log)
         # simd only uses the faults of it (command and sensor links)
         self.book = ConfigBook(verify=cfg.verify_config)
-        self.cmd_links = CommandLinks(cfg.n, self.phys.control_hz)
-        self.sensor_links = SensorLinks(cfg.n)
+        self.cmd_links = CommandLinks(cfg.n)
+        self.sensor_links = SensorLinks()
         self.answered_prev: dict[int, int] = {}  # told to agents: who answered, up to seq
         self.hosts: dict[str, tuple[int, ...]] = {}  # live hosts of several agents, by name
         self.host_of: dict[int, str] = {}  # vehicle -> its host's name
@@ -196,9 +196,10 @@ class Sim:
             else:
                 allowed = self._cmd_ids.get(key)
                 if allowed is None:
-                    if not keys.is_ids_spec(part):  # fleet/01/cmd, fleet/1-1/cmd: no host's
+                    ids = keys.host_ids(part)  # fleet/01/cmd, fleet/1-1/cmd: nobody's
+                    if ids is None:
                         raise ValueError(f"{part!r} names no agent or host")
-                    allowed = frozenset(keys.parse_ids(part))
+                    allowed = frozenset(ids)
                     if len(self._cmd_ids) < CMD_KEYS_KEPT:  # a peer inventing keys: no more
                         self._cmd_ids[key] = allowed
                 cmds = decode(sample.payload.to_bytes(), CommandBatch).commands
@@ -238,10 +239,8 @@ class Sim:
     def _on_host(self, sample: zenoh.Sample) -> None:
         """A host of several agents came or went: batch its sensors, or stop batching."""
         name = str(sample.key_expr).rsplit("/", 1)[-1]
-        # a host's own name only (0-1, never 0-01: its batches would go to a key no host
-        # reads), of two ids or more (one agent is a lone agent, with its own keys)
-        ids = tuple(keys.parse_ids(name)) if keys.is_ids_spec(name) else ()
-        if len(ids) < 2:
+        ids = keys.host_ids(name)  # never 0-01: its batches would go to a key no host reads
+        if ids is None:
             return self.rejects.reject(str(sample.key_expr), "not a host of agent ids")
         with self.lock:
             if sample.kind == zenoh.SampleKind.PUT:

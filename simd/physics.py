@@ -146,7 +146,7 @@ class SensorLinks:
     """The sensor links simd -> agent v through the link layer: a lost sensor never reaches
     its agent, a delayed one is published when it falls due (with its own, older tick)."""
 
-    def __init__(self, n: int) -> None:
+    def __init__(self) -> None:
         self.links = LinkSet("sensor", None, peers_send=False)
 
     def send(self, sensors: list[Sensor], faults: Faults | None, t: float) -> list[Sensor]:
@@ -168,7 +168,7 @@ class CommandLinks:
     """The command links agent v -> simd through the link layer (bus/faults.py): a lost
     command leaves the vehicle on its previous input, a delayed one applies when due."""
 
-    def __init__(self, n: int, control_hz: float) -> None:
+    def __init__(self, n: int) -> None:
         self.n = n
         self.links = LinkSet("cmd", None)
         # offered with no fault on command links to a link holding nothing: what that link

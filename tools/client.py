@@ -18,6 +18,7 @@ from fleetform.bus.messages import (
     config_kind,
     decode,
     encode,
+    own_state,
 )
 from fleetform.bus.node import KeyRoutes
 from fleetform.bus.signing import ConfigSigner
@@ -115,7 +116,7 @@ class StateLog:
         self.poll()
         out = {}
         for key, b in list(self._latest_raw.items()):
-            st = _own_state(key, b)
+            st = own_state(key, b)
             if st is not None:
                 out[st.id] = st
         return out
@@ -132,18 +133,9 @@ class StateLog:
         self.poll()
         run = Run()
         for key, b in list(self._raw):
-            st = _own_state(key, b)
+            st = own_state(key, b)
             if st is not None:
                 run.states.setdefault(st.tick, {})[st.id] = st
         for m in configs:
             getattr(run, config_kind(m).plural).append(m)
         return run
-
-
-def _own_state(key: str, payload: bytes) -> State | None:
-    """The state ``payload`` holds if it is its agent's own (heard on that agent's key)."""
-    try:
-        st = decode(payload, State)
-    except DecodeError:
-        return None
-    return st if keys.is_own_state_key(key, st.id) else None

@@ -45,7 +45,7 @@ from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.tools.client import FleetClient, StateLog
 from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
-from fleetform.tools.mcapio import load_run
+from fleetform.tools.mcapio import check_output, load_run
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -237,7 +237,6 @@ class Plan:
             gains.append(f"--controller={sc.controller}")
         groups = host_groups(n, args.agents_per_process)
         if args.record:
-            from fleetform.tools.recorder import check_output  # (pulls in the scene's API)
             try:
                 check_output(args.record, overwrite=args.overwrite)
             except ValueError as exc:

@@ -75,6 +75,25 @@ def mcap_writer(stream: BinaryIO, chunk_size: int = 1 << 20) -> Writer:
 MCAP_MAGIC = b"\x89MCAP0\r\n"  # the first (and last) bytes of every MCAP file
 
 
+def split_name(path: str, index: int) -> str:
+    """``run.mcap`` -> ``run_0.mcap``, ``run_1.mcap``, ... (as rosbag2 numbers its files)."""
+    stem, dot, ext = path.rpartition(".")
+    return f"{stem}_{index}.{ext}" if dot and "/" not in ext else f"{path}_{index}"
+
+
+def check_output(path: str, split: bool = False, overwrite: bool = False) -> None:
+    """Refuse in one line (ValueError) a recording that cannot be written there, or one that
+    would replace an existing file without ``overwrite`` (``ros2 bag record`` refuses an
+    existing output too)."""
+    folder = Path(path).absolute().parent
+    if not folder.is_dir():
+        raise ValueError(f"{path}: no directory {folder} to write it in")
+    first = split_name(path, 0) if split else path
+    if not overwrite and Path(first).exists():
+        raise ValueError(f"{first} exists: pick another name, or pass --overwrite to "
+                         "replace it")
+
+
 class RecordingError(ValueError):
     """A file that is not a readable MCAP recording; one-line reason."""
 

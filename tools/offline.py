@@ -69,8 +69,8 @@ def fly(sc: Scenario, n: int | None = None, duration: float | None = None,
             why = a.book.add(msg)
             assert why is None, why
     trackers = [NeighbourTracker(i, sc.control_hz) for i in range(n)]
-    cmd_links = CommandLinks(n, sc.control_hz)
-    sensor_links = SensorLinks(n)
+    cmd_links = CommandLinks(n)
+    sensor_links = SensorLinks()
     ticks = round((duration if duration is not None else sc.duration) * sc.control_hz)
     T = ticks
     ts, pos, att, us = np.zeros(T), np.zeros((T, n, 3)), np.zeros((T, n, 3)), np.zeros((T, n, 4))

@@ -24,7 +24,6 @@ from collections.abc import Callable
 from contextlib import nullcontext
 from dataclasses import dataclass, field
 from importlib.metadata import version
-from pathlib import Path
 from typing import BinaryIO
 
 import msgspec
@@ -53,7 +52,7 @@ from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 from fleetform.scenarios.book import ConfigBook
 from fleetform.tools.argtypes import positive
-from fleetform.tools.mcapio import REPEATS_UNTIL, mcap_writer
+from fleetform.tools.mcapio import REPEATS_UNTIL, check_output, mcap_writer, split_name
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
 
@@ -220,12 +219,6 @@ class McapSink:
 
     def finish(self) -> None:
         self.writer.finish()
-
-
-def split_name(path: str, index: int) -> str:
-    """``run.mcap`` -> ``run_0.mcap``, ``run_1.mcap``, ... (as rosbag2 numbers its files)."""
-    stem, dot, ext = path.rpartition(".")
-    return f"{stem}_{index}.{ext}" if dot and "/" not in ext else f"{path}_{index}"
 
 
 class SplitSink:
@@ -482,19 +475,6 @@ def run_record(args: argparse.Namespace) -> int:
     print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
           f"({st.gaps} missing by seq)", file=sys.stderr)
     return 0
-
-
-def check_output(path: str, split: bool = False, overwrite: bool = False) -> None:
-    """Refuse in one line (ValueError) a recording that cannot be written there, or one that
-    would replace an existing file without ``overwrite`` (``ros2 bag record`` refuses an
-    existing output too)."""
-    folder = Path(path).absolute().parent
-    if not folder.is_dir():
-        raise ValueError(f"{path}: no directory {folder} to write it in")
-    first = split_name(path, 0) if split else path
-    if not overwrite and Path(first).exists():
-        raise ValueError(f"{first} exists: pick another name, or pass --overwrite to "
-                         "replace it")
 
 
 def recorder_name(text: str) -> str:

@@ -37,7 +37,7 @@ ticks = hs.lists(hs.tuples(hs.integers(0, len(RULES) - 1),  # faults in force
 @settings(max_examples=150, deadline=None)
 @given(ticks)
 def test_command_links_as_plain_links(plan):
-    fast = CommandLinks(N, 1 / DT)
+    fast = CommandLinks(N)
     plain = [FaultyLink("cmd", v, None) for v in range(N)]
     seq = [0] * N
     for tick, (k, senders, asks) in enumerate(plan):
@@ -57,7 +57,7 @@ def test_command_links_as_plain_links(plan):
 def test_a_command_from_ahead_of_the_clock_waits_as_in_a_plain_link():
     """A restarted simd's clock can be behind a command (computed for a later tick): it is
     held until then, whether it came by the shortcut or not."""
-    links = CommandLinks(2, 1 / DT)
+    links = CommandLinks(2)
     ahead = Command(seq=1, t=0.5, stamp=0, id=1, sensor_seq=1, tick=50, u=(1.0, 0, 0, 0))
     now = Command(seq=1, t=0.1, stamp=0, id=0, sensor_seq=1, tick=10, u=(2.0, 0, 0, 0))
     links.offer(ahead, None)
@@ -70,7 +70,7 @@ def test_a_command_from_ahead_of_the_clock_waits_as_in_a_plain_link():
 @settings(max_examples=150, deadline=None)
 @given(ticks)
 def test_sensor_links_as_plain_links(plan):
-    fast = SensorLinks(N)
+    fast = SensorLinks()
     plain = [FaultyLink("sensor", None, v) for v in range(N)]
     for tick, (k, fed, _) in enumerate(plan):
         t, f = tick * DT, faults(k)

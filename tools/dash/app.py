@@ -19,7 +19,7 @@ from rich.console import Console
 from rich.live import Live
 
 from fleetform.bus import keys
-from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, State, decode
+from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, decode, own_state
 from fleetform.bus.node import KeyRoutes, Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_verifier
@@ -68,11 +68,8 @@ class DashFeed:
         while (s := sub.try_recv()) is not None:
             key = str(s.key_expr)
             self.routes.seen(key)
-            try:
-                st = decode(s.payload.to_bytes(), State)
-            except DecodeError:
-                st = None
-            if st is not None and keys.is_own_state_key(key, st.id, self.prefix):
+            st = own_state(key, s.payload.to_bytes(), self.prefix)
+            if st is not None:
                 m.on_state(st, now)
                 n += 1
             else:  # garbage, or a state on a key not its agent's (fleet/3/view for agent 1)
