@@ -168,11 +168,12 @@ def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
     return True
 
 
-# A fresh session's liveliness query reaches nobody for about 0.2 s after it links
-# (measured): until a query finds some token of the fleet, or HELD_SETTLE s after linking, an
-# empty answer proves nothing. A token of one's own identity found is given HELD_WAIT s to go
-# (a process killed a moment ago, as in a restart after a crash, loses its tokens when the
-# router sees its link close).
+# A fresh session's liveliness query reaches nobody for about 0.2 s after it links, then
+# only the peers it has linked to directly so far (measured: answers naming one agent of
+# three and not the simd, 0.1-0.3 s after linking): until HELD_SETTLE s after linking, no
+# answer proves a token absent. A token of one's own identity found is given HELD_WAIT s to
+# go (a process killed a moment ago, as in a restart after a crash, loses its tokens when
+# the router sees its link close).
 HELD_SETTLE = 1.0
 HELD_WAIT = 3.0
 
@@ -186,19 +187,38 @@ def alive_tokens(session: zenoh.Session, prefix: str = "", timeout: float = 0.5)
 
 def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: float,
                    should_stop: Callable[[], bool], settle: float = HELD_SETTLE,
-                   wait: float = HELD_WAIT) -> list[str]:
+                   wait: float = HELD_WAIT,
+                   ask: Callable[[], set[str]] | None = None,
+                   now: Callable[[], float] = time.monotonic,
+                   sleep: Callable[[float], None] = time.sleep) -> list[str]:
     """The keys of the fleet's liveliness tokens (``fleet/alive/**``) that ``mine`` accepts:
-    held by another process, since this one asks before declaring its own. Asked until an
-    answer names any token of the fleet (the query reached it) or ``settle`` s after the
-    session ``linked`` (monotonic time); a token found is given ``wait`` s more to go."""
+    held by another process, since this one asks before declaring its own.
+
+    Asked every 0.1 s from ``linked`` (monotonic time, when the session linked). Only an
+    answer naming some token of the fleet counts: an empty one reached nobody (a fresh
+    session's first queries; and one now and then under load, measured: an empty answer
+    between two full ones). Until ``settle`` s after linking, an answer may be partial (the
+    peers' direct links still forming), so none proves a token absent. After it: no token of
+    the fleet heard at all, or ``mine`` absent from two answers in a row asked after it, is
+    []; a token found is given ``wait`` s more to go (a process killed a moment ago).
+    ``ask``, ``now`` and ``sleep`` stand in for the session's query and the clock in tests."""
+    ask = ask or (lambda: alive_tokens(session))
+    held: list[str] = []  # mine, in the last answer that counts
+    absent = 0  # answers in a row that count and hold none of mine
+    heard = False
     while True:
-        seen = alive_tokens(session)
-        found = sorted(k for k in seen if mine(k))
-        waited = time.monotonic() - linked
-        if should_stop() or waited >= settle + wait or \
-                (not found and (seen or waited >= settle)):
-            return found
-        time.sleep(0.1)
+        asked = now() - linked
+        seen = ask()
+        waited = now() - linked
+        if seen:
+            heard = True
+            held = sorted(k for k in seen if mine(k))
+            absent = 0 if held else absent + (asked >= settle)
+        if should_stop() or waited >= settle + wait:
+            return held
+        if waited >= settle and (not heard or absent >= 2):
+            return []
+        sleep(0.1)
 
 
 def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],

@@ -1,5 +1,7 @@
 """bus/node.py: asking every queryable (ask_all) keeps each sender's own word only; keys
-received through a wildcard are declared once each, up to a bound."""
+received through a wildcard are declared once each, up to a bound; a token held elsewhere
+(held_elsewhere) is told from the answers of a fleet still linking or a query that reached
+nobody."""
 
 import os
 import time
@@ -13,6 +15,7 @@ from fleetform.bus.node import (
     KeyRoutes,
     TransmitBatching,
     ask_all,
+    held_elsewhere,
     thread_names,
     transmit_threads,
     wait_queryable,
@@ -124,3 +127,63 @@ def test_a_zenoh_error_is_said_without_its_rust_sources():
     assert said.startswith("Can not create a new TCP listener bound to tcp/127.0.0.1:7447: "
                            "[127.0.0.1:7447: Address already in use (os error 98)]")
     assert ".rs:" not in said and ".cargo" not in said and "pick another port" in said
+
+
+class ScriptedFleet:
+    """Liveliness answers given in turn (the last one repeats), on a fake clock that each
+    answer and each pause move on by 0.1 s."""
+
+    def __init__(self, *answers: set[str]) -> None:
+        self.answers = list(answers)
+        self.t = 0.0
+        self.asked = 0
+
+    def ask(self) -> set[str]:
+        self.t += 0.1
+        self.asked += 1
+        return self.answers[min(self.asked, len(self.answers)) - 1]
+
+    def sleep(self, s: float) -> None:
+        self.t += s
+
+    def held(self, settle: float = 1.0, wait: float = 3.0) -> list[str]:
+        return held_elsewhere(None, lambda k: k == SIMD, 0.0, lambda: False, settle, wait,
+                              ask=self.ask, now=lambda: self.t, sleep=self.sleep)
+
+
+SIMD = keys.SIMD_ALIVE
+AGENTS = {f"fleet/alive/agent/{i}" for i in range(3)}
+
+
+def test_held_elsewhere_is_not_fooled_by_an_empty_answer_among_full_ones():
+    """Measured under load: a simd's token in every answer for a second, then one empty
+    answer; the old rule took it for the token gone and a second simd started."""
+    fleet = ScriptedFleet(*[AGENTS | {SIMD}] * 10, set(), AGENTS | {SIMD})
+    assert fleet.held() == [SIMD]
+    assert fleet.t >= 4.0  # given the whole wait to go, since it did not
+
+
+def test_held_elsewhere_waits_out_partial_answers_of_a_fresh_session():
+    """Measured right after linking: answers naming one agent, then all, and the simd a
+    moment later (the peers' direct links forming one by one)."""
+    fleet = ScriptedFleet(set(), {"fleet/alive/agent/1"}, AGENTS, AGENTS, AGENTS | {SIMD})
+    assert fleet.held() == [SIMD]
+
+
+def test_held_elsewhere_says_none_once_two_answers_after_settling_lack_it():
+    fleet = ScriptedFleet(AGENTS)
+    assert fleet.held() == []
+    assert 1.0 <= fleet.t < 1.6 and fleet.asked >= 2
+
+
+def test_held_elsewhere_lets_a_killed_processs_token_go():
+    """A simd killed a moment ago: its token is in the first answers, then gone."""
+    fleet = ScriptedFleet(*[AGENTS | {SIMD}] * 12, AGENTS)
+    assert fleet.held() == []
+    assert fleet.t < 3.0
+
+
+def test_held_elsewhere_to_an_empty_fleet_says_none_after_settling():
+    fleet = ScriptedFleet(set())
+    assert fleet.held() == []
+    assert 1.0 <= fleet.t < 1.5

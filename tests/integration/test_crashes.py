@@ -2,6 +2,7 @@
 its own messages. Bounds are generous: the machine may be loaded."""
 
 import signal
+import subprocess
 import time
 
 import numpy as np
@@ -48,8 +49,16 @@ def hline_error(w, altitude=1.0):
     return max(plane, float(np.max(np.abs(pos[:, 2] - altitude))))
 
 
+def exit_status(proc, timeout):
+    """``proc``'s exit status, or None if it still runs after ``timeout`` s (the caller's
+    assertion then shows its log, which a TimeoutExpired would not)."""
+    try:
+        return proc.wait(timeout)
+    except subprocess.TimeoutExpired:
+        return None
+
+
 def publish_scenario(ep, sc):
-    import subprocess
     r = subprocess.run([*FLEET, "scenario", str(sc), "--no-wait",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
@@ -103,7 +112,7 @@ def test_agent_killed_and_restarted(procs, watcher_factory, tmp_path):
     # a second agent 2 (another terminal, the same command) is refused: two agents of one
     # id would both command vehicle 2 and both speak for it to its neighbours
     dup = procs.module("agent2c", "agentd.daemon", "--id", "1-2", "-e", ep)
-    assert dup.wait(30) == 2, procs.log("agent2c")
+    assert exit_status(dup, 30) == 2, procs.log("agent2c")
     assert "agents 1-2 already flying" in procs.log("agent2c")
     assert hline_error(w) < 0.01
 
@@ -146,7 +155,7 @@ def test_simd_killed_and_restarted_resumes_every_vehicle(procs, watcher_factory,
     # a second simd on the same fleet is refused: two would both feed every agent
     dup = procs.module("simd3", "simd.daemon", "--scenario", str(sc), "--clock", clock,
                        "-e", ep)
-    assert dup.wait(30) == 2, procs.log("simd3")
+    assert exit_status(dup, 30) == 2, procs.log("simd3")
     assert "a simd already runs" in procs.log("simd3")
     assert hline_error(w) < 0.01
 
