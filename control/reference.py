@@ -6,6 +6,8 @@ Each returns (r, r', r'') as 2-vectors. Kinds and their parameters (all floats):
 - ``goto``: x0, y0 -> x, y, starting at t0, over ``duration`` s (minimum-jerk, smooth)
 - ``circle``: cx, cy, radius, period, t0, phase (rad); before t0 it holds the start point
 - ``figure8``: cx, cy, size, period, t0 (lemniscate of Gerono through the centre)
+
+Periods, durations, radii and sizes are > 0.
 """
 
 from __future__ import annotations
@@ -41,9 +43,11 @@ def check_reference(kind: str, params: Mapping[str, float]) -> dict[str, float]:
             full[k] = math.nan
         if not math.isfinite(full[k]):
             raise ReferenceError(f"reference {kind}: {k} must be a finite number, got {v!r}")
-    for name in ("period", "duration"):
+    # a negative radius or size would fly the same path half a turn on (a surprise), zero a
+    # hold: neither is what was asked for
+    for name in ("period", "duration", "radius", "size"):
         if name in full and not full[name] > 0:
-            raise ReferenceError(f"reference {kind}: {name} must be > 0")
+            raise ReferenceError(f"reference {kind}: {name} must be > 0, got {full[name]:g}")
     return full
 
 

@@ -44,3 +44,9 @@ def test_bad_references():
         check_reference("circle", {"speed": 1.0})
     with pytest.raises(ReferenceError, match="period must be > 0"):
         check_reference("circle", {"period": 0.0})
+    with pytest.raises(ReferenceError, match="radius must be > 0, got -1"):
+        check_reference("circle", {"radius": -1.0})
+    with pytest.raises(ReferenceError, match="size must be > 0, got 0"):
+        check_reference("figure8", {"size": 0.0})
+    with pytest.raises(ReferenceError, match="duration must be > 0"):
+        check_reference("goto", {"duration": -2.0})
