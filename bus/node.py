@@ -168,14 +168,19 @@ def wait_linked(session: zenoh.Session, should_stop: Callable[[], bool],
     return True
 
 
-# A fresh session's liveliness query reaches nobody for about 0.2 s after it links, then
-# only the peers it has linked to directly so far (measured: answers naming one agent of
-# three and not the simd, 0.1-0.3 s after linking): until HELD_SETTLE s after linking, no
-# answer proves a token absent. A token of one's own identity found is given HELD_WAIT s to
-# go (a process killed a moment ago, as in a restart after a crash, loses its tokens when
-# the router sees its link close).
-HELD_SETTLE = 1.0
+# What a liveliness query of the fleet's tokens answers (measured, three or ten peers, with
+# and without two busy loops beside): nothing for the first ~0.05 s after linking, then
+# mostly every token; but now and then nothing at all (about one answer in forty under load,
+# also between two full ones), and rarely only some (a lone agent's token, not the simd's
+# held by another peer: once in about six hundred answers, 0.9 s after linking; more often
+# within 0.3 s of it). So an empty answer never counts, and a token is taken as absent only
+# when two answers in a row that name others lack it, asked HELD_SETTLE s or more after
+# linking. A token of one's own identity found is given HELD_WAIT s to go (a process killed
+# a moment ago, as in a restart after a crash, loses its tokens when the router sees its
+# link close).
+HELD_SETTLE = 0.3
 HELD_WAIT = 3.0
+HELD_QUIET = 1.0  # s after linking with no token heard at all: nobody holds one
 
 
 def alive_tokens(session: zenoh.Session, prefix: str = "", timeout: float = 0.5) -> set[str]:
@@ -195,12 +200,11 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
     held by another process, since this one asks before declaring its own.
 
     Asked every 0.1 s from ``linked`` (monotonic time, when the session linked). Only an
-    answer naming some token of the fleet counts: an empty one reached nobody (a fresh
-    session's first queries; and one now and then under load, measured: an empty answer
-    between two full ones). Until ``settle`` s after linking, an answer may be partial (the
-    peers' direct links still forming), so none proves a token absent. After it: no token of
-    the fleet heard at all, or ``mine`` absent from two answers in a row asked after it, is
-    []; a token found is given ``wait`` s more to go (a process killed a moment ago).
+    answer naming some token of the fleet counts (an empty one reached nobody), and an
+    answer may lack tokens that are there (HELD_SETTLE's note): ``mine`` is absent, [], once
+    two answers in a row asked ``settle`` s or more after linking lack it, or when nothing
+    at all is heard for HELD_QUIET s (an empty fleet). A token found is given ``wait`` s
+    more to go.
     ``ask``, ``now`` and ``sleep`` stand in for the session's query and the clock in tests."""
     ask = ask or (lambda: alive_tokens(session))
     held: list[str] = []  # mine, in the last answer that counts
@@ -216,7 +220,7 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
             absent = 0 if held else absent + (asked >= settle)
         if should_stop() or waited >= settle + wait:
             return held
-        if waited >= settle and (not heard or absent >= 2):
+        if (waited >= settle and absent >= 2) or (not heard and waited >= HELD_QUIET):
             return []
         sleep(0.1)
 

@@ -12,6 +12,9 @@ import zenoh
 from fleetform.bus import keys
 from fleetform.bus.messages import ConfigHeld, encode
 from fleetform.bus.node import (
+    HELD_QUIET,
+    HELD_SETTLE,
+    HELD_WAIT,
     KeyRoutes,
     TransmitBatching,
     ask_all,
@@ -146,9 +149,9 @@ class ScriptedFleet:
     def sleep(self, s: float) -> None:
         self.t += s
 
-    def held(self, settle: float = 1.0, wait: float = 3.0) -> list[str]:
-        return held_elsewhere(None, lambda k: k == SIMD, 0.0, lambda: False, settle, wait,
-                              ask=self.ask, now=lambda: self.t, sleep=self.sleep)
+    def held(self) -> list[str]:
+        return held_elsewhere(None, lambda k: k == SIMD, 0.0, lambda: False, ask=self.ask,
+                              now=lambda: self.t, sleep=self.sleep)
 
 
 SIMD = keys.SIMD_ALIVE
@@ -160,20 +163,27 @@ def test_held_elsewhere_is_not_fooled_by_an_empty_answer_among_full_ones():
     answer; the old rule took it for the token gone and a second simd started."""
     fleet = ScriptedFleet(*[AGENTS | {SIMD}] * 10, set(), AGENTS | {SIMD})
     assert fleet.held() == [SIMD]
-    assert fleet.t >= 4.0  # given the whole wait to go, since it did not
+    assert fleet.t >= HELD_SETTLE + HELD_WAIT  # given the whole wait to go: it did not
+
+
+def test_held_elsewhere_is_not_fooled_by_one_partial_answer():
+    """Measured under load, rarely: an answer naming one agent only, among full ones."""
+    fleet = ScriptedFleet(*[AGENTS | {SIMD}] * 5, {"fleet/alive/agent/1"}, AGENTS | {SIMD})
+    assert fleet.held() == [SIMD]
 
 
 def test_held_elsewhere_waits_out_partial_answers_of_a_fresh_session():
-    """Measured right after linking: answers naming one agent, then all, and the simd a
-    moment later (the peers' direct links forming one by one)."""
-    fleet = ScriptedFleet(set(), {"fleet/alive/agent/1"}, AGENTS, AGENTS, AGENTS | {SIMD})
+    """Measured right after linking: nothing, an answer naming one agent, then all agents
+    without the simd held by another peer, and the simd with the next (the peers' direct
+    links forming one by one)."""
+    fleet = ScriptedFleet(set(), {"fleet/alive/agent/1"}, AGENTS, AGENTS | {SIMD})
     assert fleet.held() == [SIMD]
 
 
 def test_held_elsewhere_says_none_once_two_answers_after_settling_lack_it():
     fleet = ScriptedFleet(AGENTS)
     assert fleet.held() == []
-    assert 1.0 <= fleet.t < 1.6 and fleet.asked >= 2
+    assert HELD_SETTLE <= fleet.t < HELD_SETTLE + 0.6 and fleet.asked >= 2
 
 
 def test_held_elsewhere_lets_a_killed_processs_token_go():
@@ -186,4 +196,4 @@ def test_held_elsewhere_lets_a_killed_processs_token_go():
 def test_held_elsewhere_to_an_empty_fleet_says_none_after_settling():
     fleet = ScriptedFleet(set())
     assert fleet.held() == []
-    assert 1.0 <= fleet.t < 1.5
+    assert HELD_QUIET <= fleet.t < HELD_QUIET + 0.5
