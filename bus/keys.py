@@ -176,10 +176,17 @@ def agent_alive(agent_id: int) -> str:
     return f"fleet/alive/agent/{agent_id}"
 
 
-def id_of(key: str) -> int | None:
-    """The agent id in ``fleet/<id>/...`` or ``fleet/alive/agent/<id>``, else None."""
-    parts = str(key).split("/")
-    for cand in (parts[1] if len(parts) > 2 else "", parts[-1]):
-        if (found := id_part(cand)) is not None:
-            return found
+def id_of(key: str, prefix: str = "") -> int | None:
+    """The agent id of an agent's key, ``fleet/<id>/<kind>``, or of its token,
+    ``fleet/alive/agent/<id>`` (under ``prefix``, a replay's), else None. Nothing else names
+    an agent: not ``fleet/alive/agent/x/1`` nor ``fleet/1/state/x`` (a peer's token
+    ``fleet/alive/agent/x/.../1`` once kept agent 1 from starting: taken as its id)."""
+    key = str(key)
+    if not key.startswith(prefix):
+        return None
+    parts = key[len(prefix):].split("/")
+    if len(parts) == 3 and parts[0] == "fleet":
+        return id_part(parts[1])
+    if len(parts) == 4 and parts[:3] == ["fleet", "alive", "agent"]:
+        return id_part(parts[3])
     return None

@@ -1,6 +1,8 @@
 """A hostile publisher for tests: floods every key a fleet subscribes with malformed input
 (bad JSON, wrong types and shapes, NaN, inf, absurd magnitudes, unknown ids, stale seq,
-replayed duplicates) for a bounded time, then stops. Loopback only (the endpoint given).
+replayed duplicates), fresh messages on keys in no agent's form, odd and churning liveliness
+tokens, and queries with payloads, for a bounded time, then stops. Loopback only (the
+endpoint given).
 
     python -m tests.hostile ENDPOINT SECONDS RATE N_AGENTS
 """
@@ -84,10 +86,22 @@ CONFIG_GARBAGE = [
 # takes or refuses, a range that is one id): well-formed, fresh messages on them must reach
 # no vehicle and no agent, and odd liveliness tokens must break no reader.
 ODD_KEYS = ["fleet/01/cmd", "fleet/\u0661/cmd", "fleet/\u00b2/cmd", "fleet/0-01/cmd",
-            "fleet/1-1/cmd", "fleet/01/state", "fleet/\u0661/view"]
+            "fleet/1-1/cmd", "fleet/01/state", "fleet/\u0661/view",
+            # an agent's key with more after it, or a thousand parts between
+            "fleet/1/state/state", "fleet/1/cmd/cmd", "fleet/1/x/state", "fleet/0-1/cmd/cmd",
+            "fleet/1/" + "x/" * 1000 + "cmd", "fleet/1/" + "x/" * 1000 + "state"]
 ODD_TOKENS = ["fleet/alive/agent/\u00b2", "fleet/alive/agent/01", "fleet/alive/agent/\u0661",
               "fleet/alive/host/0-01", "fleet/alive/host/2", "fleet/alive/agent/" + "7" * 5000,
-              "fleet/alive/host/0-" + "9" * 5000]
+              "fleet/alive/host/0-" + "9" * 5000, "fleet/alive/agent/1/x",
+              "fleet/alive/agent/" + "x/" * 1000 + "1"]
+# Tokens in the grammar for agents and hosts that no fleet of a few has, declared and
+# undeclared over and over (50 times a second each while the flood runs).
+CHURN_TOKENS = ["fleet/alive/agent/77", "fleet/alive/host/70-71", "fleet/alive/agent/9999",
+                "fleet/alive/recorder/x"]
+# Queries on every queryable of a fleet, with payloads and parameters no answer uses.
+QUERIES = ["fleet/**", "fleet/*/config", "fleet/1/vehicle", "fleet/topology?x=1;y",
+           "fleet/faults", "fleet/alive/**"]
+QUERY_PAYLOADS = [b"", b"{not json", b"\xff" * 3000, b'{"version": 1e999}']
 
 
 def odd(key: str, seq: int) -> bytes:
@@ -118,8 +132,20 @@ def main() -> int:
         cpubs = {k: s.declare_publisher(k) for k in set(CONFIG_KEYS)}
         opubs = {k: s.declare_publisher(k) for k in ODD_KEYS}
         tokens = [s.liveliness().declare_token(k) for k in ODD_TOKENS]  # noqa: F841 - held
+        churn: list[zenoh.LivelinessToken] = []
         t0 = time.monotonic()
+        rounds = 0
         while time.monotonic() - t0 < seconds:
+            rounds += 1
+            if churn:
+                for t in churn:
+                    t.undeclare()
+                churn = []
+            else:
+                churn = [s.liveliness().declare_token(k) for k in CHURN_TOKENS]
+            if rounds % 10 == 0:
+                s.get(QUERIES[rng.randrange(len(QUERIES))], lambda _reply: None,
+                      payload=QUERY_PAYLOADS[rng.randrange(len(QUERY_PAYLOADS))], timeout=1.0)
             for _ in range(max(int(rate / 100), 1)):
                 if rng.random() < 0.05:
                     k = ODD_KEYS[rng.randrange(len(ODD_KEYS))]

@@ -34,9 +34,19 @@ def test_anything_else_names_no_agent(part):
     ("fleet/3/state", 3), ("fleet/alive/agent/12", 12), ("fleet/alive/agent/0", 0),
     ("fleet/01/cmd", None), ("fleet/alive/agent/\u00b2", None),
     ("fleet/alive/agent/\u0661", None), ("fleet/topology", None), ("sim/status", None),
+    # more parts than an agent's key or token has: nobody's (the hostile flood's tokens)
+    ("fleet/alive/agent/" + "x/" * 1000 + "1", None), ("fleet/alive/agent/x/1", None),
+    ("fleet/alive/agent/1/x", None), ("fleet/1/state/state", None), ("fleet/x/1", None),
+    ("fleet/alive/host/2", None), ("fleet/alive/simd", None), ("x/fleet/1/state", None),
 ])
 def test_id_of_reads_only_canonical_ids(key, want):
     assert keys.id_of(key) == want
+
+
+def test_id_of_under_a_prefix_reads_the_key_below_it():
+    assert keys.id_of("replay/fleet/alive/agent/4", "replay/") == 4
+    assert keys.id_of("replay/fleet/2/view", "replay/") == 2
+    assert keys.id_of("fleet/alive/agent/4", "replay/") is None
 
 
 @pytest.mark.parametrize("spec", ["\u00b2", "\u0661", "1-\u00b2", "x", "", "1,,2", "3-1",

@@ -51,7 +51,8 @@ class DashFeed:
         self.alive_q: queue.SimpleQueue = queue.SimpleQueue()
         self.alive = session.liveliness().declare_subscriber(
             prefix + keys.AGENT_ALIVE, lambda s: self.alive_q.put(
-                (keys.id_of(str(s.key_expr)), s.kind == zenoh.SampleKind.PUT)), history=True)
+                (keys.id_of(str(s.key_expr), prefix), s.kind == zenoh.SampleKind.PUT)),
+            history=True)
         self.session = session
         self.routes = KeyRoutes(session)  # the state and view keys, each declared once
         self._fetched = 0.0
