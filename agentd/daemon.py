@@ -71,6 +71,7 @@ LOCKSTEP_WAIT = 3.0  # s of wall time to wait for a live neighbour's previous-ti
 RING = 64  # neighbour states zenoh buffers per neighbour between two ticks
 CMD_CHUNK = 16  # realtime: a host sends its commands in messages of at most this many agents
 REFETCH = 0.25  # s between asks for configuration the fleet has and this host lacks
+REFETCH_JOIN = 2.5  # s a stopping host waits for an ask under way (4 kinds, 0.5 s each)
 
 
 def identity(ids: tuple[int, ...]) -> str:
@@ -501,6 +502,7 @@ class Host:
 
     def run(self) -> int:
         self._declare()
+        refetch = None
         try:  # from here on the inbox's wake-ups run: stopped on every way out
             # ask linked peers (the checks below); not linked yet, it runs on and says so
             reached = wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)
@@ -516,7 +518,8 @@ class Host:
                     f"{keys.agent_alive(taken[0])}): two agents of one id would both command its "
                     f"vehicle; stop that one first, or start other --id")
             self._declare_tokens()
-            threading.Thread(target=self._refetch_loop, name="late-join", daemon=True).start()
+            refetch = threading.Thread(target=self._refetch_loop, name="late-join", daemon=True)
+            refetch.start()
             self.log.info("%s up (meeting point %s%s)", f"agent {self.ids[0]}" if self.single
                           else f"{len(self.ids)} agents {keys.ids_spec(self.ids)}",
                           self.cfg.meeting, "" if reached else ": not reached yet")
@@ -542,6 +545,11 @@ class Host:
                     self._tick(sensors, answered, lockstep)
         finally:
             self.inbox.close()
+            if refetch is not None:
+                # before the session closes: a query racing the close raised in that thread
+                # ("Already mutably borrowed", zenoh-python), a traceback at every stop
+                self.stopper.event.set()
+                refetch.join(REFETCH_JOIN)
         return 0
 
     def _flying(self) -> bool:
@@ -568,8 +576,11 @@ class Host:
             if missing:
                 try:
                     self._late_join()
-                except zenoh.ZError:
-                    return  # session closed
+                except (zenoh.ZError, RuntimeError) as exc:
+                    if self.stopper.stopped:
+                        return  # the session is closing under the query
+                    self.log.warning("asking the fleet for its configuration failed (%s); "
+                                     "asking again", exc)
 
     def _known(self, kind: str) -> list:
         """Every message of a kind any hosted agent holds (the fleet's agreed configuration,

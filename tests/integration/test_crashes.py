@@ -209,3 +209,25 @@ def test_meeting_point_holder_killed(procs, watcher_factory, tmp_path):
     assert not late.latest
     procs.module("router2", "tools.cli", "router", "-l", ep)
     late.wait_for(lambda: len(late.latest) == 3, 20, "the fleet, seen through the new router")
+
+
+def test_unconfigured_agent_stopped_after_its_router_stops_cleanly(procs):
+    """An agentd still asking the fleet for its configuration, stopped a moment after its
+    router: it printed a traceback ("Already mutably borrowed": its late-join thread's query
+    raced the session's close) in 8 of 10 stops. Now it exits 0, its log clean."""
+    for round_ in range(3):
+        ep = f"tcp/127.0.0.1:{free_port()}"
+        router = procs.module(f"router{round_}", "tools.cli", "router", "-l", ep)
+        agent = procs.module(f"agent{round_}", "agentd.daemon", "--id", "1", "-e", ep)
+        deadline = time.monotonic() + 30
+        while "agent 1 up" not in procs.log(f"agent{round_}"):
+            assert agent.poll() is None and time.monotonic() < deadline, \
+                procs.log(f"agent{round_}")
+            time.sleep(0.1)
+        time.sleep(1.0)  # asking for a formation and a topology, every 0.25 s
+        router.send_signal(signal.SIGINT)
+        time.sleep(0.1 * round_)
+        agent.send_signal(signal.SIGINT)
+        assert exit_status(agent, 30) == 0, procs.log(f"agent{round_}")
+        assert "Traceback" not in procs.log(f"agent{round_}"), procs.log(f"agent{round_}")
+        assert exit_status(router, 30) is not None
