@@ -3,13 +3,11 @@ does, and waits for a subscriber rather than publish to nobody; a dashboard and 
 started beside it see the recorded fleet."""
 
 import re
-import subprocess
 import time
 
 import pytest
 
 from fleetform.bus.messages import State, decode
-from fleetform.tools.harness import module_argv
 from fleetform.tools.mcapio import records
 from tests.conftest import free_port
 
@@ -32,13 +30,17 @@ def test_replay_alone_then_dash_and_record_meet_it(procs, tmp_path, lockstep_rec
     while "replay: " not in procs.log("replay").split("waiting")[-1] and \
             time.monotonic() < deadline:
         time.sleep(0.05)  # the recorder met it, so the replay began
-    dash = subprocess.run(module_argv("tools.cli", "dash", "--plain", "--plain-every", "1",
-                                      "--duration", "6", "-e", ep),
-                          capture_output=True, text=True, timeout=60)
-    assert dash.returncode == 0, dash.stderr
-    assert "waiting for fleet" not in dash.stdout.splitlines()[-1]
-    assert re.search(r"^0\s+(flying|holding)", dash.stdout, re.M), dash.stdout[-2000:]
+    # the dashboard watches the whole replay (however long the recording's quiet start:
+    # a fixed window of a few seconds once fell in it, in CI), then is stopped
+    dash = procs.module("dash", "tools.cli", "dash", "--plain", "--plain-every", "1",
+                        "--duration", "300", "-e", ep)
     assert replay.wait(120) == 0, procs.log("replay")
+    time.sleep(1.5)  # a frame or more after the last state
+    assert dash.poll() is None, procs.log("dash")
+    procs.stop(["dash"], timeout=10)
+    frames = procs.log("dash")
+    assert re.search(r"^0\s+(flying|holding)", frames, re.M), frames[-2000:]
+    assert "Traceback" not in frames, frames[-2000:]
     procs.stop(["recorder"], timeout=30)
     replayed = [r.data for r in records(lockstep_recording) if r.topic.endswith("/state")]
     got = [r.data for r in records(rerec) if r.topic.endswith("/state")]
