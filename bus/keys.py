@@ -176,6 +176,9 @@ def agent_alive(agent_id: int) -> str:
     return f"fleet/alive/agent/{agent_id}"
 
 
+_AGENT_TOKEN_PARTS = AGENT_ALIVE.split("/")[:3]  # fleet, alive, agent
+
+
 def id_of(key: str, prefix: str = "") -> int | None:
     """The agent id of an agent's key, ``fleet/<id>/<kind>``, or of its token,
     ``fleet/alive/agent/<id>`` (under ``prefix``, a replay's), else None. Nothing else names
@@ -185,8 +188,8 @@ def id_of(key: str, prefix: str = "") -> int | None:
     if not key.startswith(prefix):
         return None
     parts = key[len(prefix):].split("/")
-    if len(parts) == 3 and parts[0] == "fleet":
+    if len(parts) == 3 and parts[0] == PREFIX:
         return id_part(parts[1])
-    if len(parts) == 4 and parts[:3] == ["fleet", "alive", "agent"]:
+    if len(parts) == 4 and parts[:3] == _AGENT_TOKEN_PARTS:
         return id_part(parts[3])
     return None
