@@ -397,11 +397,14 @@ class Host:
                         n.last_sensor_seq = 0
                 return
             j = keys.id_of(key)
-            if j is None:
+            if j is None or (j in self.nodes and not alive):
+                # a host's own agents live as long as it does: Zenoh tells a token's holder
+                # that it went when another session's copy of it goes (measured), which
+                # made co-hosted neighbours drop one another for good
                 return
             for n in self.nodes.values():
                 n.neighbours.alive(j, alive)
-            if not alive and j not in self.nodes:
+            if not alive:
                 self.log.warning("agent %d is gone (liveliness)", j)
 
     # -- receiving a tick ------------------------------------------------------------------
