@@ -96,7 +96,7 @@ def test_odd_liveliness_tokens_stop_no_daemon_from_starting(procs, tmp_path):
 
 
 def test_a_peer_copying_a_hosted_agents_token_changes_nothing(procs, watcher_factory, tmp_path):
-    """A peer declares agent 1's own token and undeclares it, over and over, while a host of
+    """A peer declares agent 1's own token and undeclares it, 25 times a second, while a host of
     the three agents flies the paper: Zenoh tells the holder of a token that it went when a
     copy of it goes (measured: the holder's own subscriber gets the DELETE, other sessions
     nothing), so agents 0 and 2 dropped their co-hosted neighbour 1 for the rest of the
@@ -115,22 +115,24 @@ def test_a_peer_copying_a_hosted_agents_token_changes_nothing(procs, watcher_fac
     w.wait_connected()
     rec = tmp_path / "copy.mcap"
     fleet = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
-                         "--duration", "20", "--meeting", ep, "--record", str(rec))
+                         "--duration", "30", "--meeting", ep, "--record", str(rec))
     w.wait_for(lambda: w.status is not None and w.status.t > 0.5, 60, "the fleet flying")
     copies = 0
     with zenoh.open(make_config(connect=[ep])) as s:
-        while fleet.poll() is None and copies < 2000:
+        while fleet.poll() is None and copies < 5000:
             token = s.liveliness().declare_token(keys.agent_alive(1))
-            time.sleep(0.05)
+            time.sleep(0.02)
             token.undeclare()
             copies += 1
-            time.sleep(0.05)
+            time.sleep(0.02)
     assert fleet.wait(300) == 0, procs.log("fleet")
-    assert copies >= 10  # the copy came and went many times during the flight
+    # the copy came and went many times during the flight (30 sim s: 1.5 s of wall time at
+    # 20x, the fastest lockstep measured here)
+    assert copies >= 10, copies
     states = {}
     for r in records(rec):
         if r.topic.endswith("/state"):
             st = decode(r.data, State)
             states.setdefault(st.tick, {})[st.id] = st
     pos = np.array([[states[k][i].pos for i in range(3)] for k in sorted(states)])
-    assert np.array_equal(pos, fly(scenarios.load("paper"), duration=20.0).pos)
+    assert np.array_equal(pos, fly(scenarios.load("paper"), duration=30.0).pos)
