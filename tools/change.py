@@ -35,7 +35,7 @@ from fleetform.bus.messages import (
     make_version,
     version_counter,
 )
-from fleetform.bus.node import HELD_SETTLE, Stopper, fetch_configs, wait_linked
+from fleetform.bus.node import HELD_QUIET, Stopper, fetch_configs, wait_linked
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_signer, profile_verifier
 from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
@@ -93,8 +93,9 @@ class Change:
     def _settle(self, timeout: float = SETTLE) -> dict[int, dict[str, set[int]]]:
         """Wait until every live agent answers for what it holds (a fresh session learns
         the agents' queryables a moment after it links; a query sent before reaches no
-        one). Returns what they hold; early when no agent is there (no token found
-        ``HELD_SETTLE`` s after linking: a fresh query reaches no one for a moment)."""
+        one). Returns what they hold; early when no agent is there (no token heard
+        ``HELD_QUIET`` s after linking: a fresh query reaches no one for a moment, and an
+        answer under load is now and then empty)."""
         deadline = min(time.monotonic() + timeout, self.deadline)
         while True:
             held = configs_held_by_kind(self.session, timeout=0.3)
@@ -104,7 +105,7 @@ class Change:
             if (live and live <= held.keys() and self.agents.heard_all()) \
                     or time.monotonic() >= deadline:
                 return held
-            if not live and not held and time.monotonic() - self._linked >= HELD_SETTLE \
+            if not live and not held and time.monotonic() - self._linked >= HELD_QUIET \
                     and self.agents.heard_all():
                 return held
             time.sleep(0.05)
