@@ -1,8 +1,21 @@
-"""Fixtures shared by the integration tests."""
+"""Fixtures and helpers shared by the integration tests."""
 
+import numpy as np
 import pytest
 
+from fleetform.bus.messages import State, decode
+from fleetform.tools.mcapio import records
 from tests.conftest import Procs, free_port
+
+
+def recorded_positions(path, n=3):
+    """Every recorded tick's positions of agents 0..n-1, from their states (ticks, n, 3)."""
+    states = {}
+    for r in records(path):
+        if r.topic.endswith("/state"):
+            st = decode(r.data, State)
+            states.setdefault(st.tick, {})[st.id] = st
+    return np.array([[states[k][i].pos for i in range(n)] for k in sorted(states)])
 
 
 @pytest.fixture(scope="session")

@@ -14,20 +14,27 @@ from fleetform.scenarios import scenario as scenarios
 from fleetform.tools.mcapio import records
 from fleetform.tools.offline import fly
 from tests.conftest import free_port
+from tests.integration.conftest import recorded_positions
 
 pytestmark = pytest.mark.integration
 
 
-def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
+def flying_paper(procs, watcher_factory, rec, *up_args):
+    """A router, a watcher on it and `fleet up` of the paper in lockstep for 30 s recorded to
+    ``rec``, flying: (endpoint, watcher, the fleet up process)."""
     ep = f"tcp/127.0.0.1:{free_port()}"
     procs.module("router", "tools.cli", "router", "-l", ep)
     w = watcher_factory(ep)
     w.wait_connected()
-    rec = tmp_path / "hostile.mcap"
     fleet = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
-                        "--duration", "30", "--meeting", ep, "--record", str(rec),
-                         "--agents-per-process", "2")
+                         "--duration", "30", "--meeting", ep, "--record", str(rec), *up_args)
     w.wait_for(lambda: w.status is not None and w.status.t > 0.5, 60, "the fleet flying")
+    return ep, w, fleet
+
+
+def test_flood_of_garbage_changes_nothing(procs, watcher_factory, tmp_path):
+    rec = tmp_path / "hostile.mcap"
+    ep, w, fleet = flying_paper(procs, watcher_factory, rec, "--agents-per-process", "2")
     flood = procs.start("hostile", [sys.executable, "-m", "tests.hostile", ep, "60", "1500", "3"])
     assert fleet.wait(300) == 0, procs.log("fleet")
     flood_alive_at_end = flood.poll() is None
@@ -109,14 +116,8 @@ def test_a_peer_copying_a_hosted_agents_token_changes_nothing(procs, watcher_fac
     from fleetform.bus import keys
     from fleetform.bus.session import make_config
 
-    ep = f"tcp/127.0.0.1:{free_port()}"
-    procs.module("router", "tools.cli", "router", "-l", ep)
-    w = watcher_factory(ep)
-    w.wait_connected()
     rec = tmp_path / "copy.mcap"
-    fleet = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "--no-router", "-q",
-                         "--duration", "30", "--meeting", ep, "--record", str(rec))
-    w.wait_for(lambda: w.status is not None and w.status.t > 0.5, 60, "the fleet flying")
+    ep, _w, fleet = flying_paper(procs, watcher_factory, rec)
     copies = 0
     with zenoh.open(make_config(connect=[ep])) as s:
         while fleet.poll() is None and copies < 5000:
@@ -129,10 +130,5 @@ def test_a_peer_copying_a_hosted_agents_token_changes_nothing(procs, watcher_fac
     # the copy came and went many times during the flight (30 sim s: 1.5 s of wall time at
     # 20x, the fastest lockstep measured here)
     assert copies >= 10, copies
-    states = {}
-    for r in records(rec):
-        if r.topic.endswith("/state"):
-            st = decode(r.data, State)
-            states.setdefault(st.tick, {})[st.id] = st
-    pos = np.array([[states[k][i].pos for i in range(3)] for k in sorted(states)])
-    assert np.array_equal(pos, fly(scenarios.load("paper"), duration=30.0).pos)
+    ref = fly(scenarios.load("paper"), duration=30.0)
+    assert np.array_equal(recorded_positions(rec), ref.pos)

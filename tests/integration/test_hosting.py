@@ -12,6 +12,7 @@ from fleetform.tools.harness import module_argv
 from fleetform.tools.offline import fly
 from fleetform.topology.formations import formation_error, formation_offsets
 from tests.conftest import free_port
+from tests.integration.conftest import recorded_positions
 
 pytestmark = pytest.mark.integration
 
@@ -84,21 +85,13 @@ def test_each_hosted_agent_is_its_own_node(procs, watcher_factory, tmp_path):
 def test_one_process_per_agent_gives_the_same_numbers(procs, tmp_path):
     """The paper in lockstep with one agentd per agent: bit for bit the in-process fleet (the
     default, one host of three, is checked in test_lockstep.py)."""
-    from fleetform.bus.messages import State, decode
-    from fleetform.tools.mcapio import records
     out = tmp_path / "k1.mcap"
     p = procs.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--duration",
                      "15", "--agents-per-process", "1", "--meeting",
                      f"tcp/127.0.0.1:{free_port()}", "--record", str(out))
     assert p.wait(300) == 0, procs.log("fleet")
-    states = {}
-    for r in records(out):
-        if r.topic.endswith("/state"):
-            st = decode(r.data, State)
-            states.setdefault(st.tick, {})[st.id] = st
-    pos = np.array([[states[k][i].pos for i in range(3)] for k in sorted(states)])
     ref = fly(scenarios.load("paper"), duration=15.0)
-    assert np.array_equal(pos, ref.pos)
+    assert np.array_equal(recorded_positions(out), ref.pos)
 
 
 def test_fleet_up_a_hundred_agents(procs, tmp_path):

@@ -7,24 +7,14 @@ import subprocess
 import numpy as np
 import pytest
 
-from fleetform.bus.messages import State, decode
 from fleetform.scenarios import scenario as scenarios
 from fleetform.tools.harness import module_argv
-from fleetform.tools.mcapio import records
 from fleetform.tools.offline import fly
 from tests.conftest import free_port
+from tests.integration.conftest import recorded_positions
 from tests.integration.test_hosting import HOLD6, line_error
 
 pytestmark = pytest.mark.integration
-
-
-def recorded_positions(path):
-    states = {}
-    for r in records(path):
-        if r.topic.endswith("/state"):
-            st = decode(r.data, State)
-            states.setdefault(st.tick, {})[st.id] = st
-    return np.array([[states[k][i].pos for i in range(3)] for k in sorted(states)])
 
 
 @pytest.mark.parametrize("secure", [False, True], ids=["plain", "secured"])
