@@ -123,11 +123,12 @@ def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
 def parse_ids(spec: str, limit: int = MAX_ID) -> list[int]:
     """``0-9,20`` -> [0, ..., 9, 20]; ValueError with a one-line reason."""
     ids: set[int] = set()
+    digits = len(str(limit))
     for part in str(spec).split(","):
         a, sep, b = part.strip().partition("-")
         if not _ascii_digits(a) or (sep and not _ascii_digits(b)):
             raise ValueError(f"agent ids are ranges and ids like 0-9,20; bad part {part!r}")
-        if max(len(a), len(b)) > len(str(limit)):  # int() of 4300 digits or more raises
+        if max(len(a), len(b)) > digits:  # int() of 4300 digits or more raises
             raise ValueError(f"bad id range {part[:20]!r}... (ids 0..{limit}, low-high)")
         lo, hi = int(a), int(b) if sep else int(a)
         if hi < lo or hi > limit:
@@ -147,10 +148,11 @@ def host_ids(part: str) -> tuple[int, ...] | None:
     """The ids a host's key part names (``0-9,20``), or None: only the canonical form of two
     ids or more is a host's (``0-01`` would be a second key for it; one id is a lone agent,
     with its own keys)."""
-    if not is_ids_spec(part):
+    try:
+        ids = parse_ids(part)  # once: is_ids_spec would parse it a second time
+    except ValueError:
         return None
-    ids = tuple(parse_ids(part))
-    return ids if len(ids) >= 2 else None
+    return tuple(ids) if len(ids) >= 2 and ids_spec(ids) == part else None
 
 
 def host_sensor(ids: list[int] | tuple[int, ...]) -> str:

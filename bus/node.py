@@ -192,7 +192,7 @@ def alive_tokens(session: zenoh.Session, prefix: str = "", timeout: float = 0.5)
 
 def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: float,
                    should_stop: Callable[[], bool], settle: float = HELD_SETTLE,
-                   wait: float = HELD_WAIT,
+                   wait: float = HELD_WAIT, quiet: float = HELD_QUIET,
                    ask: Callable[[], set[str]] | None = None,
                    now: Callable[[], float] = time.monotonic,
                    sleep: Callable[[float], None] = time.sleep) -> list[str]:
@@ -203,9 +203,9 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
     answer naming some token of the fleet counts (an empty one reached nobody), and an
     answer may lack tokens that are there (HELD_SETTLE's note): ``mine`` is absent, [], once
     two answers in a row asked ``settle`` s or more after linking lack it, or when nothing
-    at all is heard for HELD_QUIET s (an empty fleet). A token found is given ``wait`` s
-    more to go.
-    ``ask``, ``now`` and ``sleep`` stand in for the session's query and the clock in tests."""
+    at all is heard for ``quiet`` s (an empty fleet). A token found is given ``wait`` s
+    more to go. ``ask``, ``now`` and ``sleep`` stand in for the session's query and the
+    clock in tests."""
     ask = ask or (lambda: alive_tokens(session))
     held: list[str] = []  # mine, in the last answer that counts
     absent = 0  # answers in a row that count and hold none of mine
@@ -220,7 +220,7 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
             absent = 0 if held else absent + (asked >= settle)
         if should_stop() or waited >= settle + wait:
             return held
-        if (waited >= settle and absent >= 2) or (not heard and waited >= HELD_QUIET):
+        if (waited >= settle and absent >= 2) or (not heard and waited >= quiet):
             return []
         sleep(0.1)
 
