@@ -227,7 +227,7 @@ class AgentNode:
             self.host.log.info("agent %d stopped listening to agent %d", self.id, j)
 
     def drain(self) -> None:
-        """Move what arrived since the last tick into the tracker (lock held): hosted
+        """Move what arrived since the last drain into the tracker (lock held): hosted
         neighbours' states handed over, and what the remote neighbours' channels hold.
 
         Neighbour states wait in zenoh's ring channels, not Python callbacks: a callback costs
@@ -497,11 +497,18 @@ class Host:
             out = [n.report() for n in nodes]
         for n, st in zip(nodes, out, strict=True):
             n.publish(st, self.cfg.view_every)
-        if not self.single:
-            with self.lock:
-                for st in out:
-                    for i in self.listeners.get(st.id, ()):
-                        self.nodes[i].hand(st)
+        with self.lock:
+            for st in out:
+                for i in self.listeners.get(st.id, ()):
+                    self.nodes[i].hand(st)
+            if not lockstep:
+                # realtime: what arrived during this tick is taken now, while nobody waits
+                # on this host, not between the next sensor and its commands (the link layer
+                # takes a state by the tick it was sent at, not by when it was drained).
+                # Not in lockstep: it would hold back this tick's states, which a batching
+                # host sends only when it blocks (measured: "Threads")
+                for n in nodes:
+                    n.drain()
 
     def run(self) -> int:
         self._declare()
