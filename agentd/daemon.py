@@ -330,6 +330,7 @@ class Host:
         self.t = 0.0  # sim time of the last tick
         self._cmd_seq = 0
         self._last_batch_seq = 0
+        self._subs_key: tuple | None = None  # the hosted books' state at the last sync
         self.tx_batching = TransmitBatching()
 
     # -- zenoh entities ------------------------------------------------------------------
@@ -440,6 +441,21 @@ class Host:
                     out.append(s)
         return sorted(out, key=lambda s: (s.id, s.tick)), batch.answered, batch.lockstep
 
+    def _sync_subscriptions(self) -> None:
+        """Every hosted agent's subscriptions, as its book says at ``self.t`` (lock held).
+
+        Checked once for the host: every hosted book is given the same messages
+        (``_add_config``), so one book's change count and topology in force speak for all.
+        A host of 50 spent about 45 us of each realtime tick, before its first command,
+        asking each agent in turn."""
+        book = self.nodes[self.ids[0]].core.book
+        key = (book.changes, book.active("topology", self.t))
+        if key == self._subs_key:
+            return
+        self._subs_key = key
+        for n in self.nodes.values():
+            n.sync_subscriptions(self.t)
+
     def _wait_for_neighbours(self, nodes: list[AgentNode], answered: dict[int, int]) -> None:
         """Lockstep: wait (bounded) until every live remote in-neighbour's state of the
         previous tick is in (simd says which seq each answered with). Lock held."""
@@ -471,8 +487,7 @@ class Host:
         nodes = [self.nodes[s.id] for s in sensors]
         with self.lock:
             self.t = max(s.t for s in sensors)
-            for n in nodes:
-                n.sync_subscriptions(self.t)
+            self._sync_subscriptions()
             if lockstep:
                 self._wait_for_neighbours(nodes, answered)
         size = len(nodes) if lockstep else CMD_CHUNK
@@ -541,8 +556,7 @@ class Host:
                         last_wait_log = time.monotonic()
                         self.log.info("waiting for %s", self._waiting_for())
                     with self.lock:
-                        for n in self.nodes.values():
-                            n.sync_subscriptions(self.t)
+                        self._sync_subscriptions()
                     continue
                 sensors, answered, lockstep = self._sensors(sample)
                 if not lockstep:

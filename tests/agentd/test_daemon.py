@@ -5,6 +5,7 @@ states, so every command of a tick leaves before any state is built or put."""
 import time
 from contextlib import contextmanager
 
+import msgspec
 import pytest
 import zenoh
 
@@ -147,3 +148,44 @@ def test_states_share_the_commands_priority_and_views_yield():
             prio.setdefault(str(s.key_expr).rsplit("/", 1)[-1], set()).add(str(s.priority))
     assert prio["cmd"] == prio["state"] == {str(zenoh.Priority.REAL_TIME)}
     assert prio["view"] == {str(zenoh.Priority.DATA_LOW)}
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_realtime_takes_the_ticks_hand_overs_before_the_next_sensor(host, lockstep):
+    """Realtime: once a tick's states are put, each agent has already taken its hosted
+    neighbours' states of that tick into its tracker (the next tick's drain, between sensor
+    and commands, finds nothing left). Lockstep leaves them handed until the next tick."""
+    h, phys, tape = host
+    _tick(h, phys, lockstep)
+    node = h.nodes[5]
+    held = {st.id: st.tick for st in node.neighbours.held}
+    handed = {st.id: st.tick for st in node.handed}
+    assert (held, handed) == (({}, {4: 0, 6: 0}) if lockstep else ({4: 0, 6: 0}, {}))
+
+
+def test_a_topology_change_reaches_every_hosted_agents_subscriptions(monkeypatch):
+    """The host checks its books once per tick and, when the configuration changed, syncs
+    every agent it hosts, also one that got no sensor that tick; when nothing changed, it
+    asks no agent at all."""
+    with configured_host(4, "ring") as (h, phys, _session):
+        synced: list[int] = []
+        original = daemon.AgentNode.sync_subscriptions
+
+        def counted(node, t):
+            synced.append(node.id)
+            original(node, t)
+        monkeypatch.setattr(daemon.AgentNode, "sync_subscriptions", counted)
+        _tick(h, phys, False, 4)
+        assert sorted(synced) == [0, 1, 2, 3]
+        synced.clear()
+        _tick(h, phys, False, 4)
+        assert synced == []  # nothing changed: no agent asked
+        topo = h.nodes[0].core.book.active("topology", h.t)
+        star = msgspec.structs.replace(topo, version=topo.version + 100, name="star",
+                                       edges=[(0, i) for i in range(1, 4)], t_apply=0.0)
+        h._add_config(star)
+        # a tick with a sensor for agent 2 alone: every hosted agent follows the change
+        h._tick(phys.sensors([2], time.time_ns(), False), {}, False)
+        assert sorted(synced) == [0, 1, 2, 3]
+        for node in h.nodes.values():
+            assert node.local == ({0} if node.id else set()) and not node.remote
