@@ -220,12 +220,15 @@ def realtime_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
 def median_run(runs: int, measure: Callable[[], dict], key: str = "rtf") -> dict:
     """``measure()`` run ``runs`` times one after another: the run of median ``key``, with
     every run's ``key`` as ``<key>_runs`` (a lockstep run of a few wall seconds moves by
-    10-20 % from one to the next on a shared 2-core VM; the median of three is steadier than
-    any one, and the range says how steady)."""
+    10-20 % from one to the next on a shared 2-core VM, a realtime N = 100 run's reaction
+    p50 by as much; the median of three is steadier than any one, and the range says how
+    steady). ``lossless``, where measured, is that of every run."""
     done = [measure() for _ in range(runs)]
     done.sort(key=lambda r: r[key])
     out = dict(done[len(done) // 2])
     out[f"{key}_runs"] = [r[key] for r in done]
+    if "lossless" in out:
+        out["lossless"] = all(r["lossless"] for r in done)
     return out
 
 
@@ -777,9 +780,12 @@ def run_bench(args: argparse.Namespace) -> int:
                      res.__setitem__("latency", realtime_latency(port + 1, rt_s, log_dir))))
     if "realtime" in parts:
         for k, n in enumerate((10, 30, 100)):
-            jobs.append((f"realtime N={n}, recorder on", lambda n=n, k=k: res.setdefault(
-                "realtime", {}).__setitem__(str(n), realtime_scale(port + 10 + k, n, rt_s,
-                                                                   log_dir))))
+            # N = 100 bears the targets: three runs, the one of median reaction reported
+            runs = 3 if n == 100 and not quick else 1
+            jobs.append((f"realtime N={n}, recorder on", lambda n=n, k=k, r=runs: res.setdefault(
+                "realtime", {}).__setitem__(str(n), median_run(
+                    r, lambda: realtime_scale(port + 10 + k, n, rt_s, log_dir),
+                    key="latency_p50_ms"))))
     if "lockstep" in parts:
         # N = 3 and 10 (and the floors) take seconds each: three runs, the median reported
         repeat = 1 if quick else 3
@@ -915,11 +921,13 @@ def _mark(ok: bool) -> str:
     return "met" if ok else "**not met**"
 
 
-def _runs(values: list[float] | None) -> str:
+def _runs(values: list[float] | None, unit: str = "x", digits: int = 1,
+          what: str = "") -> str:
     """`` (median of 3: 15.2-18.0x)`` for a figure measured several times."""
     if not values or len(values) < 2:
         return ""
-    return f" (median of {len(values)}: {min(values):.1f}-{max(values):.1f}x)"
+    return (f" (median of {len(values)}{' runs, ' + what.strip() if what else ''}: "
+            f"{min(values):.{digits}f}-{max(values):.{digits}f}{unit})")
 
 
 def render(res: dict, rt_s: float) -> str:
@@ -961,7 +969,8 @@ def render(res: dict, rt_s: float) -> str:
              f"{r['late_pct']:.2f} %", "<= 1 %" if target else "",
              _mark(r["late_pct"] <= 1.0) if target else ""),
             (f"realtime N={n}: sensor-to-command p50 / p99",
-             f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f} ms",
+             f"{r['latency_p50_ms']:.2f} / {r['latency_p99_ms']:.2f} ms"
+             f"{_runs(r.get('latency_p50_ms_runs'), ' ms', 2, 'p50 ')}",
              "<= 2 / <= 10 ms" if target else "",
              _mark(r["latency_p50_ms"] <= 2 and r["latency_p99_ms"] <= 10) if target else ""),
             (f"realtime N={n}: CPU / memory per agent",
@@ -1078,7 +1087,10 @@ def render(res: dict, rt_s: float) -> str:
             "back from the recording; latency is simd's; CPU is the agentd processes' "
             "utime + stime over the flight divided by N, memory their RSS divided by N; "
             "lossless: every agent's states and every sensor and command key contiguous by "
-            "seq in the recording.",
+            "seq in the recording. N = 100 is flown three times in a row and the run of "
+            "median reaction p50 reported (the range of the three p50 in brackets; lossless "
+            "in all three): a 20 s realtime run's p50 moves by 10-20 % from one run to the "
+            "next here.",
             "- lockstep: sim seconds per wall second over simd's whole run, recorder on; the "
             "floor is a bare zenoh-python lockstep of the same shape run in the same bench "
             "(one sim process and N agent processes; each tick one 300-byte sensor per agent, "

@@ -107,3 +107,19 @@ def test_paired_rounds_report_their_median_ratio_and_range():
     assert "| the same in 4 paired rounds (the fleet alone 4 s, then the echo 3 s): median " \
            "(lowest-highest) | 1.70 (1.50-2.40) |  |  |" in text
     assert "paired rounds (the fleet" not in bench.render({"latency": _latency()}, 20.0)
+
+
+def test_realtime_n100_is_the_run_of_median_reaction_lossless_only_if_every_run_was():
+    def run(p50, lossless, late):
+        return {"latency_p50_ms": p50, "latency_p99_ms": 5.0, "late_pct": late,
+                "lossless": lossless, "processes": 2, "cpu_per_agent_pct": 0.5,
+                "rss_per_agent_mb": 1.2}
+    runs = iter([run(2.4, True, 0.2), run(1.9, False, 0.1), run(2.1, True, 0.05)])
+    r = bench.median_run(3, lambda: next(runs), key="latency_p50_ms")
+    assert (r["latency_p50_ms"], r["late_pct"]) == (2.1, 0.05)  # one run's figures
+    assert r["latency_p50_ms_runs"] == [1.9, 2.1, 2.4] and r["lossless"] is False
+    text = bench.render({"realtime": {"100": r}}, 20.0)
+    assert "| 2.10 / 5.00 ms (median of 3 runs, p50: 1.90-2.40 ms) | <= 2 / <= 10 ms | " \
+           "**not met** |" in text
+    assert "| realtime N=100: recording lossless on every key | no | yes | **not met** |" \
+        in text
