@@ -45,6 +45,7 @@ from fleetform.bus.messages import (
     encode,
 )
 from fleetform.bus.node import (
+    Claims,
     Inbox,
     Rejects,
     Stopper,
@@ -331,6 +332,7 @@ class Host:
         self._cmd_seq = 0
         self._last_batch_seq = 0
         self._subs_key: tuple | None = None  # the hosted books' state at the last sync
+        self.claims: Claims | None = None  # declared once linked (run)
         self.tx_batching = TransmitBatching()
 
     # -- zenoh entities ------------------------------------------------------------------
@@ -532,6 +534,10 @@ class Host:
             # ask linked peers (the checks below); not linked yet, it runs on and says so
             reached = wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)
             linked_at = time.monotonic()
+            # before the check below: two agentd of one id started at the same moment both
+            # pass it, but not each other's claim
+            self.claims = Claims(self.session, [keys.agent_alive(i) for i in self.ids],
+                                 keys.AGENT_CLAIMS, self.stopper.event.set)
             self._late_join()
             taken = sorted(keys.id_of(k) for k in held_elsewhere(
                 self.session, lambda k: k.startswith(keys.ALIVE_PREFIX + "/agent/") and
@@ -542,6 +548,8 @@ class Host:
                     f"flying at {self.cfg.meeting} (another process holds "
                     f"{keys.agent_alive(taken[0])}): two agents of one id would both command its "
                     f"vehicle; stop that one first, or start other --id")
+            self.claims.settle(lambda: self.stopper.stopped)
+            self._check_claims()
             self._declare_tokens()
             refetch = threading.Thread(target=self._refetch_loop, name="late-join", daemon=True)
             refetch.start()
@@ -567,6 +575,7 @@ class Host:
                         sensors, answered, lockstep = self._sensors(newer)
                 if sensors:
                     self._tick(sensors, answered, lockstep)
+            self._check_claims()
         finally:
             self.inbox.close()
             if refetch is not None:
@@ -575,6 +584,12 @@ class Host:
                 self.stopper.event.set()
                 refetch.join(REFETCH_JOIN)
         return 0
+
+    def _check_claims(self) -> None:
+        lost = self.claims.lost if self.claims is not None else None
+        if lost is not None:
+            raise ValueError(self.claims.why(f"agent {keys.id_of(lost[0])}", self.cfg.meeting)
+                             + ": two agents of one id would both command its vehicle")
 
     def _flying(self) -> bool:
         return self.simd_live and all(n.last_sensor_seq for n in self.nodes.values())

@@ -5,6 +5,7 @@ listed once, with their kinds, in ``bus.messages.CONFIG_KINDS``."""
 
 from __future__ import annotations
 
+import re
 import secrets
 
 PREFIX = "fleet"
@@ -178,7 +179,42 @@ def agent_alive(agent_id: int) -> str:
     return f"fleet/alive/agent/{agent_id}"
 
 
+_AGENT_PREFIX = "fleet/alive/agent/"
+
+
 _AGENT_TOKEN_PARTS = AGENT_ALIVE.split("/")[:3]  # fleet, alive, agent
+
+# A role only one process may hold (simd, agent K) is also claimed by a token of its own per
+# process, <role's token>/<instance>: <start, ns since the epoch, 20 digits>-<Zenoh id>. Two
+# processes that started at the same moment both miss each other's role token (Zenoh tells
+# nobody of a second copy of a token), never each other's claim (bus/node.py: Claims).
+SIMD_CLAIMS = f"{SIMD_ALIVE}/*"
+AGENT_CLAIMS = f"{AGENT_ALIVE}/*"
+_CLAIM = re.compile(r"[0-9]{20}-[0-9a-f]{1,32}")
+
+
+def claim_instance(started_ns: int, zid: str) -> str:
+    """A process's claim instance: its start and its Zenoh id (a key chunk)."""
+    return f"{started_ns:020d}-{zid}"
+
+
+def claim_of(key: str) -> tuple[str, str] | None:
+    """(the role's token, the instance) of a claim token, else None: ``fleet/alive/simd/<i>``
+    or ``fleet/alive/agent/<id>/<i>``, the instance as ``claim_instance`` writes it."""
+    role, _, instance = str(key).rpartition("/")
+    if not _CLAIM.fullmatch(instance):
+        return None
+    if role == SIMD_ALIVE or (role.startswith(_AGENT_PREFIX) and id_of(role) is not None):
+        return role, instance
+    return None
+
+
+def older_claim(other: str, mine: str) -> bool:
+    """Whether claim instance ``other`` came first (it keeps the role): the earlier start,
+    then the smaller Zenoh id."""
+    a, _, za = other.partition("-")
+    b, _, zb = mine.partition("-")
+    return (a, int(za, 16)) < (b, int(zb, 16))
 
 
 def id_of(key: str, prefix: str = "") -> int | None:

@@ -225,6 +225,82 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
         sleep(0.1)
 
 
+class Claims:
+    """This process's claims on roles only one process may hold: for each of ``roles`` (role
+    tokens such as ``fleet/alive/simd`` or ``fleet/alive/agent/3``) a token
+    ``<role>/<instance>`` (``keys.claim_instance``: when this process claimed, its Zenoh id),
+    and a watch on ``watch`` (``keys.SIMD_CLAIMS``, ``keys.AGENT_CLAIMS``) for the others'.
+
+    ``held_elsewhere`` keeps a process from starting beside one that holds the role's token,
+    but two that start at the same moment (or before their meeting point exists, and link
+    together when it comes) both miss each other's: Zenoh tells no one of a second copy of a
+    token. Their claims differ, so each sees the other's within milliseconds of linking. An
+    older claim (``keys.older_claim``) is given ``grace`` s to go, as ``held_elsewhere``
+    gives a token (a process killed a moment ago); one still there then makes this process
+    the loser: ``lost`` is set and ``on_lost`` called. A process waits for that verdict
+    (``settle``) before it sends anything."""
+
+    def __init__(self, session: zenoh.Session, roles: Iterable[str], watch: str,
+                 on_lost: Callable[[], None], started_ns: int | None = None,
+                 grace: float = HELD_WAIT) -> None:
+        self.instance = keys.claim_instance(time.time_ns() if started_ns is None
+                                            else started_ns, str(session.info.zid()))
+        self.roles = frozenset(roles)
+        self.lost: tuple[str, str] | None = None  # (role, the instance that holds it)
+        self._on_lost = on_lost
+        self._grace = grace
+        self._lock = threading.Lock()
+        self._older: dict[str, threading.Timer] = {}  # older claims seen, each on its grace
+        self._tokens = [session.liveliness().declare_token(f"{r}/{self.instance}")
+                        for r in sorted(self.roles)]
+        self._sub = session.liveliness().declare_subscriber(watch, self._on_claim,
+                                                            history=True)
+
+    def _on_claim(self, sample: zenoh.Sample) -> None:
+        key = str(sample.key_expr)
+        claim = keys.claim_of(key)
+        if claim is None or claim[0] not in self.roles or claim[1] == self.instance:
+            return
+        with self._lock:
+            if sample.kind != zenoh.SampleKind.PUT:
+                timer = self._older.pop(key, None)
+                if timer is not None:
+                    timer.cancel()  # it went in time
+            elif self.lost is None and key not in self._older and \
+                    keys.older_claim(claim[1], self.instance):
+                timer = self._older[key] = threading.Timer(self._grace, self._still_there,
+                                                           (key, claim))
+                timer.daemon = True
+                timer.start()
+
+    def _still_there(self, key: str, claim: tuple[str, str]) -> None:
+        with self._lock:
+            if self._older.pop(key, None) is None or self.lost is not None:
+                return
+            self.lost = claim
+        self._on_lost()
+
+    def settle(self, should_stop: Callable[[], bool]) -> None:
+        """Wait while an older claim is on its grace: until it went, or this process lost."""
+        while self._older and self.lost is None and not should_stop():
+            time.sleep(0.02)
+
+    def why(self, what: str, meeting: str) -> str:
+        """What a process that lost says (``what``: ``agent 3``, ``simd``)."""
+        role, other = self.lost or ("", "")
+        return (f"{what} also runs in another process at {meeting}, which claimed it first "
+                f"({role}/{other}): stopping this one")
+
+    def undeclare(self) -> None:
+        with self._lock:
+            for timer in self._older.values():
+                timer.cancel()
+            self._older.clear()
+        for tok in self._tokens:
+            tok.undeclare()
+        self._sub.undeclare()
+
+
 def wait_queryable(session: zenoh.Session, key_exprs: str | Iterable[str],
                    timeout: float) -> bool:
     """Wait until a queryable on each of ``key_exprs`` is known to this session (True) or

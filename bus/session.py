@@ -25,8 +25,10 @@ MEETING_POINT = "tcp/127.0.0.1:7447"
 LOOPBACK_LISTEN = "tcp/127.0.0.1:0"
 # what a security profile's access control must allow; written by fleet secure init into
 # DIR/fleet.json. 2: each recorder's token is fleet/alive/recorder/<name> (1 allowed only
-# fleet/alive/recorder, so a recorder of today would go unseen and fleet up would wait)
-PROFILE_FORMAT = 2
+# fleet/alive/recorder, so a recorder of today would go unseen and fleet up would wait).
+# 3: simd and each agent also hold a claim token, <its token>/<instance> (bus/node.py:
+# Claims), which 2 did not allow, so two started at the same moment would go unseen
+PROFILE_FORMAT = 3
 # Zenoh's runtimes (docs/architecture.md, "Threads"): by default a received message wakes
 # both receive workers and the runtime its link was set up on; with one receive worker that
 # also takes the accept and connect runtimes' work, it wakes one thread.

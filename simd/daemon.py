@@ -36,6 +36,7 @@ from fleetform.bus.messages import (
     encode,
 )
 from fleetform.bus.node import (
+    Claims,
     Inbox,
     KeyRoutes,
     Rejects,
@@ -147,6 +148,7 @@ class Sim:
         self._cmd_ids: dict[str, frozenset[int]] = {}  # command key -> ids it may carry
         self._status_seq = 0
         self.resumed: list[int] = []
+        self.claims: Claims | None = None  # declared once linked (_wait_ready)
         self.last_heard = [0.0] * cfg.n  # wall time of each vehicle's last command
         self.fed_since = [0.0] * cfg.n  # wall time simd started feeding it (0: not fed)
         self.sent = [(0, 0)] * cfg.n  # per vehicle: (seq, perf ns) of the last sensor sent
@@ -387,6 +389,11 @@ class Sim:
             landed=landed, rejected=self.rejects.as_dict(), silent=silent,
             resumed=self.resumed)))
 
+    def _check_claims(self) -> None:
+        if self.claims is not None and self.claims.lost is not None:
+            raise ValueError(self.claims.why("simd", self.cfg.meeting)
+                             + ": two would both feed every vehicle's agent")
+
     def _wait_ready(self) -> None:
         """Publish nothing before the fleet can hear it: linked to a peer; in lockstep, every
         vehicle's agent up before tick 0; the fault rules already agreed on fetched (asked
@@ -396,6 +403,10 @@ class Sim:
         wait_linked(self.session, lambda: self.stopper.stopped, on_wait=lambda: self.log.info(
             "waiting for the meeting point %s", cfg.meeting))
         linked = time.monotonic()
+        # two simds started at the same moment both pass the check below, but not each
+        # other's claim: the later one stops, before its first sensor if it can
+        self.claims = Claims(self.session, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS,
+                             self.stopper.event.set)
         if cfg.lockstep:
             last_log = 0.0
             while not self.stopper.stopped and len(self._live_agents()) < p.n:
@@ -412,6 +423,8 @@ class Sim:
             raise ValueError(f"a simd already runs at {cfg.meeting} (another process holds "
                              f"{keys.SIMD_ALIVE}): two would both feed every vehicle's agent; "
                              "stop that one first")
+        self.claims.settle(lambda: self.stopper.stopped)
+        self._check_claims()
         self.token = self.session.liveliness().declare_token(keys.SIMD_ALIVE)
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
@@ -517,6 +530,7 @@ class Sim:
                     self.clock.end_tick()
             with self.lock:
                 p.advance()
+        self._check_claims()
         wall = time.monotonic() - t_wall0
         # the last status speaks for the whole run: its speed and every latency sample
         self._publish_status(p.t / max(wall, 1e-9), latency_over=len(self.latency_us))

@@ -19,12 +19,13 @@ and reply; ask = query):
 
 - agent-K: put ``fleet/K/state``, ``fleet/K/view``, ``fleet/K/cmd``; sub the states of other
   agents, its own sensor, the configuration keys, ``sim/status``; serve the configuration
-  keys, ``fleet/K/config``, ``fleet/K/vehicle``; ask the configuration keys; token
-  ``fleet/alive/agent/K``. A host of several: the same for each of its agents, with its
-  batch keys ``fleet/<ids>/sensor`` and ``fleet/<ids>/cmd`` and token
-  ``fleet/alive/host/<ids>``;
+  keys, ``fleet/K/config``, ``fleet/K/vehicle``; ask the configuration keys; tokens
+  ``fleet/alive/agent/K`` and its claims ``fleet/alive/agent/K/*`` (bus/node.py: Claims).
+  A host of several: the same for each of its agents, with its batch keys
+  ``fleet/<ids>/sensor`` and ``fleet/<ids>/cmd`` and token ``fleet/alive/host/<ids>``;
 - simd: put ``fleet/*/sensor`` and ``sim/status``; sub ``fleet/*/cmd`` and ``fleet/faults``;
-  ask ``fleet/faults`` and ``fleet/*/vehicle``; token ``fleet/alive/simd``;
+  ask ``fleet/faults`` and ``fleet/*/vehicle``; tokens ``fleet/alive/simd`` and its claims
+  ``fleet/alive/simd/*``;
 - operator: put the configuration keys (topology, formation, reference, faults) and
   ``replay/**`` (``fleet replay --prefix replay/``, its tokens too); sub ``sim/status`` and
   the views; serve and ask the configuration keys; ask ``fleet/*/config``;
@@ -83,7 +84,7 @@ def agent_role(ids: list[int]) -> Role:
     for i in ids:
         r.put += [keys.state(i), keys.view(i)]
         r.serve += [keys.config_held(i), keys.vehicle(i)]
-        r.tokens.append(keys.agent_alive(i))
+        r.tokens += [keys.agent_alive(i), f"{keys.agent_alive(i)}/*"]  # and its claims
     if len(ids) == 1:
         r.put.append(keys.cmd(ids[0]))
         r.sub.append(keys.sensor(ids[0]))
@@ -101,7 +102,8 @@ def roles(n: int, groups: list[list[int]]) -> list[Role]:
     """Every role of a fleet of n agents hosted as ``groups`` (lone agents always too)."""
     out = [
         Role("simd", put=["fleet/*/sensor", keys.SIM_STATUS], sub=[keys.ALL_CMDS, keys.FAULTS],
-             ask=[keys.FAULTS, keys.ALL_VEHICLES, ALIVE], tokens=[keys.SIMD_ALIVE]),
+             ask=[keys.FAULTS, keys.ALL_VEHICLES, ALIVE],
+             tokens=[keys.SIMD_ALIVE, keys.SIMD_CLAIMS]),
         # replay/**: fleet replay --prefix replay/, its agents' tokens too (no one flying
         # watches them: the fleet's liveliness is fleet/alive/**)
         Role("operator", put=[*CONFIG_KEYS, "replay/**"], sub=[keys.SIM_STATUS, keys.ALL_VIEWS],

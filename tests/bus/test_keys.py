@@ -73,3 +73,23 @@ def test_a_state_is_its_agents_only_on_its_own_keys():
                            ("fleet/3/cmd", 3, ""), ("fleet/3/view", 3, "replay/"),
                            ("other/fleet/3/view", 3, "replay/")):
         assert not keys.is_own_state_key(key, i, prefix), (key, i, prefix)
+
+
+def test_a_claim_names_its_role_and_instance_only_in_its_own_grammar():
+    mine = keys.claim_instance(1_766_000_000_000_000_000, "a1b2")
+    assert mine == "01766000000000000000-a1b2"
+    assert keys.claim_of(f"fleet/alive/simd/{mine}") == ("fleet/alive/simd", mine)
+    assert keys.claim_of(f"fleet/alive/agent/3/{mine}") == ("fleet/alive/agent/3", mine)
+    for key in [f"fleet/alive/agent/x/{mine}", f"fleet/alive/agent/01/{mine}",
+                f"fleet/alive/host/0-1/{mine}", f"fleet/alive/recorder/{mine}",
+                "fleet/alive/agent/1/x", "fleet/alive/simd/1-a", f"fleet/alive/simd/{mine}-",
+                f"fleet/alive/simd/{mine.upper()}x", f"fleet/3/state/{mine}"]:
+        assert keys.claim_of(key) is None, key
+
+
+def test_the_first_claim_keeps_the_role_then_the_smaller_zenoh_id():
+    early, late = keys.claim_instance(5, "ff"), keys.claim_instance(6, "0")
+    assert keys.older_claim(early, late) and not keys.older_claim(late, early)
+    a, b = keys.claim_instance(5, "0a"), keys.claim_instance(5, "b")  # ids as numbers
+    assert keys.older_claim(a, b) and not keys.older_claim(b, a)
+    assert not keys.older_claim(a, a)

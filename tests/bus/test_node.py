@@ -15,6 +15,7 @@ from fleetform.bus.node import (
     HELD_QUIET,
     HELD_SETTLE,
     HELD_WAIT,
+    Claims,
     KeyRoutes,
     TransmitBatching,
     ask_all,
@@ -197,3 +198,65 @@ def test_held_elsewhere_to_an_empty_fleet_says_none_after_settling():
     fleet = ScriptedFleet(set())
     assert fleet.held() == []
     assert HELD_QUIET <= fleet.t < HELD_QUIET + 0.5
+
+
+def test_claims_stop_the_later_of_two_and_never_the_earlier():
+    """Two processes claiming one role (a simd, an agent of one host) see each other's
+    claims whichever declared first; only the later claimant is told it lost. A younger
+    claim on another role, or in another grammar, changes nothing."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as first, \
+            zenoh.open(make_config(connect=[ep])) as second:
+        told: list[str] = []
+        # the later claimant declares first: the order of declaring does not matter
+        late = Claims(second, [keys.agent_alive(1), keys.agent_alive(2)], keys.AGENT_CLAIMS,
+                      lambda: told.append("late"), started_ns=2_000, grace=0.3)
+        early = Claims(first, [keys.agent_alive(2)], keys.AGENT_CLAIMS,
+                       lambda: told.append("early"), started_ns=1_000, grace=0.3)
+        other = Claims(first, [keys.agent_alive(5)], keys.AGENT_CLAIMS,
+                       lambda: told.append("other"), started_ns=500, grace=0.3)
+        odd = first.liveliness().declare_token(f"{keys.agent_alive(1)}/0-x")
+        deadline = time.monotonic() + 5
+        while not told and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.3)  # anything else to be told has been
+        assert told == ["late"]
+        assert late.lost == (keys.agent_alive(2), early.instance)
+        assert early.lost is None and other.lost is None
+        assert "agent 2 also runs in another process at X" in late.why("agent 2", "X")
+        for c in (late, early, other):
+            c.undeclare()
+        odd.undeclare()
+
+
+def test_an_older_claim_that_goes_within_its_grace_leaves_the_role_to_the_newcomer():
+    """A process restarted a moment after a crash may still see its old self's claim: it
+    waits (settle) for it to go, as held_elsewhere waits for an old token, and keeps the
+    role; a claim still there after the grace makes it the loser."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as old, \
+            zenoh.open(make_config(connect=[ep])) as new:
+        told: list[str] = []
+        gone = Claims(old, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: told.append("old"),
+                      started_ns=1_000, grace=1.0)
+        fresh = Claims(new, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: told.append("new"),
+                       started_ns=2_000, grace=1.0)
+        deadline = time.monotonic() + 5
+        while not fresh._older and time.monotonic() < deadline:
+            time.sleep(0.01)
+        assert fresh._older  # it saw the old claim ...
+        gone.undeclare()  # ... which goes within the grace
+        fresh.settle(lambda: False)
+        time.sleep(1.2)
+        assert told == [] and fresh.lost is None
+        stays = Claims(old, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: None,
+                       started_ns=1_500, grace=1.0)
+        t0 = time.monotonic()
+        deadline = t0 + 5
+        while not fresh._older and time.monotonic() < deadline:
+            time.sleep(0.01)
+        fresh.settle(lambda: False)  # the verdict: it stayed through the grace
+        assert told == ["new"] and fresh.lost == (keys.SIMD_ALIVE, stays.instance)
+        assert time.monotonic() - t0 >= 0.9
+        for c in (fresh, stays):
+            c.undeclare()

@@ -231,3 +231,40 @@ def test_unconfigured_agent_stopped_after_its_router_stops_cleanly(procs):
         assert exit_status(agent, 30) == 0, procs.log(f"agent{round_}")
         assert "Traceback" not in procs.log(f"agent{round_}"), procs.log(f"agent{round_}")
         assert exit_status(router, 30) is not None
+
+
+def test_duplicates_that_never_saw_each_other_leave_one_each(procs, watcher_factory,
+                                                              tmp_path):
+    """Two simds and two agentd --id 1, each pair in two networks that do not know each other
+    (two routers), so each passed its start-up check alone, as two started at the same
+    moment do; then a third router joins the networks. Each process sees the other's claim,
+    and of each pair the later claimant stops with one line (exit 2), the first flies on
+    and the fleet forms its line. Before the claims both of each pair flew on."""
+    ep1, ep2, ep3 = (f"tcp/127.0.0.1:{free_port()}" for _ in range(3))
+    sc = tmp_path / "hold.toml"
+    sc.write_text(HOLD)
+    procs.module("router1", "tools.cli", "router", "-l", ep1)
+    procs.module("router2", "tools.cli", "router", "-l", ep2)
+    first = [("agent0", 0), ("agent1a", 1), ("agent2", 2)]
+    for name, i in first:
+        procs.module(name, "agentd.daemon", "--id", str(i), "-e", ep1)
+    procs.module("simdA", "simd.daemon", "-n", "3", "--scenario", str(sc), "-e", ep1)
+    harness.wait_until(lambda: all(" up (meeting point" in procs.log(n) for n, _ in first),
+                       60, "the first network's agents up")
+    procs.module("agent1b", "agentd.daemon", "--id", "1", "-e", ep2)
+    procs.module("simdB", "simd.daemon", "-n", "3", "--scenario", str(sc), "-e", ep2)
+    harness.wait_until(lambda: " up (meeting point" in procs.log("agent1b"), 60,
+                       "the second agent 1 up")
+    time.sleep(2.0)  # both simds past their own check, sending sensors
+    both = ("simdA", "simdB", "agent1a", "agent1b")
+    assert all(procs.procs[p].poll() is None for p in both), [procs.log(p) for p in both]
+    procs.module("router3", "tools.cli", "router", "-l", ep3, "-e", ep1, "-e", ep2)
+    for lose in ("simdB", "agent1b"):
+        assert exit_status(procs.procs[lose], 30) == 2, procs.log(lose)
+        assert "also runs in another process" in procs.log(lose), procs.log(lose)
+    time.sleep(1.0)
+    assert all(procs.procs[p].poll() is None for p in ("simdA", "agent1a"))
+    w = watcher_factory(ep1)
+    w.wait_connected()
+    publish_scenario(ep1, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 60, "the line formed")

@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 import zenoh
 
+from fleetform.bus import keys
 from fleetform.bus.messages import State, decode
 from fleetform.bus.session import make_config
 from fleetform.scenarios import scenario as scenarios
@@ -109,6 +110,15 @@ def test_the_recorder_records_every_message(secured_run):
         for m in vehicle_messages(records(out), what):
             per.setdefault(m.id, []).append(m.seq)
         assert all(per[i] == list(range(1, 4501)) for i in range(3)), what
+
+
+def test_the_profile_lets_every_claim_through(secured_run):
+    """simd's and each agent's claim token (bus/node.py: Claims) reach the recorder: the
+    access control allows them, so two processes of one role started together are seen in
+    a secured fleet too."""
+    out, _, _, _ = secured_run
+    claimed = {c[0] for r in records(out) if (c := keys.claim_of(r.topic)) is not None}
+    assert claimed == {keys.SIMD_ALIVE, *(keys.agent_alive(i) for i in range(3))}
 
 
 def secured_router(profile, procs, tmp_path):
