@@ -225,6 +225,10 @@ def held_elsewhere(session: zenoh.Session, mine: Callable[[str], bool], linked: 
         sleep(0.1)
 
 
+CLAIMS_PENDING = 16  # older claims on their grace at once (each a timer thread): a peer
+# inventing claims cannot make more; the first of them to stay decides anyway
+
+
 class Claims:
     """This process's claims on roles only one process may hold: for each of ``roles`` (role
     tokens such as ``fleet/alive/simd`` or ``fleet/alive/agent/3``) a token
@@ -267,6 +271,7 @@ class Claims:
                 if timer is not None:
                     timer.cancel()  # it went in time
             elif self.lost is None and key not in self._older and \
+                    len(self._older) < CLAIMS_PENDING and \
                     keys.older_claim(claim[1], self.instance):
                 timer = self._older[key] = threading.Timer(self._grace, self._still_there,
                                                            (key, claim))

@@ -12,6 +12,7 @@ import zenoh
 from fleetform.bus import keys
 from fleetform.bus.messages import ConfigHeld, encode
 from fleetform.bus.node import (
+    CLAIMS_PENDING,
     HELD_QUIET,
     HELD_SETTLE,
     HELD_WAIT,
@@ -260,3 +261,26 @@ def test_an_older_claim_that_goes_within_its_grace_leaves_the_role_to_the_newcom
         assert time.monotonic() - t0 >= 0.9
         for c in (fresh, stays):
             c.undeclare()
+
+
+def test_invented_older_claims_start_a_bounded_number_of_timers():
+    """A peer declaring many older claims on a process's role starts at most CLAIMS_PENDING
+    grace timers (threads) in it; the process still loses when they stay."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    with zenoh.open(make_config(connect=[], listen=[ep])) as peer, \
+            zenoh.open(make_config(connect=[ep])) as mine:
+        told: list[str] = []
+        claims = Claims(mine, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: told.append("lost"),
+                        started_ns=10 ** 18, grace=1.5)
+        invented = [peer.liveliness().declare_token(
+            f"{keys.SIMD_ALIVE}/{keys.claim_instance(k, 'a')}") for k in range(3 * CLAIMS_PENDING)]
+        deadline = time.monotonic() + 5
+        while len(claims._older) < CLAIMS_PENDING and time.monotonic() < deadline:
+            time.sleep(0.01)
+        time.sleep(0.2)
+        assert len(claims._older) == CLAIMS_PENDING
+        claims.settle(lambda: False)
+        assert told == ["lost"]
+        claims.undeclare()
+        for tok in invented:
+            tok.undeclare()
