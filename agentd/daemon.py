@@ -537,7 +537,7 @@ class Host:
             # before the check below: two agentd of one id started at the same moment both
             # pass it, but not each other's claim
             self.claims = Claims(self.session, [keys.agent_alive(i) for i in self.ids],
-                                 keys.AGENT_CLAIMS, self.stopper.event.set)
+                                 self.stopper.event.set)
             self._late_join()
             taken = sorted(keys.id_of(k) for k in held_elsewhere(
                 self.session, lambda k: k.startswith(keys.ALIVE_PREFIX + "/agent/") and
@@ -549,7 +549,7 @@ class Host:
                     f"{keys.agent_alive(taken[0])}): two agents of one id would both command its "
                     f"vehicle; stop that one first, or start other --id")
             self.claims.settle(lambda: self.stopper.stopped)
-            self._check_claims()
+            self.claims.check(self.cfg.meeting)
             self._declare_tokens()
             refetch = threading.Thread(target=self._refetch_loop, name="late-join", daemon=True)
             refetch.start()
@@ -575,7 +575,7 @@ class Host:
                         sensors, answered, lockstep = self._sensors(newer)
                 if sensors:
                     self._tick(sensors, answered, lockstep)
-            self._check_claims()
+            self.claims.check(self.cfg.meeting)
         finally:
             self.inbox.close()
             if refetch is not None:
@@ -584,12 +584,6 @@ class Host:
                 self.stopper.event.set()
                 refetch.join(REFETCH_JOIN)
         return 0
-
-    def _check_claims(self) -> None:
-        lost = self.claims.lost if self.claims is not None else None
-        if lost is not None:
-            raise ValueError(self.claims.why(f"agent {keys.id_of(lost[0])}", self.cfg.meeting)
-                             + ": two agents of one id would both command its vehicle")
 
     def _flying(self) -> bool:
         return self.simd_live and all(n.last_sensor_seq for n in self.nodes.values())

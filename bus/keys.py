@@ -179,18 +179,22 @@ def agent_alive(agent_id: int) -> str:
     return f"fleet/alive/agent/{agent_id}"
 
 
-_AGENT_PREFIX = "fleet/alive/agent/"
-
-
 _AGENT_TOKEN_PARTS = AGENT_ALIVE.split("/")[:3]  # fleet, alive, agent
 
 # A role only one process may hold (simd, agent K) is also claimed by a token of its own per
 # process, <role's token>/<instance>: <start, ns since the epoch, 20 digits>-<Zenoh id>. Two
 # processes that started at the same moment both miss each other's role token (Zenoh tells
 # nobody of a second copy of a token), never each other's claim (bus/node.py: Claims).
-SIMD_CLAIMS = f"{SIMD_ALIVE}/*"
-AGENT_CLAIMS = f"{AGENT_ALIVE}/*"
 _CLAIM = re.compile(r"[0-9]{20}-[0-9a-f]{1,32}")
+
+
+def claims(role: str) -> str:
+    """Every claim on ``role`` (a role token such as ``fleet/alive/simd``): ``<role>/*``."""
+    return f"{role}/*"
+
+
+SIMD_CLAIMS = claims(SIMD_ALIVE)
+AGENT_CLAIMS = claims(AGENT_ALIVE)  # every agent's
 
 
 def claim_instance(started_ns: int, zid: str) -> str:
@@ -204,7 +208,7 @@ def claim_of(key: str) -> tuple[str, str] | None:
     role, _, instance = str(key).rpartition("/")
     if not _CLAIM.fullmatch(instance):
         return None
-    if role == SIMD_ALIVE or (role.startswith(_AGENT_PREFIX) and id_of(role) is not None):
+    if role == SIMD_ALIVE or ((j := id_of(role)) is not None and role == agent_alive(j)):
         return role, instance
     return None
 

@@ -231,9 +231,10 @@ CLAIMS_PENDING = 16  # older claims on their grace at once (each a timer thread)
 
 class Claims:
     """This process's claims on roles only one process may hold: for each of ``roles`` (role
-    tokens such as ``fleet/alive/simd`` or ``fleet/alive/agent/3``) a token
+    tokens: ``fleet/alive/simd``, or agents' such as ``fleet/alive/agent/3``) a token
     ``<role>/<instance>`` (``keys.claim_instance``: when this process claimed, its Zenoh id),
-    and a watch on ``watch`` (``keys.SIMD_CLAIMS``, ``keys.AGENT_CLAIMS``) for the others'.
+    and a watch for the others' (``keys.claims`` of its one role, or every agent's claims
+    for a host of several agents: one subscriber).
 
     ``held_elsewhere`` keeps a process from starting beside one that holds the role's token,
     but two that start at the same moment (or before their meeting point exists, and link
@@ -244,7 +245,7 @@ class Claims:
     the loser: ``lost`` is set and ``on_lost`` called. A process waits for that verdict
     (``settle``) before it sends anything."""
 
-    def __init__(self, session: zenoh.Session, roles: Iterable[str], watch: str,
+    def __init__(self, session: zenoh.Session, roles: Iterable[str],
                  on_lost: Callable[[], None], started_ns: int | None = None,
                  grace: float = HELD_WAIT) -> None:
         self.instance = keys.claim_instance(time.time_ns() if started_ns is None
@@ -257,6 +258,7 @@ class Claims:
         self._older: dict[str, threading.Timer] = {}  # older claims seen, each on its grace
         self._tokens = [session.liveliness().declare_token(f"{r}/{self.instance}")
                         for r in sorted(self.roles)]
+        watch = keys.claims(*self.roles) if len(self.roles) == 1 else keys.AGENT_CLAIMS
         self._sub = session.liveliness().declare_subscriber(watch, self._on_claim,
                                                             history=True)
 
@@ -290,11 +292,19 @@ class Claims:
         while self._older and self.lost is None and not should_stop():
             time.sleep(0.02)
 
-    def why(self, what: str, meeting: str) -> str:
-        """What a process that lost says (``what``: ``agent 3``, ``simd``)."""
+    def why(self, meeting: str) -> str:
+        """What a process that lost says, in one line (``meeting``: its meeting point)."""
         role, other = self.lost or ("", "")
+        what, harm = ("simd", "two would both feed every vehicle's agent") \
+            if role == keys.SIMD_ALIVE else \
+            (f"agent {keys.id_of(role)}", "two agents of one id would both command its vehicle")
         return (f"{what} also runs in another process at {meeting}, which claimed it first "
-                f"({role}/{other}): stopping this one")
+                f"({role}/{other}): stopping this one: {harm}")
+
+    def check(self, meeting: str) -> None:
+        """A one-line ValueError (``why``) if this process lost one of its roles."""
+        if self.lost is not None:
+            raise ValueError(self.why(meeting))
 
     def undeclare(self) -> None:
         with self._lock:

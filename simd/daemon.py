@@ -389,11 +389,6 @@ class Sim:
             landed=landed, rejected=self.rejects.as_dict(), silent=silent,
             resumed=self.resumed)))
 
-    def _check_claims(self) -> None:
-        if self.claims is not None and self.claims.lost is not None:
-            raise ValueError(self.claims.why("simd", self.cfg.meeting)
-                             + ": two would both feed every vehicle's agent")
-
     def _wait_ready(self) -> None:
         """Publish nothing before the fleet can hear it: linked to a peer; in lockstep, every
         vehicle's agent up before tick 0; the fault rules already agreed on fetched (asked
@@ -405,8 +400,7 @@ class Sim:
         linked = time.monotonic()
         # two simds started at the same moment both pass the check below, but not each
         # other's claim: the later one stops, before its first sensor if it can
-        self.claims = Claims(self.session, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS,
-                             self.stopper.event.set)
+        self.claims = Claims(self.session, [keys.SIMD_ALIVE], self.stopper.event.set)
         if cfg.lockstep:
             last_log = 0.0
             while not self.stopper.stopped and len(self._live_agents()) < p.n:
@@ -424,7 +418,7 @@ class Sim:
                              f"{keys.SIMD_ALIVE}): two would both feed every vehicle's agent; "
                              "stop that one first")
         self.claims.settle(lambda: self.stopper.stopped)
-        self._check_claims()
+        self.claims.check(cfg.meeting)
         self.token = self.session.liveliness().declare_token(keys.SIMD_ALIVE)
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:
@@ -530,7 +524,8 @@ class Sim:
                     self.clock.end_tick()
             with self.lock:
                 p.advance()
-        self._check_claims()
+        if self.claims is not None:
+            self.claims.check(cfg.meeting)
         wall = time.monotonic() - t_wall0
         # the last status speaks for the whole run: its speed and every latency sample
         self._publish_status(p.t / max(wall, 1e-9), latency_over=len(self.latency_us))

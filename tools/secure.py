@@ -84,7 +84,7 @@ def agent_role(ids: list[int]) -> Role:
     for i in ids:
         r.put += [keys.state(i), keys.view(i)]
         r.serve += [keys.config_held(i), keys.vehicle(i)]
-        r.tokens += [keys.agent_alive(i), f"{keys.agent_alive(i)}/*"]  # and its claims
+        r.tokens += [keys.agent_alive(i), keys.claims(keys.agent_alive(i))]
     if len(ids) == 1:
         r.put.append(keys.cmd(ids[0]))
         r.sub.append(keys.sensor(ids[0]))

@@ -210,11 +210,11 @@ def test_claims_stop_the_later_of_two_and_never_the_earlier():
             zenoh.open(make_config(connect=[ep])) as second:
         told: list[str] = []
         # the later claimant declares first: the order of declaring does not matter
-        late = Claims(second, [keys.agent_alive(1), keys.agent_alive(2)], keys.AGENT_CLAIMS,
+        late = Claims(second, [keys.agent_alive(1), keys.agent_alive(2)],
                       lambda: told.append("late"), started_ns=2_000, grace=0.3)
-        early = Claims(first, [keys.agent_alive(2)], keys.AGENT_CLAIMS,
+        early = Claims(first, [keys.agent_alive(2)],
                        lambda: told.append("early"), started_ns=1_000, grace=0.3)
-        other = Claims(first, [keys.agent_alive(5)], keys.AGENT_CLAIMS,
+        other = Claims(first, [keys.agent_alive(5)],
                        lambda: told.append("other"), started_ns=500, grace=0.3)
         odd = first.liveliness().declare_token(f"{keys.agent_alive(1)}/0-x")
         deadline = time.monotonic() + 5
@@ -224,7 +224,7 @@ def test_claims_stop_the_later_of_two_and_never_the_earlier():
         assert told == ["late"]
         assert late.lost == (keys.agent_alive(2), early.instance)
         assert early.lost is None and other.lost is None
-        assert "agent 2 also runs in another process at X" in late.why("agent 2", "X")
+        assert "agent 2 also runs in another process at X" in late.why("X")
         for c in (late, early, other):
             c.undeclare()
         odd.undeclare()
@@ -238,9 +238,9 @@ def test_an_older_claim_that_goes_within_its_grace_leaves_the_role_to_the_newcom
     with zenoh.open(make_config(connect=[], listen=[ep])) as old, \
             zenoh.open(make_config(connect=[ep])) as new:
         told: list[str] = []
-        gone = Claims(old, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: told.append("old"),
+        gone = Claims(old, [keys.SIMD_ALIVE], lambda: told.append("old"),
                       started_ns=1_000, grace=1.0)
-        fresh = Claims(new, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: told.append("new"),
+        fresh = Claims(new, [keys.SIMD_ALIVE], lambda: told.append("new"),
                        started_ns=2_000, grace=1.0)
         deadline = time.monotonic() + 5
         while not fresh._older and time.monotonic() < deadline:
@@ -250,7 +250,7 @@ def test_an_older_claim_that_goes_within_its_grace_leaves_the_role_to_the_newcom
         fresh.settle(lambda: False)
         time.sleep(1.2)
         assert told == [] and fresh.lost is None
-        stays = Claims(old, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: None,
+        stays = Claims(old, [keys.SIMD_ALIVE], lambda: None,
                        started_ns=1_500, grace=1.0)
         t0 = time.monotonic()
         deadline = t0 + 5
@@ -270,7 +270,7 @@ def test_invented_older_claims_start_a_bounded_number_of_timers():
     with zenoh.open(make_config(connect=[], listen=[ep])) as peer, \
             zenoh.open(make_config(connect=[ep])) as mine:
         told: list[str] = []
-        claims = Claims(mine, [keys.SIMD_ALIVE], keys.SIMD_CLAIMS, lambda: told.append("lost"),
+        claims = Claims(mine, [keys.SIMD_ALIVE], lambda: told.append("lost"),
                         started_ns=10 ** 18, grace=1.5)
         invented = [peer.liveliness().declare_token(
             f"{keys.SIMD_ALIVE}/{keys.claim_instance(k, 'a')}") for k in range(3 * CLAIMS_PENDING)]
