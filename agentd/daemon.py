@@ -10,7 +10,8 @@ session, one sensor message and one command message per tick for all its agents
 layer, never around it).
 
 Receive (sensor) -> for each agent: neighbours' states, ``AgentCore.step`` -> publish the
-commands, then the states. The tick runs on the thread that receives the sensor (a blocking
+commands, then the states (in realtime shortly before the next sensor is due:
+agentd/pacing.py). The tick runs on the thread that receives the sensor (a blocking
 receive on a Zenoh FIFO, no hand-off to another thread); configuration and liveliness arrive
 in Zenoh callbacks, which only decode, validate and record under the host's lock.
 """
@@ -29,6 +30,7 @@ import zenoh
 
 from fleetform.agentd.core import AgentCore
 from fleetform.agentd.neighbours import NeighbourTracker
+from fleetform.agentd.pacing import StatePacing
 from fleetform.bus import keys
 from fleetform.bus.messages import (
     CONFIG_KINDS,
@@ -334,6 +336,8 @@ class Host:
         self._subs_key: tuple | None = None  # the hosted books' state at the last sync
         self.claims: Claims | None = None  # declared once linked (run)
         self.tx_batching = TransmitBatching()
+        self.pacing = StatePacing(1.0 / cfg.control_hz)
+        self._unsent: list[AgentNode] = []  # realtime: agents whose tick's state is not out
 
     # -- zenoh entities ------------------------------------------------------------------
     def _declare(self) -> None:
@@ -477,10 +481,12 @@ class Host:
     def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool) -> None:
         """One tick of every agent that got a sensor, in two passes: each agent's command
         (decide), put as soon as its chunk is decided; then every state (report), published
-        and handed in-process to hosted neighbours. Realtime: one command message per
-        CMD_CHUNK agents, so the first vehicles need not wait for the last agent's step.
-        Lockstep: one for all (simd waits for every command anyway, and each message more
-        is one more wake-up of simd on the tick's critical path)."""
+        and handed in-process to hosted neighbours (``_send_states``). Realtime: one command
+        message per CMD_CHUNK agents, so the first vehicles need not wait for the last
+        agent's step, and the states left for ``_send_states`` once ``pacing`` says (the
+        run loop). Lockstep: one command message for all (simd waits for every command
+        anyway, and each message more is one more wake-up of simd on the tick's critical
+        path), and the states at once (the next tick waits for them)."""
         stamp = time.time_ns()
         # a realtime host of several agents batches too: its commands still leave at the
         # yield after each put, and its states, one put per agent, leave together instead
@@ -510,6 +516,15 @@ class Host:
                                                      commands=chunk)))
             if not lockstep:  # the command out now, not after the next chunk (measured)
                 let_transport_send()
+        self._unsent = nodes
+        if lockstep:
+            self._send_states(lockstep)
+
+    def _send_states(self, lockstep: bool) -> None:
+        """The states of the agents ``_tick`` decided: reported, published, handed to
+        hosted neighbours; in realtime, then what the neighbours sent during the tick is
+        taken."""
+        nodes, self._unsent = self._unsent, []
         with self.lock:
             out = [n.report() for n in nodes]
         for n, st in zip(nodes, out, strict=True):
@@ -566,6 +581,7 @@ class Host:
                     with self.lock:
                         self._sync_subscriptions()
                     continue
+                arrived = time.perf_counter()
                 sensors, answered, lockstep = self._sensors(sample)
                 if not lockstep:
                     # realtime: act on the newest sample only (older ones are late). Lockstep
@@ -575,6 +591,8 @@ class Host:
                         sensors, answered, lockstep = self._sensors(newer)
                 if sensors:
                     self._tick(sensors, answered, lockstep)
+                    if self._unsent:
+                        self._send_states_in_time(arrived, sensors[-1])
             self.claims.check(self.cfg.meeting)
         finally:
             self.inbox.close()
@@ -584,6 +602,19 @@ class Host:
                 self.stopper.event.set()
                 refetch.join(REFETCH_JOIN)
         return 0
+
+    def _send_states_in_time(self, arrived: float, sensor: Sensor) -> None:
+        """Realtime: the tick's states, shortly before the next sensor is due (waiting
+        here until then; agentd/pacing.py says why)."""
+        pacing = self.pacing
+        pacing.sensor(arrived, sensor.t, sensor.tick)
+        now = time.perf_counter()
+        wait = pacing.start_at(now) - now
+        if wait > 0.0:
+            time.sleep(wait)
+        start = time.perf_counter()
+        self._send_states(False)
+        pacing.took(time.perf_counter() - start)
 
     def _flying(self) -> bool:
         return self.simd_live and all(n.last_sensor_seq for n in self.nodes.values())

@@ -63,6 +63,8 @@ def host():
 def _tick(h: Host, phys: Physics, lockstep: bool, n: int = N) -> None:
     sensors = phys.sensors(range(n), time.time_ns(), lockstep)
     h._tick(sensors, {}, lockstep)
+    if h._unsent:  # realtime: the run loop sends them when the pacing says (tests below)
+        h._send_states(lockstep)
     phys.advance()
 
 
@@ -86,6 +88,39 @@ def test_every_command_leaves_before_any_state(host, lockstep):
         states = [decode(p, State) for what, p in put if what.startswith("state")]
         assert [s.id for s in states] == list(range(N))
         assert {s.tick for s in states} == {batches[0].commands[0].tick}
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_realtime_leaves_the_states_for_the_pacing(host, lockstep):
+    """Realtime: a tick puts its commands and leaves every state unsent (the run loop sends
+    them shortly before the next sensor is due: agentd/pacing.py). Lockstep sends them
+    within the tick: the next tick waits for them."""
+    h, phys, tape = host
+    h._tick(phys.sensors(range(N), time.time_ns(), lockstep), {}, lockstep)
+    kinds = [what.split()[0] for what, _ in tape]
+    assert kinds.count("state") == (N if lockstep else 0)
+    assert kinds.count("cmd") == (1 if lockstep else 3)
+    assert len(h._unsent) == (0 if lockstep else N)
+
+
+def test_realtime_states_leave_when_the_pacing_says(host, monkeypatch):
+    """The run loop's realtime state phase: it waits until the pacing's start (after every
+    command), then reports and puts every state, and times the phase for the next plan."""
+    h, phys, tape = host
+    monkeypatch.setattr(daemon.time, "sleep", lambda s: tape.append(("sleep", s)))
+    monkeypatch.setattr(h.pacing, "start_at", lambda now: now + 0.004)
+    took: list[float] = []
+    monkeypatch.setattr(h.pacing, "took", took.append)
+    sensors = phys.sensors(range(N), time.time_ns(), False)
+    h._tick(sensors, {}, False)
+    h._send_states_in_time(time.perf_counter(), sensors[-1])
+    kinds = [what.split()[0] for what, _ in tape]
+    slept = kinds.index("sleep")
+    last_cmd = max(k for k, kind in enumerate(kinds) if kind == "cmd")
+    assert last_cmd < slept < kinds.index("report") < kinds.index("state")
+    assert 0.0 < tape[slept][1] <= 0.004
+    assert kinds.count("state") == N and not h._unsent
+    assert len(took) == 1 and took[0] > 0.0
 
 
 def test_hosted_neighbours_get_the_state_of_the_tick_before(host):
