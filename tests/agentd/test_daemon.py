@@ -118,7 +118,7 @@ def test_realtime_states_leave_when_the_pacing_says(host, monkeypatch):
     slept = kinds.index("sleep")
     last_cmd = max(k for k, kind in enumerate(kinds) if kind == "cmd")
     assert last_cmd < slept < kinds.index("report") < kinds.index("state")
-    assert 0.0 < tape[slept][1] <= 0.004
+    assert tape[slept][1] == pytest.approx(0.004)
     assert kinds.count("state") == N and not h._unsent
     assert len(took) == 1 and took[0] > 0.0
 
