@@ -121,9 +121,14 @@ def test_plot_writes_a_figure(lockstep_recording, tmp_path):
 
 
 def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
+    want: dict[str, list[bytes]] = {}
+    for r in records(lockstep_recording):
+        if r.topic.endswith("/state"):
+            want.setdefault("replay/" + r.topic, []).append(r.data)
+    expected = sum(map(len, want.values()))
     ep = f"tcp/127.0.0.1:{free_port()}"
     ps = Procs(tmp_path)
-    got = {}
+    got: dict[str, list[bytes]] = {}
     try:
         ps.module("router", "tools.cli", "router", "-l", ep)
         with zenoh.open(make_config(connect=[ep])) as s:
@@ -134,15 +139,21 @@ def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
             p = ps.module("replay", "tools.cli", "replay", str(lockstep_recording), "--rate", "50",
                          "--prefix", "replay/", "--topics", "fleet/*/state", "-q", "-e", ep)
             assert p.wait(120) == 0, ps.log("replay")
-            time.sleep(0.5)
+            # what the replay sent may still be on its way when it exits (a loaded machine's
+            # receive thread works through megabytes of states): taken until all is in
+            deadline, n = time.monotonic() + 60, 0
+            while n < expected and time.monotonic() < deadline:
+                smp = sub.try_recv()
+                if smp is None:
+                    time.sleep(0.05)
+                    continue
+                got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
+                n += 1
+            time.sleep(0.5)  # and nothing more than the recording holds
             while (smp := sub.try_recv()) is not None:
                 got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
     finally:
         ps.stop()
-    want = {}
-    for r in records(lockstep_recording):
-        if r.topic.endswith("/state"):
-            want.setdefault("replay/" + r.topic, []).append(r.data)
     assert got == want
 
 
