@@ -337,7 +337,6 @@ class Host:
         self.claims: Claims | None = None  # declared once linked (run)
         self.tx_batching = TransmitBatching()
         self.pacing = StatePacing(1.0 / cfg.control_hz)
-        self._unsent: list[AgentNode] = []  # realtime: agents whose tick's state is not out
 
     # -- zenoh entities ------------------------------------------------------------------
     def _declare(self) -> None:
@@ -478,15 +477,26 @@ class Host:
                 return
             self.lock.wait(0.0002)
 
-    def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool) -> None:
-        """One tick of every agent that got a sensor, in two passes: each agent's command
-        (decide), put as soon as its chunk is decided; then every state (report), published
-        and handed in-process to hosted neighbours (``_send_states``). Realtime: one command
-        message per CMD_CHUNK agents, so the first vehicles need not wait for the last
-        agent's step, and the states left for ``_send_states`` once ``pacing`` says (the
-        run loop). Lockstep: one command message for all (simd waits for every command
-        anyway, and each message more is one more wake-up of simd on the tick's critical
-        path), and the states at once (the next tick waits for them)."""
+    def _tick(self, sensors: list[Sensor], answered: dict[int, int], lockstep: bool,
+              arrived: float) -> None:
+        """One tick of every agent that got a sensor (at ``arrived``, perf_counter), in two
+        passes: each agent's command (``_command``), then every state (``_send_states``).
+        Lockstep sends the states at once (the next tick waits for them); realtime shortly
+        before the next sensor is due (``_send_states_in_time``)."""
+        nodes = self._command(sensors, answered, lockstep)
+        if lockstep:
+            self._send_states(nodes, True)
+        else:
+            self._send_states_in_time(nodes, arrived, sensors[-1])
+
+    def _command(self, sensors: list[Sensor], answered: dict[int, int],
+                 lockstep: bool) -> list[AgentNode]:
+        """Each agent's command (decide), put as soon as its chunk is decided; returns the
+        agents decided, in sensor order, whose states are still to send. Realtime: one
+        command message per CMD_CHUNK agents, so the first vehicles need not wait for the
+        last agent's step. Lockstep: one command message for all (simd waits for every
+        command anyway, and each message more is one more wake-up of simd on the tick's
+        critical path)."""
         stamp = time.time_ns()
         # a realtime host of several agents batches too: its commands still leave at the
         # yield after each put, and its states, one put per agent, leave together instead
@@ -516,15 +526,12 @@ class Host:
                                                      commands=chunk)))
             if not lockstep:  # the command out now, not after the next chunk (measured)
                 let_transport_send()
-        self._unsent = nodes
-        if lockstep:
-            self._send_states(lockstep)
+        return nodes
 
-    def _send_states(self, lockstep: bool) -> None:
-        """The states of the agents ``_tick`` decided: reported, published, handed to
+    def _send_states(self, nodes: list[AgentNode], lockstep: bool) -> None:
+        """The states of ``nodes`` (decided this tick): reported, published, handed to
         hosted neighbours; in realtime, then what the neighbours sent during the tick is
         taken."""
-        nodes, self._unsent = self._unsent, []
         with self.lock:
             out = [n.report() for n in nodes]
         for n, st in zip(nodes, out, strict=True):
@@ -590,9 +597,7 @@ class Host:
                     while sensors and (newer := self.inbox.try_get()) is not None:
                         sensors, answered, lockstep = self._sensors(newer)
                 if sensors:
-                    self._tick(sensors, answered, lockstep)
-                    if self._unsent:
-                        self._send_states_in_time(arrived, sensors[-1])
+                    self._tick(sensors, answered, lockstep, arrived)
             self.claims.check(self.cfg.meeting)
         finally:
             self.inbox.close()
@@ -603,9 +608,10 @@ class Host:
                 refetch.join(REFETCH_JOIN)
         return 0
 
-    def _send_states_in_time(self, arrived: float, sensor: Sensor) -> None:
-        """Realtime: the tick's states, shortly before the next sensor is due (waiting
-        here until then; agentd/pacing.py says why)."""
+    def _send_states_in_time(self, nodes: list[AgentNode], arrived: float,
+                             sensor: Sensor) -> None:
+        """Realtime: the states of ``nodes``, shortly before the next sensor is due (waiting
+        here until then; agentd/pacing.py says why); ``sensor`` is the tick's newest."""
         pacing = self.pacing
         pacing.sensor(arrived, sensor.t, sensor.tick)
         now = time.perf_counter()
@@ -613,7 +619,7 @@ class Host:
         if wait > 0.0:
             time.sleep(wait)
         start = time.perf_counter()
-        self._send_states(False)
+        self._send_states(nodes, False)
         pacing.took(time.perf_counter() - start)
 
     def _flying(self) -> bool:

@@ -61,10 +61,9 @@ def host():
 
 
 def _tick(h: Host, phys: Physics, lockstep: bool, n: int = N) -> None:
+    """One tick, the states sent at once (realtime's pacing has tests of its own below)."""
     sensors = phys.sensors(range(n), time.time_ns(), lockstep)
-    h._tick(sensors, {}, lockstep)
-    if h._unsent:  # realtime: the run loop sends them when the pacing says (tests below)
-        h._send_states(lockstep)
+    h._send_states(h._command(sensors, {}, lockstep), lockstep)
     phys.advance()
 
 
@@ -91,35 +90,46 @@ def test_every_command_leaves_before_any_state(host, lockstep):
 
 
 @pytest.mark.parametrize("lockstep", [False, True])
-def test_realtime_leaves_the_states_for_the_pacing(host, lockstep):
-    """Realtime: a tick puts its commands and leaves every state unsent (the run loop sends
-    them shortly before the next sensor is due: agentd/pacing.py). Lockstep sends them
-    within the tick: the next tick waits for them."""
+def test_the_command_pass_puts_commands_only(host, lockstep):
+    """A tick's first pass puts every command and no state, and hands back the agents it
+    decided, in sensor order, for the state pass."""
     h, phys, tape = host
-    h._tick(phys.sensors(range(N), time.time_ns(), lockstep), {}, lockstep)
+    nodes = h._command(phys.sensors(range(N), time.time_ns(), lockstep), {}, lockstep)
     kinds = [what.split()[0] for what, _ in tape]
-    assert kinds.count("state") == (N if lockstep else 0)
+    assert kinds.count("state") == kinds.count("report") == 0
     assert kinds.count("cmd") == (1 if lockstep else 3)
-    assert len(h._unsent) == (0 if lockstep else N)
+    assert [n.id for n in nodes] == list(range(N))
+
+
+def test_lockstep_sends_the_states_within_the_tick(host, monkeypatch):
+    """Lockstep: the next tick waits for the states, so they leave at once, unpaced."""
+    h, phys, tape = host
+
+    def no_pacing(*_):
+        raise AssertionError("lockstep asked the realtime pacing")
+    monkeypatch.setattr(h.pacing, "sensor", no_pacing)
+    monkeypatch.setattr(daemon.time, "sleep", no_pacing)
+    h._tick(phys.sensors(range(N), time.time_ns(), True), {}, True, time.perf_counter())
+    kinds = [what.split()[0] for what, _ in tape]
+    assert kinds.count("state") == N and kinds.count("cmd") == 1
 
 
 def test_realtime_states_leave_when_the_pacing_says(host, monkeypatch):
-    """The run loop's realtime state phase: it waits until the pacing's start (after every
-    command), then reports and puts every state, and times the phase for the next plan."""
+    """Realtime: after every command the tick waits until the pacing's start (shortly
+    before the next sensor is due: agentd/pacing.py), then reports and puts every state,
+    and times the phase for the next plan."""
     h, phys, tape = host
     monkeypatch.setattr(daemon.time, "sleep", lambda s: tape.append(("sleep", s)))
     monkeypatch.setattr(h.pacing, "start_at", lambda now: now + 0.004)
     took: list[float] = []
     monkeypatch.setattr(h.pacing, "took", took.append)
-    sensors = phys.sensors(range(N), time.time_ns(), False)
-    h._tick(sensors, {}, False)
-    h._send_states_in_time(time.perf_counter(), sensors[-1])
+    h._tick(phys.sensors(range(N), time.time_ns(), False), {}, False, time.perf_counter())
     kinds = [what.split()[0] for what, _ in tape]
     slept = kinds.index("sleep")
     last_cmd = max(k for k, kind in enumerate(kinds) if kind == "cmd")
     assert last_cmd < slept < kinds.index("report") < kinds.index("state")
     assert tape[slept][1] == pytest.approx(0.004)
-    assert kinds.count("state") == N and not h._unsent
+    assert kinds.count("state") == N
     assert len(took) == 1 and took[0] > 0.0
 
 
@@ -177,7 +187,7 @@ def test_states_share_the_commands_priority_and_views_yield():
     the views at low priority. Received from a real tick of a host of three."""
     with configured_host(3, "paper", "--view-every", "1") as (h, phys, session):
         got = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(256))
-        h._tick(phys.sensors(range(3), time.time_ns(), True), {}, True)
+        h._tick(phys.sensors(range(3), time.time_ns(), True), {}, True, time.perf_counter())
         prio: dict[str, set] = {}
         while (s := got.try_recv()) is not None:
             prio.setdefault(str(s.key_expr).rsplit("/", 1)[-1], set()).add(str(s.priority))
@@ -220,7 +230,7 @@ def test_a_topology_change_reaches_every_hosted_agents_subscriptions(monkeypatch
                                        edges=[(0, i) for i in range(1, 4)], t_apply=0.0)
         h._add_config(star)
         # a tick with a sensor for agent 2 alone: every hosted agent follows the change
-        h._tick(phys.sensors([2], time.time_ns(), False), {}, False)
+        h._command(phys.sensors([2], time.time_ns(), False), {}, False)
         assert sorted(synced) == [0, 1, 2, 3]
         for node in h.nodes.values():
             assert node.local == ({0} if node.id else set()) and not node.remote
