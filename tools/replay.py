@@ -35,6 +35,12 @@ from fleetform.bus.session import (
 )
 from fleetform.tools.mcapio import Record, first_log_time, records, repeats_until
 
+# s between the last put and the session's close: closed at once, the last messages can be
+# lost (measured: after 30 000 puts to a subscriber in another process, 2 of 37 closes lost
+# the last ~200; with 0.3 s between, 0 of 30), since Zenoh's close does not wait until
+# the peer has read them
+CLOSE_LINGER = 0.5
+
 
 def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float
                    ) -> list[Record]:
@@ -286,5 +292,7 @@ def run_replay(args: argparse.Namespace) -> int:
                                 poll, pubs)
             if not args.loop or stopper.stopped:
                 break
+        if not stopper.stopped:
+            time.sleep(CLOSE_LINGER)
     print(f"replayed {total} messages from {' '.join(args.file)}", file=sys.stderr)
     return 130 if stopper.stopped else 0

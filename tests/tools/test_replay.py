@@ -81,3 +81,40 @@ def test_under_a_profile_what_the_operator_may_not_publish_is_named(tmp_path):
                                       if r["id"] != "operator/token"]
     conf.write_text(json.dumps(raw))
     assert unpermitted(recs, "replay/", str(conf)) == ([], ["replay/fleet/alive/agent/0"])
+
+
+def test_the_session_stays_open_a_moment_after_the_last_put(monkeypatch):
+    """Zenoh's close does not wait until the peer has read what was put just before it
+    (the last ~200 of 30 000 were lost in 2 of 37 closes), so the session lingers first."""
+    import argparse
+    from contextlib import contextmanager
+
+    from fleetform.tools import replay as rp
+
+    events: list = []
+
+    class Session:
+        def __enter__(self):
+            return self
+
+        def __exit__(self, *exc):
+            events.append("close")
+
+    @contextmanager
+    def no_keys():
+        yield lambda: None
+
+    monkeypatch.setattr(rp, "select_records", lambda *a: recording(3))
+    monkeypatch.setattr(rp.zenoh, "open", lambda conf: Session())
+    monkeypatch.setattr(rp, "keypress", no_keys)
+    monkeypatch.setattr(rp, "config_holding_meeting_point", lambda args: (None, True))
+    monkeypatch.setattr(rp, "meeting_point", lambda args: "tcp/127.0.0.1:1")
+    monkeypatch.setattr(rp, "publishers", lambda *a: {})
+    monkeypatch.setattr(rp, "replay", lambda *a: events.append("puts") or 3)
+    monkeypatch.setattr(rp.time, "sleep", lambda s: events.append(("sleep", s)))
+    args = argparse.Namespace(rate=1.0, file=["x.mcap"], topics=None, start_offset=0.0,
+                              secure=None, wait_listener=0.0, prefix="replay/", quiet=True,
+                              loop=False)
+    assert rp.run_replay(args) == 0
+    assert events == ["puts", ("sleep", rp.CLOSE_LINGER), "close"]
+    assert rp.CLOSE_LINGER > 0
