@@ -123,10 +123,11 @@ def host_groups(n: int, per_process: int | None = None, cores: int | None = None
     """How ``fleet up`` spreads n agents over agentd processes.
 
     With ``per_process`` K: ceil(n / K) processes of K (the last may hold fewer). Without:
-    as few processes as hold at most AGENTS_PER_HOST agents each, but at least one per core
-    once there are enough agents to share (a process's agents run one after another, so
-    more processes than cores only add context switches and sessions), and the agents split
-    evenly: 3 -> one process of 3; 30 on 2 cores -> 15 + 15; 100 on 2 cores -> 50 + 50."""
+    one process per AGENTS_PER_HOST agents (rounded up), but no more than there are cores
+    (a process's agents run one after another, so more processes than cores only add
+    context switches and sessions; measured at N = 100 in docs/architecture.md), and the
+    agents split evenly: 3 -> one process of 3; 30 on 2 cores -> 15 + 15; 100 on 2 cores
+    -> 50 + 50."""
     if n < 1:
         raise ValueError(f"a fleet needs at least one agent, got {n}")
     if per_process is not None:
