@@ -65,6 +65,7 @@ DRAIN_MAX = 1.0  # s at most of draining after a stop request (a flood never goe
 # woke meanwhile waited for it (measured: docs/architecture.md, "Recording")
 YIELD_EVERY = 4
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
+BEHIND_WARN = 2.0  # s behind the fleet at which the recorder says it cannot keep up
 NICE = 10  # scheduling niceness added by default: an observer yields to the control loops
 
 
@@ -87,6 +88,24 @@ class RecorderStats:
     bytes: int = 0
     gaps: int = 0  # messages missing from a key's seq sequence (lost before us)
     per_key: dict[str, int] = field(default_factory=dict)
+    # How far behind the fleet the recorder is (ns): each message's delay (taken minus
+    # stamped) above the least delay seen on its key, so a publisher's clock offset (another
+    # machine) and the network's own latency do not count, only a backlog. Past its buffer
+    # (FIFO samples) a recorder that falls behind makes the publishers wait: the fleet's
+    # ticks come late (docs/architecture.md, "Recording").
+    behind_ns: int = 0  # of the last message
+    max_behind_ns: int = 0
+    least_delay: dict[str, int] = field(default_factory=dict)
+
+    def took(self, key: str, stamp: int, log_time: int) -> None:
+        """A message of ``key`` stamped ``stamp`` was taken at ``log_time`` (ns)."""
+        delay = log_time - stamp
+        least = self.least_delay.get(key)
+        if least is None or delay < least:
+            self.least_delay[key] = least = delay
+        self.behind_ns = delay - least
+        if self.behind_ns > self.max_behind_ns:
+            self.max_behind_ns = self.behind_ns
 
 
 def quaternion(roll: float, pitch: float, yaw: float) -> FoxgloveQuaternion:
@@ -150,11 +169,13 @@ class McapSink:
             stamp, seq = h.stamp, h.seq
         except (msgspec.DecodeError, msgspec.ValidationError):
             stamp, seq = log_time, 0  # hostile or foreign payload: keep it, bytes as received
+        st = self.stats
         if not 0 < stamp < 1 << 63:
             stamp = log_time
+        elif seq > 0:  # a fleetform message's own stamp (a repeated config has seq 0 too)
+            st.took(key, stamp, log_time)
         self.writer.add_message(ch, log_time=log_time, data=data, publish_time=stamp,
                                 sequence=seq & 0xFFFFFFFF)
-        st = self.stats
         st.messages += 1
         st.bytes += len(data)
         st.per_key[key] = st.per_key.get(key, 0) + 1
@@ -427,6 +448,16 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rec.set_defaults(func=run_record, gains_json=None)
 
 
+def behind_warning(st: RecorderStats) -> str:
+    """A line for a recorder that fell BEHIND_WARN s or more behind the fleet ("" if not)."""
+    behind = st.max_behind_ns / 1e9
+    if behind < BEHIND_WARN:
+        return ""
+    return (f"fleet record: fell {behind:.1f} s behind the fleet: it cannot keep up on this "
+            f"machine, and once its buffer ({FIFO} messages) is full the publishers wait for "
+            f"it, so the fleet's ticks come late (docs/architecture.md, \"Recording\")")
+
+
 def run_record(args: argparse.Namespace) -> int:
     from rich.console import Console
     from rich.live import Live
@@ -440,15 +471,21 @@ def run_record(args: argparse.Namespace) -> int:
     live = Live(Text("recording..."), console=console, transient=False) \
         if console.is_terminal and not args.quiet else None
     last_print = [0.0]
+    warned = [False]
 
     def status(st: RecorderStats, rate: float) -> None:
         line = (f"recording {args.output}: {st.messages} messages ({rate:,.0f}/s), "
-                f"{st.bytes / 1e6:.1f} MB, {len(st.per_key)} keys, gaps {st.gaps}")
+                f"{st.bytes / 1e6:.1f} MB, {len(st.per_key)} keys, gaps {st.gaps}"
+                f"{f', {st.behind_ns / 1e9:.1f} s behind' if st.behind_ns >= 5e8 else ''}")
         if live is not None:
             live.update(Text(line))
         elif not args.quiet and time.monotonic() - last_print[0] > 5:
             last_print[0] = time.monotonic()
             print(line, file=sys.stderr, flush=True)
+        warning = behind_warning(st)
+        if warning and not warned[0]:  # once, quiet or not: it says why the fleet is late
+            warned[0] = True
+            console.print(warning, markup=False, highlight=False)
 
     if args.split_duration is not None and not args.split_duration > 0:
         raise ValueError(f"--split-duration must be > 0, got {args.split_duration}")
@@ -473,7 +510,8 @@ def run_record(args: argparse.Namespace) -> int:
     where = args.output if not split else \
         f"{len(sink.files)} files {sink.files[0]} .. {sink.files[-1]}"
     print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
-          f"({st.gaps} missing by seq)", file=sys.stderr)
+          f"({st.gaps} missing by seq; at most {st.max_behind_ns / 1e9:.1f} s behind the "
+          f"fleet)", file=sys.stderr)
     return 0
 
 

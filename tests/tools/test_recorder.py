@@ -279,3 +279,32 @@ def test_the_loop_gives_way_every_few_messages(monkeypatch):
     states = sink.stats.per_key.get("fleet/0/state", 0)
     assert states == 40
     assert len(yields) >= states // recorder.YIELD_EVERY
+
+
+def test_how_far_behind_the_fleet_is_a_backlog_not_a_clock_offset():
+    """Behind = a message's delay (taken minus stamped) above the least delay seen on its
+    key: a publisher whose clock is 40 s off (another machine) is not behind; a recorder
+    that takes each message later than the one before is, by how much later."""
+    sink = McapSink(io.BytesIO(), {})
+    base = 1_700_000_000_000_000_000
+    for tick in range(5):  # agent 0: stamped 40 s ahead of the recorder's clock, no backlog
+        st = state(0, tick + 1, tick)
+        st.stamp = base + tick * 10**7 + 40 * 10**9
+        sink.write("fleet/0/state", encode(st), base + tick * 10**7 + 10**6)
+    assert sink.stats.max_behind_ns == 0
+    for tick in range(5):  # agent 1: each taken 0.5 s later than the one before
+        st = state(1, tick + 1, tick)
+        st.stamp = base + tick * 10**7
+        sink.write("fleet/1/state", encode(st), st.stamp + 10**6 + tick * 500_000_000)
+    assert sink.stats.max_behind_ns == sink.stats.behind_ns == 4 * 500_000_000
+    sink.write("fleet/2/state", b"{not json", base + 10**12)  # no stamp of its own
+    assert sink.stats.max_behind_ns == 2 * 10**9 and sink.stats.behind_ns == 2 * 10**9
+
+
+def test_a_recorder_behind_the_fleet_says_so():
+    from fleetform.tools.recorder import BEHIND_WARN, RecorderStats, behind_warning
+    st = RecorderStats(max_behind_ns=int((BEHIND_WARN - 0.1) * 1e9))
+    assert behind_warning(st) == ""
+    st.max_behind_ns = int(6.4e9)
+    line = behind_warning(st)
+    assert "6.4 s behind the fleet" in line and "ticks come late" in line
