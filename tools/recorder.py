@@ -172,7 +172,7 @@ class McapSink:
         st = self.stats
         if not 0 < stamp < 1 << 63:
             stamp = log_time
-        elif seq > 0:  # a fleetform message's own stamp (a repeated config has seq 0 too)
+        elif seq > 0:  # a fleetform message's own stamp (seq 0: no header of ours)
             st.took(key, stamp, log_time)
         self.writer.add_message(ch, log_time=log_time, data=data, publish_time=stamp,
                                 sequence=seq & 0xFFFFFFFF)
