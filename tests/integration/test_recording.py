@@ -129,6 +129,14 @@ def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
     ep = f"tcp/127.0.0.1:{free_port()}"
     ps = Procs(tmp_path)
     got: dict[str, list[bytes]] = {}
+
+    def take_waiting() -> int:
+        """Every state waiting in ``sub``, into ``got``; how many."""
+        n = 0
+        while (smp := sub.try_recv()) is not None:
+            got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
+            n += 1
+        return n
     try:
         ps.module("router", "tools.cli", "router", "-l", ep)
         with zenoh.open(make_config(connect=[ep])) as s:
@@ -143,15 +151,12 @@ def test_replay_is_byte_for_byte(lockstep_recording, tmp_path):
             # receive thread works through megabytes of states): taken until all is in
             deadline, n = time.monotonic() + 60, 0
             while n < expected and time.monotonic() < deadline:
-                smp = sub.try_recv()
-                if smp is None:
+                taken = take_waiting()
+                n += taken
+                if not taken:
                     time.sleep(0.05)
-                    continue
-                got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
-                n += 1
             time.sleep(0.5)  # and nothing more than the recording holds
-            while (smp := sub.try_recv()) is not None:
-                got.setdefault(str(smp.key_expr), []).append(smp.payload.to_bytes())
+            take_waiting()
     finally:
         ps.stop()
     assert got == want
