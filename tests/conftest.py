@@ -85,6 +85,15 @@ class Watcher:
         self.wait_for(lambda: len(list(self.session.info.routers_zid())) > 0, timeout,
                       "a router on the meeting point")
 
+    def wait_agents(self, ids, timeout: float = 60.0) -> None:
+        """Until every agent of ``ids`` publishes states. A change reaches the agents live
+        when it is published (a later one takes it from the others as it starts), so a test
+        that counts "applied by N/N" waits for all N first: in a slow hour the third host of
+        a fleet was not up yet, and the scenario said "applied by 4/4"."""
+        want = set(ids)
+        self.wait_for(lambda: want <= set(self.latest), timeout,
+                      f"states from agents {sorted(want)}")
+
     def wait_for(self, pred, timeout: float, what: str) -> None:
         deadline = time.monotonic() + timeout
         while time.monotonic() < deadline:

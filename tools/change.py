@@ -199,6 +199,18 @@ def past_note(at: float, status: SimStatus | None) -> str | None:
             "switches as soon as it holds the change")
 
 
+def not_live_note(n: int, answered: set[int]) -> str | None:
+    """What to tell an operator whose change reached fewer agents than the fleet has (None
+    when every one of its ``n`` was live): the agents not live then are named, and told how
+    they catch up, so "applied by 4/4" on a fleet of 6 is not read as all of it."""
+    absent = sorted(set(range(n)) - answered)
+    if not absent or not answered:  # none live: the report says so
+        return None
+    who = ", ".join(str(i) for i in absent[:10]) + (" ..." if len(absent) > 10 else "")
+    return (f"{len(absent)} of the fleet's {n} agents were not live ({who}): each takes the "
+            "fleet's configuration from the running agents when it starts")
+
+
 def _report(msgs: list[ConfigMessage], ok: set[int], missing: set[int]) -> int:
     what = ", ".join(f"{config_kind(m).name} v{describe_version(m.version)}" for m in msgs[:4])
     if len(msgs) > 4:
@@ -211,6 +223,12 @@ def _report(msgs: list[ConfigMessage], ok: set[int], missing: set[int]) -> int:
         return 1
     print(f"{what}: applied by {len(ok)}/{total} agents (applies at t={t_apply:.2f} s)")
     return 0
+
+
+def _tell_not_live(n: int, answered: set[int]) -> None:
+    note = not_live_note(n, answered)
+    if note:
+        print(f"fleet: {note}", file=sys.stderr)
 
 
 def refuse_unsound(msgs: list[ConfigMessage]) -> list[ConfigMessage]:
@@ -229,8 +247,11 @@ def _change(args: argparse.Namespace,
     """Open a session, build the messages for the fleet's size, publish them confirmed."""
     with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
-        msgs = refuse_unsound(build(ch, ch.fleet_size(), ch.t_apply()))
-        rc = _report(msgs, *ch.publish_confirmed(msgs))
+        n = ch.fleet_size()
+        msgs = refuse_unsound(build(ch, n, ch.t_apply()))
+        ok, missing = ch.publish_confirmed(msgs)
+        rc = _report(msgs, ok, missing)
+        _tell_not_live(n, ok | missing)
         newer = ch.superseding(msgs)
         for kind, version in sorted(newer.items()):
             print(f"{kind}: not in force: the agents hold a newer version "
@@ -321,14 +342,16 @@ def cmd_scenario(args: argparse.Namespace) -> int:
     sc: Scenario = load(args.scenario)
 
     def build(ch: Change, n: int, t_apply: float) -> list[ConfigMessage]:
-        n = sc.n_agents(args.n if args.n is not None else n)
         return timeline(sc, n, t0=t_apply, versions=ch.versions())
 
     with zenoh.open(config_from_args(args, "operator")) as session:
         ch = Change(session, args)
-        msgs = build(ch, ch.fleet_size(), ch.t_apply())  # timeline refused the unsound
+        n = sc.n_agents(args.n if args.n is not None else ch.fleet_size())
+        msgs = build(ch, n, ch.t_apply())  # timeline refused the unsound
         t0 = min(m.t_apply for m in msgs)
-        rc = _report(msgs, *ch.publish_confirmed(msgs))
+        ok, missing = ch.publish_confirmed(msgs)
+        rc = _report(msgs, ok, missing)
+        _tell_not_live(n, ok | missing)
         print(f"scenario {sc.name}: {len(msgs)} changes, t={t0:.2f} .. {t0 + sc.duration:.2f} s")
         if rc or args.no_wait:
             return rc

@@ -55,6 +55,7 @@ def test_each_hosted_agent_is_its_own_node(procs, watcher_factory, tmp_path):
     procs.module("simd", "simd.daemon", "--scenario", str(sc), "-e", ep)
     w = watcher_factory(ep)
     w.wait_connected()
+    w.wait_agents(range(6))
     r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-e", ep),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr

@@ -67,6 +67,7 @@ def test_a_host_router_killed_cuts_only_its_agents(procs, watcher_factory, tmp_p
                      "-e", ep[k])
     w = watcher_factory(ep[1])  # a watcher on the middle host
     w.wait_connected()
+    w.wait_agents(range(6))
     r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-m",
                                    "client", "-e", ep[0]),
                        capture_output=True, text=True, timeout=60)

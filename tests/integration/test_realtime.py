@@ -85,6 +85,8 @@ def test_late_joiner_fetches_configuration_by_itself(procs, watcher_factory):
     w.wait_for(lambda: len(w.latest) == 2, 20, "agents 0 and 1")
     r = fleet_cli(ep, "scenario", "paper", "--no-wait")
     assert r.returncode == 0, r.stderr
+    assert "applied by 2/2 agents" in r.stdout  # the live ones; the absent one is named
+    assert "1 of the fleet's 3 agents were not live (2)" in r.stderr, r.stderr
     w.wait_for(lambda: all(s.topology_version > 0 for s in w.latest.values()), 10,
                "agents 0 and 1 configured")
     time.sleep(1.0)  # nobody publishes the configuration again after this

@@ -139,6 +139,7 @@ def test_operator_may_change_the_formation_viewer_may_not(profile, procs, watche
     procs.module("simd", "simd.daemon", "--scenario", str(sc), "-e", ep, *sec)
     w = watcher_factory(ep, secure=str(profile))
     w.wait_connected()
+    w.wait_agents(range(3))
     r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-e", ep, *sec),
                        capture_output=True, text=True, timeout=60)
     assert r.returncode == 0 and "applied by 3/3 agents" in r.stdout, r.stdout + r.stderr
@@ -222,6 +223,7 @@ def test_each_machine_flies_from_its_own_export(profile, procs, watcher_factory,
                  str(tmp_path / "simd"))
     w = watcher_factory(ep, secure=str(tmp_path / "ground"))
     w.wait_connected()
+    w.wait_agents(range(3))
     r = subprocess.run(module_argv("tools.cli", "scenario", str(sc), "--no-wait", "-e", ep,
                                    "--secure", str(tmp_path / "ground")),
                        capture_output=True, text=True, timeout=60)

@@ -3,7 +3,13 @@
 import pytest
 
 from fleetform.bus.messages import STATUS_PERIOD, Formation, Reference, SimStatus, Topology
-from fleetform.tools.change import APPLY_LEAD, apply_time, past_note, refuse_unsound
+from fleetform.tools.change import (
+    APPLY_LEAD,
+    apply_time,
+    not_live_note,
+    past_note,
+    refuse_unsound,
+)
 
 
 def status(t: float, rtf: float, stamp_ns: int, clock: str = "lockstep") -> SimStatus:
@@ -70,3 +76,11 @@ def test_a_change_the_agents_would_refuse_is_refused_before_it_is_published(msg,
     with pytest.raises(ValueError, match="the agents would refuse this") as exc:
         refuse_unsound([formation(1.0), msg])
     assert why in str(exc.value)
+
+
+def test_agents_not_live_are_named_when_a_change_reached_fewer_than_the_fleet():
+    assert not_live_note(6, set(range(6))) is None
+    assert not_live_note(6, set()) is None  # none live: the report itself says so
+    note = not_live_note(6, {0, 1, 2, 3})
+    assert note.startswith("2 of the fleet's 6 agents were not live (4, 5)")
+    assert "..." in not_live_note(100, {0})  # a long list is cut, not printed whole
