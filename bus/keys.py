@@ -5,8 +5,8 @@ listed once, with their kinds, in ``bus.messages.CONFIG_KINDS``."""
 
 from __future__ import annotations
 
+import os
 import re
-import secrets
 
 PREFIX = "fleet"
 TOPOLOGY = "fleet/topology"
@@ -39,8 +39,10 @@ def recorder_alive(name: str) -> str:
 
 
 def new_recorder_name() -> str:
-    """A name no other recorder on the bus has (8 random hex digits)."""
-    return secrets.token_hex(4)
+    """A name no other recorder on the bus has (8 random hex digits). ``os.urandom``, as
+    ``secrets`` uses: importing ``secrets`` loaded OpenSSL's libcrypto (through hmac and
+    hashlib) into every agentd, 3.4 MB of its resident memory, for this one call."""
+    return os.urandom(4).hex()
 
 
 def sensor(agent_id: int) -> str:

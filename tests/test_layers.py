@@ -79,11 +79,12 @@ def test_the_layer_check_catches_an_upward_import(tmp_path):
 
 def test_an_agent_loads_neither_numpy_nor_the_sim():
     """Memory per agent: the agent daemon imports no numpy, numba or simd, nor
-    importlib.metadata (about 2 MB; fleetform.__version__ is looked up on first use)."""
+    importlib.metadata (about 2 MB; fleetform.__version__ is looked up on first use), nor
+    OpenSSL's libcrypto through hashlib (3.4 MB resident)."""
     code = ("import sys, fleetform.agentd.daemon; "
             "print(sorted(m for m in sys.modules if m.split('.')[0] in ('numpy', 'numba') "
             "or m.startswith('fleetform.simd') or m.startswith('fleetform.tools') "
-            "or m == 'importlib.metadata'))")
+            "or m in ('importlib.metadata', '_hashlib')))")
     r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                        timeout=60, cwd=ROOT)
     assert r.returncode == 0, r.stderr
