@@ -51,7 +51,7 @@ from fleetform.bus.messages import (
 from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 from fleetform.scenarios.book import ConfigBook
-from fleetform.tools.argtypes import positive
+from fleetform.tools.argtypes import count, positive
 from fleetform.tools.mcapio import REPEATS_UNTIL, check_output, mcap_writer, split_name
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion
@@ -65,6 +65,10 @@ DRAIN_MAX = 1.0  # s at most of draining after a stop request (a flood never goe
 # woke meanwhile waited for it (measured: docs/architecture.md, "Recording")
 YIELD_EVERY = 4
 FOXGLOVE_SCHEMA = "foxglove.PosesInFrame"
+# ticks between two Foxglove pose frames (10 Hz at 100 Hz, the view rate the 3D scene is
+# drawn at): a frame of every agent at every tick was a quarter of the recorder's work per
+# state at N = 100 (docs/architecture.md, "Recording")
+POSES_EVERY = 10
 BEHIND_WARN = 2.0  # s behind the fleet at which the recorder says it cannot keep up
 NICE = 10  # scheduling niceness added by default: an observer yields to the control loops
 
@@ -115,12 +119,13 @@ def quaternion(roll: float, pitch: float, yaw: float) -> FoxgloveQuaternion:
 
 class McapSink:
     """The MCAP side: schemas and channels registered on first sight of a key; the derived
-    Foxglove channels (poses at every tick, the 3D scene at every round of views)."""
+    Foxglove channels (poses at every ``poses_every``-th tick, the 3D scene at every round
+    of views)."""
 
     def __init__(self, stream: BinaryIO, metadata: dict[str, str],
                  chunk_size: int = 1 << 20, scene: SceneFromMessages | None = None,
-                 stats: RecorderStats | None = None, last_seq: dict[str, int] | None = None
-                 ) -> None:
+                 stats: RecorderStats | None = None, last_seq: dict[str, int] | None = None,
+                 poses_every: int = POSES_EVERY) -> None:
         self.stream = stream
         self.writer = mcap_writer(stream, chunk_size)
         self.writer.start(profile="", library=f"fleetform {__version__}")
@@ -134,6 +139,7 @@ class McapSink:
         self._poses: dict[int, _Pose] = {}
         self._poses_max_tick = -1
         self._poses_seq = 1
+        self.poses_every = poses_every
         # a split recording hands its scene on, so each file's scene starts complete
         self.scene = scene if scene is not None else SceneFromMessages()
         self._scene_seq = 1
@@ -220,8 +226,11 @@ class McapSink:
             return None
 
     def _foxglove(self, s: _Pose, log_time: int) -> None:
-        """One foxglove.PosesInFrame per tick with every agent's latest pose."""
-        if self._poses and s.tick > self._poses_max_tick:
+        """One foxglove.PosesInFrame per ``poses_every``-th tick with every agent's latest
+        pose, written once a later tick begins (by tick, so a lockstep recording is the same
+        run after run)."""
+        if self._poses and s.tick > self._poses_max_tick and \
+                self._poses_max_tick % self.poses_every == 0:
             sec, nsec = divmod(int(round(max(p.t for p in self._poses.values()) * 1e9)), 10**9)
             msg = FoxglovePosesInFrame(
                 timestamp=FoxgloveTime(sec=sec, nsec=nsec), frame_id="world",
@@ -257,8 +266,10 @@ class SplitSink:
     CHECK_EVERY = 256  # writes between size checks (a tell() per message is not free)
 
     def __init__(self, path: str, metadata: dict[str, str], chunk_size: int,
-                 split_size: int | None, split_duration: float | None) -> None:
+                 split_size: int | None, split_duration: float | None,
+                 poses_every: int = POSES_EVERY) -> None:
         self.path, self.metadata = path, metadata
+        self.poses_every = poses_every
         self.split_size, self.split_duration = split_size, split_duration
         # chunks no larger than a file, so a small split size still splits
         self.chunk_size = (min(chunk_size, max(split_size // 2, 4096)) if split_size
@@ -283,7 +294,7 @@ class SplitSink:
             meta[REPEATS_UNTIL] = str(first_log_time)
         self._stream = open(name, "wb")  # noqa: SIM115 - closed in _close
         self.sink = McapSink(self._stream, meta, self.chunk_size, self._scene, self.stats,
-                             self._last_seq)
+                             self._last_seq, self.poses_every)
         if repeat:
             for (key, _), (data, stamp, seq) in self._config.items():
                 self.sink.repeat(key, data, stamp, seq, first_log_time - 1)
@@ -443,6 +454,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--overwrite", action="store_true",
                      help="replace FILE.mcap (or FILE_0.mcap, ... with a split) if it exists "
                           "(default: refuse, as losing a recording is never a side effect)")
+    rec.add_argument("--poses-every", type=count, default=POSES_EVERY, metavar="K",
+                     help=f"write the Foxglove poses channel (fleet/foxglove/poses, every "
+                          f"agent's pose) every K ticks (default {POSES_EVERY}: 10 Hz at "
+                          "100 Hz, the rate of the 3D scene; 1 = every tick, which costs the "
+                          "recorder a quarter more per state at 100 agents). The fleet's own "
+                          "states are recorded at every tick either way")
     rec.add_argument("-q", "--quiet", action="store_true", help="no status line")
     add_zenoh_args(rec)
     rec.set_defaults(func=run_record, gains_json=None)
@@ -493,8 +510,9 @@ def run_record(args: argparse.Namespace) -> int:
     check_output(args.output, split, args.overwrite)
     with zenoh.open(config_from_args(args, "viewer")) as session, \
             (nullcontext(None) if split else open(args.output, "wb")) as f:
-        sink = SplitSink(args.output, meta, 1 << 20, args.split_size, args.split_duration) \
-            if split else McapSink(f, meta)
+        sink = SplitSink(args.output, meta, 1 << 20, args.split_size, args.split_duration,
+                         args.poses_every) \
+            if split else McapSink(f, meta, poses_every=args.poses_every)
         if live:
             live.start()
         try:

@@ -50,7 +50,8 @@ def damage(path, which, nbytes=10, flip=False):
 
 def test_an_intact_recording_checks_clean(recording):
     assert check(recording) == []
-    assert len(list(records(recording))) == 3000 + 999  # states + Foxglove poses
+    # states, and a Foxglove pose frame every POSES_EVERY (10) ticks: 0, 10, ..., 990
+    assert len(list(records(recording))) == 3000 + 100
 
 
 @pytest.mark.parametrize("flip", [False, True], ids=["bytes overwritten", "one bit each"])

@@ -50,6 +50,34 @@ def test_channels_schemas_times_and_bytes():
     assert {m.name for m in r.iter_metadata()} == {"fleetform"}
 
 
+def pose_frames(buf):
+    buf.seek(0)
+    return [json.loads(m.data) for _, c, m in make_reader(buf).iter_messages(
+        topics=["fleet/foxglove/poses"], log_time_order=True)]
+
+
+def test_poses_are_a_frame_of_every_agent_every_poses_every_ticks():
+    """The poses channel holds one frame per POSES_EVERY-th tick (by tick: the same in every
+    lockstep run), each with every agent's pose of that tick; --poses-every 1 is every tick."""
+    def run(**kw):
+        buf = io.BytesIO()
+        sink = McapSink(buf, {}, **kw)
+        for tick in range(35):
+            for i in range(3):
+                s = state(i, tick + 1, tick)
+                s.pos = (float(i), float(tick), 1.0)
+                sink.write(f"fleet/{i}/state", encode(s), 10**18 + tick * 10**7 + i)
+        sink.finish()
+        return pose_frames(buf)
+    frames = run()  # default: every 10th tick, written once the next tick begins
+    assert [f["poses"][0]["position"]["y"] for f in frames] == [0.0, 10.0, 20.0, 30.0]
+    assert all([p["position"]["x"] for p in f["poses"]] == [0.0, 1.0, 2.0] for f in frames)
+    assert [f["timestamp"]["nsec"] for f in frames] == [0, 100_000_000, 200_000_000,
+                                                       300_000_000]
+    assert len(run(poses_every=1)) == 34  # every tick but the last (no later tick began)
+    assert len(run(poses_every=7)) == 5  # ticks 0, 7, 14, 21, 28
+
+
 def test_gaps_are_counted():
     sink = McapSink(io.BytesIO(), {})
     for seq in (1, 2, 5, 6):
