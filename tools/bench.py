@@ -25,6 +25,7 @@ import argparse
 import json
 import os
 import platform
+import re
 import signal
 import subprocess
 import sys
@@ -209,10 +210,25 @@ def recording_figures(path: Path, n: int) -> dict:
             "commands": int(sum(per_vehicle.values()))}
 
 
+BEHIND_LINE = re.compile(r"at most ([0-9.]+) s behind the fleet")
+
+
+def recorder_behind_s(log: Path) -> float | None:
+    """The most a recorder fell behind the fleet, from the last line of its log (None: it
+    wrote none, e.g. it was killed)."""
+    try:
+        found = BEHIND_LINE.findall(log.read_text(errors="replace"))
+    except OSError:
+        return None
+    return float(found[-1]) if found else None
+
+
 def realtime_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
     rec = log_dir / f"realtime{n}.mcap"
     res = fly(port, n, "ring", "realtime", seconds, log_dir / f"rt{n}", record=rec)
     res.update(recording_figures(rec, n))
+    # past its buffer a recorder behind makes the publishers wait: read late states with it
+    res["recorder_behind_s"] = recorder_behind_s(log_dir / f"rt{n}" / "recorder.log")
     rec.unlink(missing_ok=True)
     return res
 
@@ -979,6 +995,9 @@ def render(res: dict, rt_s: float) -> str:
             (f"realtime N={n}: recording lossless on every key",
              "yes" if r["lossless"] else "no", "yes", _mark(r["lossless"])),
         ]
+        if r.get("recorder_behind_s") is not None:
+            rows.append((f"realtime N={n}: the recorder at most behind the fleet",
+                         f"{r['recorder_behind_s']:.1f} s", "", ""))
     floor = res.get("floor", {})
     for n, r in sorted(res.get("lockstep", {}).items(), key=lambda kv: int(kv[0])):
         want = {"3": 20.0, "10": 8.0, "100": 1.0}.get(n)
@@ -1087,10 +1106,13 @@ def render(res: dict, rt_s: float) -> str:
             "back from the recording; latency is simd's; CPU is the agentd processes' "
             "utime + stime over the flight divided by N, memory their RSS divided by N; "
             "lossless: every agent's states and every sensor and command key contiguous by "
-            "seq in the recording. N = 100 is flown three times in a row and the run of "
-            "median reaction p50 reported (the range of the three p50 in brackets; lossless "
-            "in all three): a 20 s realtime run's p50 moves by 10-20 % from one run to the "
-            "next here.",
+            "seq in the recording; the recorder's lag is the most it fell behind the fleet "
+            "(its last line: each message's delay above the least on its key), and past "
+            "about 5 s at N = 100 its buffer is full and the fleet's ticks wait for it "
+            "(docs/architecture.md, 'Recording'). N = 100 is flown three times in a row "
+            "and the run of median reaction p50 reported (the range of the three p50 in "
+            "brackets; lossless in all three): a 20 s realtime run's p50 moves by 10-20 % "
+            "from one run to the next here.",
             "- lockstep: sim seconds per wall second over simd's whole run, recorder on; the "
             "floor is a bare zenoh-python lockstep of the same shape run in the same bench "
             "(one sim process and N agent processes; each tick one 300-byte sensor per agent, "

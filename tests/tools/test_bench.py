@@ -123,3 +123,21 @@ def test_realtime_n100_is_the_run_of_median_reaction_lossless_only_if_every_run_
            "**not met** |" in text
     assert "| realtime N=100: recording lossless on every key | no | yes | **not met** |" \
         in text
+
+
+def test_the_recorder_lag_is_read_from_its_last_line_and_shown_when_known(tmp_path):
+    log = tmp_path / "recorder.log"
+    log.write_text("fleet record: fell 2.4 s behind the fleet: it cannot keep up ...\n"
+                   "recorded 240000 messages on 412 keys to x.mcap (0 missing by seq; at most "
+                   "3.3 s behind the fleet)\n")
+    assert bench.recorder_behind_s(log) == 3.3
+    assert bench.recorder_behind_s(tmp_path / "none.log") is None  # killed: no last line
+    log.write_text("recording to x.mcap\n")
+    assert bench.recorder_behind_s(log) is None
+    r = {"latency_p50_ms": 2.0, "latency_p99_ms": 5.0, "late_pct": 0.2, "lossless": True,
+         "processes": 2, "cpu_per_agent_pct": 0.5, "rss_per_agent_mb": 1.2,
+         "recorder_behind_s": 3.3}
+    assert "| realtime N=100: the recorder at most behind the fleet | 3.3 s |  |  |" in \
+        bench.render({"realtime": {"100": r}}, 20.0)
+    del r["recorder_behind_s"]  # an older run's figures render without the row
+    assert "the recorder at most behind" not in bench.render({"realtime": {"100": r}}, 20.0)
