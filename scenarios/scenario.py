@@ -3,8 +3,8 @@
 A scenario names the fleet (size, spawn), the clock rates, gain overrides and a list of
 events; each event sets any of topology, formation (+ altitude) and reference at a sim
 time. ``timeline`` turns it into the versioned Topology/Formation/Reference messages with
-``t_apply`` that the fleet CLI publishes. Shipped: ``paper.toml`` (docs/control-law.md section 6)
-and ``ring.toml`` (n agents).
+``t_apply`` that the fleet CLI publishes. Shipped: ``paper.toml`` (docs/control-law.md section 6),
+``ring.toml`` and ``swarm.toml`` (n agents).
 """
 
 from __future__ import annotations
@@ -76,8 +76,10 @@ class Scenario(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
     def n_agents(self, n: int | None = None) -> int:
         if n is not None and self.fleet.n is not None and n != self.fleet.n:
+            any_size = " or ".join(sized_by_n())
             raise ScenarioError(f"scenario {self.name!r} is for {self.fleet.n} agents, "
-                                f"not {n}")
+                                f"not {n}" + (f" (any size: --scenario {any_size})"
+                                              if any_size else ""))
         n = n if n is not None else self.fleet.n
         if n is None:
             raise ScenarioError(f"scenario {self.name!r} does not fix the fleet size: give -n")
@@ -102,6 +104,18 @@ class Scenario(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
 def builtin_names() -> list[str]:
     return sorted(p.stem for p in HERE.glob("*.toml"))
+
+
+def sized_by_n() -> list[str]:
+    """The shipped scenarios that fly any fleet size (they fix no ``fleet.n``)."""
+    out = []
+    for name in builtin_names():
+        try:
+            if load(name).fleet.n is None:
+                out.append(name)
+        except ScenarioError:
+            pass
+    return out
 
 
 def load(name_or_path: str) -> Scenario:

@@ -4,7 +4,13 @@ came)."""
 
 import pytest
 
-from fleetform.scenarios.scenario import ScenarioError, after_the_end, load, timeline
+from fleetform.scenarios.scenario import (
+    ScenarioError,
+    after_the_end,
+    builtin_names,
+    load,
+    timeline,
+)
 
 FIRST = 'name = "s"\nduration = 5\n[[events]]\nt = 0\ntopology = "L1"\nformation = "hline"\n'
 
@@ -38,7 +44,8 @@ def test_a_sound_scenario_gives_its_messages(tmp_path):
     msgs = timeline(scenario(tmp_path, 'altitude = 1\nreference = {kind = "circle"}\n'), 3)
     assert [type(m).__name__ for m in msgs] == ["Topology", "Formation", "Reference"]
     assert [m.version for m in msgs] == [1, 2, 3]
-    assert all(timeline(load(name), 3 if name == "paper" else 6) for name in ("paper", "ring"))
+    assert builtin_names() == ["paper", "ring", "swarm"]
+    assert all(timeline(load(name), 3 if name == "paper" else 6) for name in builtin_names())
 
 
 def test_the_changes_a_shortened_flight_never_reaches_are_named():
@@ -49,3 +56,11 @@ def test_the_changes_a_shortened_flight_never_reaches_are_named():
     assert after_the_end(msgs, 45.0) == []
     assert {m.t_apply for m in after_the_end(timeline(load("paper"), 3, t0=100.0), 20.0,
                                              t0=100.0)} == {125.0}
+
+
+def test_a_size_the_scenario_does_not_fly_names_those_that_fly_any():
+    with pytest.raises(ScenarioError) as exc:
+        load("paper").n_agents(100)
+    assert str(exc.value) == ("scenario 'paper' is for 3 agents, not 100 (any size: "
+                              "--scenario ring or swarm)")
+    assert load("swarm").n_agents(100) == 100

@@ -96,3 +96,17 @@ def test_a_long_directed_ring_follows_a_moving_reference():
     tr = fly(sc)
     e = tr.formation_error[tr.at(20.0):]
     assert np.sqrt(np.mean(e ** 2)) < 0.01  # below 1 cm (measured: < 0.001 cm)
+
+
+def test_a_hundred_agents_form_the_swarm_scenario():
+    """The shipped ``swarm`` at n = 100, every agent pinned: each grid forms within 5 cm
+    well inside its phase (measured: 7.3 s after take-off, 1.9 s after the switch to the
+    tighter grid on the directed ring), holds below 0.1 mm at the phase's end, and stays
+    formed while the grid flies its circle, the leader back on its reference by the end."""
+    tr = fly(scenarios.load("swarm"), 100)
+    e = tr.formation_error
+    assert e[tr.at(12.0)] < 0.05 and e[tr.at(14.99)] < 1e-4
+    assert e[tr.at(19.0)] < 0.05 and e[tr.at(24.99)] < 1e-4
+    assert e[tr.at(25.0):].max() < 0.05  # measured: below 1e-12 m
+    assert tr.leader_error[-1] < 0.01  # measured: 5e-6 m
+    assert np.degrees(tilt(tr.att)).max() <= 40.0
