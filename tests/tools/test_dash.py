@@ -242,3 +242,32 @@ def test_a_secured_dashboard_shows_only_what_the_operator_signed(tmp_path):
     m.on_config(line, NOW)
     assert m.active("formation", 1.0).name == "hline"
     assert m.rejected == {"dash:fleet/formation": 2}
+
+
+def test_a_fleet_taller_than_its_box_shows_who_is_not_flying_and_sums_up_the_rest():
+    """40 agents in a 36-line terminal: the table has room for 12 and a line for the
+    rest; agents 30 and 35, lost, are among the 12 (in id order), the line counts the
+    other 28 by mode and names the largest error among them."""
+    n = 40
+    ring = Topology(seq=1, t=0, stamp=0, version=1, name="biring", n=n,
+                    edges=[(j, i) for i in range(n) for j in ((i + 1) % n, (i - 1) % n)],
+                    pinned={0: 1.0})
+    line = Formation(seq=1, t=0, stamp=0, version=2, name="line",
+                     offsets={i: (float(i), 0.0) for i in range(n)}, altitude=1.0)
+    m = FleetModel("tcp/127.0.0.1:7447")
+    m.on_config(ring, NOW)
+    m.on_config(line, NOW)
+    for i in range(n):
+        off = 0.5 if i == 17 else 0.0  # agent 17 half a metre off its place
+        m.on_state(State(seq=1, t=5.0, stamp=int(NOW * 1e9), id=i, tick=500,
+                         pos=(i + off, 0.0, 1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                         att=(0.0, 0.0, 0.0), topology_version=1, formation_version=2,
+                         target=(float(i), 0.0)), NOW)
+    for i in (30, 35):
+        m.on_alive(i, False, NOW)
+    rows = [ln.strip("│ ") for ln in screen(m).splitlines()]
+    ids = [int(r.split()[0]) for r in rows if r[:1].isdigit() and ("flying" in r or "lost" in r)]
+    assert ids == [*range(10), 30, 35]
+    rest = [r for r in rows if r.startswith("+28 more")]
+    assert rest and rest[0].startswith("+28 more: 28 flying; largest form err 48.75 cm "
+                                       "(agent 17)"), rows

@@ -24,13 +24,45 @@ FLEET_COLS = (("id", 3), ("mode", 8), ("x", 7), ("y", 7), ("z", 5), ("vx", 6), (
               ("loop", 7), ("jitter", 8))
 
 
-def fleet_table(m: FleetModel, now: float) -> Text:
+def shown_agents(m: FleetModel, now: float, rows: int | None) -> tuple[list[int], list[int]]:
+    """(the agents a table of ``rows`` lines shows, in id order; those it leaves out). A
+    fleet taller than the table keeps its last line for the rest, and the agents not flying
+    come first: a lost or landed agent of a hundred must not sit below the box's edge."""
+    ids = sorted(m.agents)
+    if rows is None or len(ids) <= rows:
+        return ids, []
+    room = max(rows - 1, 0)
+    odd = [i for i in ids if m.agents[i].mode(now) != "flying"]
+    first = set(odd[:room])
+    shown = set(odd[:room] + [i for i in ids if i not in first][:room - len(first)])
+    return sorted(shown), [i for i in ids if i not in shown]
+
+
+def rest_line(m: FleetModel, now: float, hidden: list[int]) -> str:
+    """One line for the agents a table leaves out: how many in each mode, and the largest
+    formation error among them."""
+    modes: dict[str, int] = {}
+    for i in hidden:
+        mode = m.agents[i].mode(now)
+        modes[mode] = modes.get(mode, 0) + 1
+    line = f"+{len(hidden)} more: " + ", ".join(f"{k} {mode}" for mode, k in
+                                                  sorted(modes.items()))
+    errs = [(e, i) for i in hidden if not math.isnan(e := m.formation_error(i))]
+    if errs:
+        e, i = max(errs)
+        line += f"; largest form err {e * 100:.2f} cm (agent {i})"
+    return line
+
+
+def fleet_table(m: FleetModel, now: float, rows: int | None = None) -> Text:
     """One fixed-width line per agent (plain Text: a rich Table costs ~10x more to render,
-    and the dashboard redraws ten times a second)."""
+    and the dashboard redraws ten times a second); at most ``rows`` lines below the header,
+    the last of them for the agents that do not fit (``shown_agents``)."""
     out = Text(no_wrap=True, overflow="crop")
     out.append(" ".join(f"{name:<{w}}" if k < 2 else f"{name:>{w}}"
                         for k, (name, w) in enumerate(FLEET_COLS)), "bold")
-    for i in sorted(m.agents):
+    shown, hidden = shown_agents(m, now, rows)
+    for i in shown:
         a = m.agents[i]
         mode = a.mode(now)
         out.append("\n")
@@ -51,6 +83,8 @@ def fleet_table(m: FleetModel, now: float) -> Text:
         out.append(f"{_f(loss * 100, '{:.0f} %'):>8}",
                    "red" if loss == loss and loss > 0.1 else "")
         out.append(f" {_f(rate, '{:.0f} Hz'):>7} {_f(jitter, '{:.1f} ms'):>8}")
+    if hidden:
+        out.append("\n" + rest_line(m, now, hidden), "dim")
     return out
 
 
@@ -213,7 +247,9 @@ def compose(m: FleetModel, now: float, width: int, height: int) -> list[Line]:
     body_h = max(height - 3 - table_h, 0)
     if body_h < 3:  # too short for the lower boxes: the table takes the rest
         table_h, body_h = max(height - 3, 0), 0
-    lines = box(header, "", width, 3) + box(fleet_table(m, now), "fleet", width, table_h)
+    # the box's borders and the table's header take three of its lines
+    lines = box(header, "", width, 3) + box(fleet_table(m, now, max(table_h - 3, 1)), "fleet",
+                                            width, table_h)
     if body_h == 0:
         return lines[:height]
     cols = [width // 3, width // 3, width - 2 * (width // 3)]
