@@ -266,8 +266,32 @@ def test_a_fleet_taller_than_its_box_shows_who_is_not_flying_and_sums_up_the_res
     for i in (30, 35):
         m.on_alive(i, False, NOW)
     rows = [ln.strip("│ ") for ln in screen(m).splitlines()]
-    ids = [int(r.split()[0]) for r in rows if r[:1].isdigit() and ("flying" in r or "lost" in r)]
+    ids = [int(r.split()[0]) for r in rows if r[:1].isdigit() and "°" in r]  # the table's
     assert ids == [*range(10), 30, 35]
     rest = [r for r in rows if r.startswith("+28 more")]
     assert rest and rest[0].startswith("+28 more: 28 flying; largest form err 48.75 cm "
                                        "(agent 17)"), rows
+
+
+def test_a_fleet_too_wide_for_the_link_matrix_lists_its_links_worst_first():
+    """40 agents on a bidirectional ring: no room for 40 columns, so the graph box lists
+    each receiver's links; agent 12 heard nothing from 13 (LOST) and comes first, and the
+    totals count 80 links, one of them lost."""
+    n = 40
+    ring = Topology(seq=1, t=0, stamp=0, version=1, name="biring", n=n,
+                    edges=[(j, i) for i in range(n) for j in ((i + 1) % n, (i - 1) % n)],
+                    pinned={0: 1.0})
+    m = FleetModel("tcp/127.0.0.1:7447")
+    m.on_config(ring, NOW)
+    for i in range(n):
+        nb = {j: NeighbourUse(seq=1, age=0.012 if (j, i) == (5, 4) else 0.01)
+              for j in ((i + 1) % n, (i - 1) % n) if (j, i) != (13, 12)}
+        m.on_state(State(seq=1, t=5.0, stamp=int(NOW * 1e9), id=i, tick=500,
+                         pos=(float(i), 0.0, 1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                         att=(0.0, 0.0, 0.0), topology_version=1, formation_version=0,
+                         neighbours=nb), NOW)
+    text = screen(m, width=130, height=45)
+    assert "80 in use, 1 lost or stale" in text and "oldest 12 ms (5->4); ages in ms" in text
+    rows = [ln.split("│")[1].strip() for ln in text.splitlines() if "<-" in ln]
+    assert rows[0].startswith("12 <- 11:10 13:LOST"), rows
+    assert rows[1].startswith("0*<- 1:10 39:10"), rows

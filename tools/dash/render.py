@@ -95,6 +95,8 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
     (ages without the unit) when the fleet is too wide for ``width``."""
     topo = m.active("topology")
     ids = sorted(m.agents)
+    if 5 + 3 * len(ids) > width:  # not one column per sender: a list, the worst rows first
+        return link_list(m, width)
     cell = max(3, min(6, (width - 5) // max(len(ids), 1)))
     unit = "ms" if cell >= 6 else ""
     lost = "LOST" if cell >= 5 else "--"
@@ -112,18 +114,58 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
                 out.append(f"{'·':>{cell}}", "dim")
                 continue
             age, loss = m.link(j, i)
-            if age is None:
-                out.append(f"{lost:>{cell}}", "bold red")
-                continue
-            text = f"{age * 1e3:>{cell - len(unit)}.0f}{unit}"
-            if age > STALE_AGE or (loss == loss and loss > 0.5):
-                out.append(text, "bold yellow")
-            else:
-                out.append(text, "yellow" if loss == loss and loss > 0.05 else "green")
+            _, _, style = _link_cell(age, loss)
+            text = lost if age is None else f"{age * 1e3:.0f}{unit}"
+            out.append(f"{text:>{cell}}", style)
         if topo is not None and row_topo is not None and row_topo.version != topo.version:
             out.append(f" on v{row_topo.version}", "dim")
     if not unit:
         out.append(f"\nages in ms, {lost} = nothing to use", "dim")
+    return out
+
+
+def _link_cell(age: float | None, loss: float) -> tuple[int, str, str]:
+    """(badness 0-2, text, style) of one link as the matrix colours it."""
+    if age is None:
+        return 2, "LOST", "bold red"
+    if age > STALE_AGE or (loss == loss and loss > 0.5):
+        return 2, f"{age * 1e3:.0f}", "bold yellow"
+    if loss == loss and loss > 0.05:
+        return 1, f"{age * 1e3:.0f}", "yellow"
+    return 0, f"{age * 1e3:.0f}", "green"
+
+
+def link_list(m: FleetModel, width: int = 80) -> Text:
+    """The links of a fleet too wide for the matrix: a line of totals (links in use, how
+    many have nothing to use or are stale, the oldest), then one line per receiver i,
+    ``i <- j age ...``, those with a lost or stale link first, then by id."""
+    topo = m.active("topology")
+    out = Text(no_wrap=True, overflow="crop")
+    out.append(f"links j->i ({topo.name} v{topo.version})" if topo else "no topology yet",
+               "bold")
+    rows, total, bad, oldest = [], 0, 0, None
+    for i in sorted(m.agents):
+        row_topo = m.row_topology(i)
+        heard = m.in_neighbours(row_topo).get(i, set()) if row_topo else set()
+        cells = []
+        for j in sorted(heard):
+            age, loss = m.link(j, i)
+            cells.append((j, *_link_cell(age, loss)))
+            total += 1
+            bad += cells[-1][1] == 2
+            if age is not None and (oldest is None or age > oldest[0]):
+                oldest = (age, j, i)
+        pin = row_topo.pinned.get(i) if row_topo else None
+        rows.append((max((c[1] for c in cells), default=0), i, pin, cells))
+    out.append(f"\n{total} in use, {bad} lost or stale", "dim")
+    if oldest is not None:
+        out.append(f"\noldest {oldest[0] * 1e3:.0f} ms ({oldest[1]}->{oldest[2]}); ages in ms",
+                   "dim")
+    for _, i, pin, cells in sorted(rows, key=lambda r: (-r[0], r[1])):
+        out.append(f"\n{i:>3}{'*' if pin else ' '}<-")
+        for j, _, text, style in cells:
+            out.append(f" {j}:")
+            out.append(text, style)
     return out
 
 
