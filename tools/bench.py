@@ -627,9 +627,9 @@ def recorder_figures(port: int, seconds: float, log_dir: Path) -> dict:
 
 
 def dash_cpu(port: int, seconds: float, log_dir: Path,
-             variants: dict[str, list[str]]) -> dict[str, float]:
+             variants: dict[str, list[str]], n: int = 10) -> dict[str, float]:
     """Percent of one core used by ``fleet dash`` (in a 150x45 pseudo-terminal) watching a
-    realtime fleet of 10 agents, once per variant (extra dash arguments) on the same fleet."""
+    realtime fleet of ``n`` agents, once per variant (extra dash arguments) on that fleet."""
     import fcntl
     import pty
     import struct
@@ -667,8 +667,8 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
                 drain.set()
                 os.close(slave)
                 os.close(master)
-    fly(port, 10, "ring", "realtime", (seconds + 4.0) * len(variants) + 8.0,
-        log_dir / "dash", during=during)
+    fly(port, n, "ring", "realtime", (seconds + 4.0) * len(variants) + 8.0,
+        log_dir / f"dash{n}", during=during)
     return out
 
 
@@ -841,6 +841,9 @@ def run_bench(args: argparse.Namespace) -> int:
             port + 70, 5.0 if quick else 10.0, log_dir,
             {"views": ["--refresh", "10"], "full": ["--refresh", "10", "--full-states"],
              "1fps": ["--refresh", "1"]}))))
+        jobs.append(("dashboard CPU, 100 agents", lambda: res.__setitem__("dash100", dash_cpu(
+            port + 75, 5.0 if quick else 10.0, log_dir, {"views": ["--refresh", "10"]},
+            n=100))))
     if "foxglove" in parts:
         jobs.append(("fleet foxglove CPU, 10 agents", lambda: res.__setitem__(
             "foxglove", foxglove_cpu(port + 80, 5.0 if quick else 10.0, log_dir))))
@@ -1050,6 +1053,9 @@ def render(res: dict, rt_s: float) -> str:
                   f"{d['1fps']:.1f} % of a core", "", ""),
                  ("fleet dash CPU, 10 refreshes/s, --full-states",
                   f"{d['full']:.1f} % of a core", "", "")]
+    if "dash100" in res:
+        rows.append(("fleet dash CPU, 100 agents (realtime ring), 10 refreshes/s",
+                     f"{res['dash100']['views']:.1f} % of a core", "", ""))
     if "foxglove" in res and "skipped" in res["foxglove"]:
         rows += [("fleet foxglove CPU", res["foxglove"]["skipped"], "<= 10 %", "")]
     elif "foxglove" in res:
@@ -1131,7 +1137,8 @@ def render(res: dict, rt_s: float) -> str:
             "- memory per hosted agent: RSS of an agentd hosting 50 agents minus one hosting "
             "1, over 49, both configured and idle.",
             "- dashboard: CPU time of `fleet dash` in a 150x45 pseudo-terminal watching a "
-            "realtime ring of 10 agents.",
+            "realtime ring of 10 agents (and of 100: the fleet's own processes then share "
+            "the two cores with it).",
             "- recorder: a load process publishes synthetic states on 50 keys at a set rate "
             "(BLOCK, as agents do); a rate counts as sustained when the load achieved it "
             "(>= 95 %) and the recording holds every message with contiguous seq.", ""]

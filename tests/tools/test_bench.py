@@ -141,3 +141,11 @@ def test_the_recorder_lag_is_read_from_its_last_line_and_shown_when_known(tmp_pa
         bench.render({"realtime": {"100": r}}, 20.0)
     del r["recorder_behind_s"]  # an older run's figures render without the row
     assert "the recorder at most behind" not in bench.render({"realtime": {"100": r}}, 20.0)
+
+
+def test_the_dashboard_at_100_agents_has_its_own_row():
+    ten = {"views": 6.4, "1fps": 1.1, "full": 5.9}
+    text = bench.render({"dash": ten, "dash100": {"views": 12.3}}, 20.0)
+    assert "| fleet dash CPU, 100 agents (realtime ring), 10 refreshes/s | 12.3 % of a core |" \
+        in text
+    assert "100 agents" not in bench.render({"dash": ten}, 20.0)
