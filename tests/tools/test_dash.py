@@ -295,3 +295,24 @@ def test_a_fleet_too_wide_for_the_link_matrix_lists_its_links_worst_first():
     rows = [ln.split("│")[1].strip() for ln in text.splitlines() if "<-" in ln]
     assert rows[0].startswith("12 <- 11:10 13:LOST"), rows
     assert rows[1].startswith("0*<- 1:10 39:10"), rows
+
+
+def test_what_happens_to_many_agents_at_once_is_one_event():
+    """A hundred agents coming up, joining and taking off within a second: three lines,
+    not three hundred (the log holds 200); one gone two seconds later has its own."""
+    m = FleetModel("tcp/127.0.0.1:7447")
+
+    def state(i, mode, k):
+        return State(seq=k, t=5.0, stamp=int(NOW * 1e9), id=i, tick=500 + k,
+                     pos=(float(i), 0.0, 1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                     att=(0.0, 0.0, 0.0), topology_version=1, formation_version=2, mode=mode)
+    for i in range(100):
+        m.on_alive(i, True, NOW + i / 200)
+        m.on_state(state(i, "takeoff", 1), NOW + i / 200)
+    for i in range(100):
+        m.on_state(state(i, "flying", 2), NOW + 0.5 + i / 1000)
+    m.on_alive(7, False, NOW + 2.5)
+    assert [e.text for e in m.events] == ["agents 0-99 up", "agents 0-99 joined",
+                                          "agents 0-99: takeoff -> flying", "agent 7 gone"]
+    m.on_alive(9, False, NOW + 4.0)  # 1.5 s after 7's: a line of its own
+    assert [e.text for e in m.events][-2:] == ["agent 7 gone", "agent 9 gone"]

@@ -6,11 +6,13 @@ are wall-clock seconds passed in by the caller, so the model never reads a clock
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections import Counter, deque
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+from fleetform.bus import keys
 from fleetform.bus.messages import (
     KIND_NAMES,
     ConfigMessage,
@@ -107,6 +109,19 @@ class Event:
     wall: float
     text: str
     level: str = "info"  # info | warn
+    what: str = ""  # an agent event's happening (" joined", ": takeoff -> flying")
+    ids: list[int] = field(default_factory=list)  # the agents it happened to
+
+
+# s: the same thing happening to many agents within this of its first is one line ("agents
+# 0-99 joined"), looked for among the last MERGE_LOOKBACK events (a hundred agents' joins,
+# tokens and take-offs arrive interleaved); else a fleet of 100 filled the log with itself
+MERGE_WITHIN = 1.0
+MERGE_LOOKBACK = 8
+
+
+def agents_text(ids: list[int], what: str) -> str:
+    return f"agent {ids[0]}{what}" if len(ids) == 1 else f"agents {keys.ids_spec(ids)}{what}"
 
 
 class FleetModel:
@@ -152,11 +167,22 @@ class FleetModel:
             a = self.agents[i] = AgentView(i)
         return a
 
+    def _agent_event(self, now: float, i: int, what: str, level: str = "info") -> None:
+        """``what`` happened to agent i: a line of its own, or added to the line of the same
+        happening to other agents a moment ago (``MERGE_WITHIN``)."""
+        for ev in itertools.islice(reversed(self.events), MERGE_LOOKBACK):
+            if ev.what == what and ev.level == level and now - ev.wall <= MERGE_WITHIN:
+                if i not in ev.ids:
+                    ev.ids.append(i)
+                    ev.text = agents_text(sorted(ev.ids), what)
+                return
+        self.events.append(Event(now, agents_text([i], what), level, what, [i]))
+
     def on_state(self, st: State, now: float) -> None:
         a = self.agent(st.id)
         if a.state is None or now - a.seen > LOST_AFTER:
             what = "joined" if a.state is None else "back"
-            self.events.append(Event(now, f"agent {st.id} {what}"))
+            self._agent_event(now, st.id, f" {what}")
         prev_mode = a.state.mode if a.state else None
         a.state, a.seen = st, now
         a.stamps.append((st.tick, st.stamp / 1e9))
@@ -166,7 +192,7 @@ class FleetModel:
             a.note_use(self.in_neighbours(topo).get(st.id, set()), set(st.neighbours))
         self._updates += 1
         if prev_mode is not None and prev_mode != st.mode:
-            self.events.append(Event(now, f"agent {st.id}: {prev_mode} -> {st.mode}"))
+            self._agent_event(now, st.id, f": {prev_mode} -> {st.mode}")
         for key, n in st.rejected.items():
             old = self.rejected.get(key, 0)
             if n > old:
@@ -177,8 +203,7 @@ class FleetModel:
     def on_alive(self, i: int, alive: bool, now: float) -> None:
         a = self.agent(i)
         if a.alive != alive:
-            self.events.append(Event(now, f"agent {i} {'up' if alive else 'gone'}",
-                                     "info" if alive else "warn"))
+            self._agent_event(now, i, " up" if alive else " gone", "info" if alive else "warn")
         a.alive = alive
 
     def on_status(self, st: SimStatus, now: float) -> None:
@@ -192,8 +217,7 @@ class FleetModel:
             if (i in silent) != a.silent:
                 a.silent = i in silent
                 what = "not answering" if a.silent else "answers again"
-                self.events.append(Event(now, f"agent {i} {what}",
-                                         "warn" if a.silent else "info"))
+                self._agent_event(now, i, f" {what}", "warn" if a.silent else "info")
         self._note_switches(now)
 
     def _note_switches(self, now: float) -> None:
