@@ -672,8 +672,8 @@ def dash_cpu(port: int, seconds: float, log_dir: Path,
     return out
 
 
-def foxglove_cpu(port: int, seconds: float, log_dir: Path) -> dict[str, float]:
-    """Percent of one core used by ``fleet foxglove`` with a realtime fleet of 10 agents:
+def foxglove_cpu(port: int, seconds: float, log_dir: Path, n: int = 10) -> dict[str, float]:
+    """Percent of one core used by ``fleet foxglove`` with a realtime fleet of ``n`` agents:
     idle (no client), and with one client watching the scene, the metrics and one agent's
     100 Hz states (a minimal Foxglove protocol client in this process)."""
     try:
@@ -716,7 +716,8 @@ def foxglove_cpu(port: int, seconds: float, log_dir: Path) -> dict[str, float]:
             out["watched"] = 100.0 * (_cpu_s(fox.pid) - c0) / (time.monotonic() - w0)
             out["messages_per_s"] = got / (time.monotonic() - w0)
         kids.stop(["foxglove"])
-    fly(port, 10, "ring", "realtime", seconds * 2 + 15.0, log_dir / "foxglove", during=during)
+    fly(port, n, "ring", "realtime", seconds * 2 + 15.0, log_dir / f"foxglove{n}",
+        during=during)
     return out
 
 
@@ -847,6 +848,8 @@ def run_bench(args: argparse.Namespace) -> int:
     if "foxglove" in parts:
         jobs.append(("fleet foxglove CPU, 10 agents", lambda: res.__setitem__(
             "foxglove", foxglove_cpu(port + 80, 5.0 if quick else 10.0, log_dir))))
+        jobs.append(("fleet foxglove CPU, 100 agents", lambda: res.__setitem__(
+            "foxglove100", foxglove_cpu(port + 85, 5.0 if quick else 10.0, log_dir, n=100))))
     probe, wake = [speed_probe_s()], [wakeup_probe_us()]
     with Progress(console=console, transient=True) as prog:
         task = prog.add_task("benchmarks", total=len(jobs))
@@ -1065,6 +1068,13 @@ def render(res: dict, rt_s: float) -> str:
                   "<= 10 %", _mark(fx["watched"] <= 10)),
                  ("fleet foxglove CPU, same fleet, no client", f"{fx['idle']:.1f} % of a core",
                   "", "")]
+    if "foxglove100" in res and "skipped" not in res["foxglove100"]:
+        fx = res["foxglove100"]
+        rows += [("fleet foxglove CPU, 100 agents (realtime ring), the same client",
+                  f"{fx['watched']:.1f} % of a core ({fx['messages_per_s']:.0f} msg/s to it)",
+                  "", ""),
+                 ("fleet foxglove CPU, 100 agents, no client", f"{fx['idle']:.1f} % of a core",
+                  "", "")]
     if "rec" in res:
         rec = res["rec"]
         rows += [
@@ -1139,6 +1149,9 @@ def render(res: dict, rt_s: float) -> str:
             "- dashboard: CPU time of `fleet dash` in a 150x45 pseudo-terminal watching a "
             "realtime ring of 10 agents (and of 100: the fleet's own processes then share "
             "the two cores with it).",
+            "- foxglove: CPU time of `fleet foxglove` beside a realtime ring of 10 (and of "
+            "100) agents, with no client, then with one client subscribed to the 3D scene, "
+            "the fleet metrics and agent 0's states.",
             "- recorder: a load process publishes synthetic states on 50 keys at a set rate "
             "(BLOCK, as agents do); a rate counts as sustained when the load achieved it "
             "(>= 95 %) and the recording holds every message with contiguous seq.", ""]

@@ -149,3 +149,13 @@ def test_the_dashboard_at_100_agents_has_its_own_row():
     assert "| fleet dash CPU, 100 agents (realtime ring), 10 refreshes/s | 12.3 % of a core |" \
         in text
     assert "100 agents" not in bench.render({"dash": ten}, 20.0)
+
+
+def test_the_foxglove_bridge_at_100_agents_has_its_rows():
+    ten = {"watched": 3.8, "idle": 0.7, "messages_per_s": 120.0}
+    hundred = {"watched": 9.4, "idle": 2.3, "messages_per_s": 120.0}
+    text = bench.render({"foxglove": ten, "foxglove100": hundred}, 20.0)
+    assert "| fleet foxglove CPU, 100 agents (realtime ring), the same client | 9.4 % of a " \
+        "core (120 msg/s to it) |" in text
+    assert "| fleet foxglove CPU, 100 agents, no client | 2.3 % of a core |" in text
+    assert "100 agents" not in bench.render({"foxglove": ten}, 20.0)
