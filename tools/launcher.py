@@ -45,7 +45,7 @@ from fleetform.tools.analysis import phase_rows, phase_table
 from fleetform.tools.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.tools.client import FleetClient, StateLog
 from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
-from fleetform.tools.mcapio import check_output, load_run
+from fleetform.tools.mcapio import check_output, load_run_shown
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -329,7 +329,7 @@ def _summary(console: Console, plan: Plan, args: argparse.Namespace, views: Stat
     """The phase table of the flight: from the recording if there is one (every state, the
     same numbers as ``fleet report``), else from the agents' 10 Hz views."""
     if args.record:
-        run, what = load_run(args.record), "every state recorded"
+        run, what = load_run_shown(args.record, console), "every state recorded"
     else:
         run, what = views.run(plan.msgs), "from the 10 Hz views"
     if not run.ids:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 import io
 import os
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import BinaryIO
@@ -17,6 +17,8 @@ from mcap.exceptions import McapError
 from mcap.reader import make_reader
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
+from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fleetform.bus import keys
 from fleetform.bus.messages import (
@@ -276,10 +278,28 @@ class Run:
         return sorted({i for row in self.states.values() for i in row})
 
 
-def load_run(path: str | Path) -> Run:
+def message_count(path: str | Path) -> int:
+    """How many messages a recording holds, from its summary (0: no summary says)."""
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+    except (OSError, McapError, ValueError, EOFError) as exc:
+        raise RecordingError.unreadable(path, exc) from None
+    stats = summary.statistics if summary is not None else None
+    return stats.message_count if stats else 0
+
+
+PROGRESS_EVERY = 5000  # records between two calls of load_run's progress
+
+
+def load_run(path: str | Path, progress: Callable[[int], None] | None = None) -> Run:
+    """The states, configuration and statuses of a recording, decoded; ``progress(k)`` is
+    told every ``PROGRESS_EVERY`` records how many were read."""
     run = Run()
     seen_versions: set[tuple[str, int]] = set()
-    for r in records(path):
+    for k, r in enumerate(records(path)):
+        if progress is not None and not k % PROGRESS_EVERY:
+            progress(k)
         run.counts[r.topic] = run.counts.get(r.topic, 0) + 1
         try:
             if r.topic.endswith("/state"):
@@ -297,6 +317,23 @@ def load_run(path: str | Path) -> Run:
                 run.statuses.append(decode(r.data, SimStatus))
         except DecodeError:
             run.undecodable[r.topic] = run.undecodable.get(r.topic, 0) + 1
+    return run
+
+
+def load_run_shown(path: str | Path, console: Console | None = None,
+                   show_from: int = 100_000) -> Run:
+    """``load_run`` with a progress bar on ``console`` (default stderr) while it reads, when
+    that is a terminal and the recording holds at least ``show_from`` messages (a minute of
+    a hundred agents is over a million, tens of seconds to read)."""
+    console = console if console is not None else Console(stderr=True)
+    total = message_count(path)
+    if not console.is_terminal or total < show_from:
+        return load_run(path)
+    with Progress(TextColumn(f"[bold]reading[/] {Path(path).name}"), BarColumn(),
+                  TextColumn("{task.completed:,} / {task.total:,} messages"),
+                  TimeRemainingColumn(), console=console, transient=True) as prog:
+        task = prog.add_task("read", total=total)
+        run = load_run(path, lambda k: prog.update(task, completed=k))
     return run
 
 

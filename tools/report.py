@@ -12,7 +12,7 @@ from rich.console import Console
 from rich.table import Table
 
 from fleetform.tools.analysis import fmt_value, link_rows, phase_rows, phase_table
-from fleetform.tools.mcapio import load_run, metadata
+from fleetform.tools.mcapio import load_run_shown, metadata
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -26,7 +26,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def report(path: str) -> dict:
-    run = load_run(path)
+    run = load_run_shown(path)
     s, _, _, rows = phase_rows(run)
     if len(s.t) == 0:
         raise ValueError(f"{path} holds no agent states to report on")

@@ -201,3 +201,29 @@ def test_a_recorded_state_on_another_agents_key_is_not_used(tmp_path):
     assert run.states[10][0].pos == (10.0, 0.0, 1.0)  # its own
     assert run.foreign == {"fleet/1/state": 1}
     assert report(str(path))["foreign_states"] == {"fleet/1/state": 1}
+
+
+def test_reading_a_run_tells_its_progress_and_shows_a_bar_on_a_terminal(recording):
+    """3100 records (3000 states, a pose frame every 10th tick): progress at 0, 5000 would
+    be past the end, so one call; a terminal
+    gets a 'reading' bar when the file is large enough (here: from 1000 messages), a pipe
+    none, and the run read is the same either way."""
+    import io
+
+    from rich.console import Console
+
+    from fleetform.tools import mcapio
+    seen = []
+    plain = mcapio.load_run(recording, seen.append)
+    assert seen == [0] and mcapio.message_count(recording) == 3100
+    term = io.StringIO()
+    shown = mcapio.load_run_shown(recording, Console(file=term, force_terminal=True),
+                                  show_from=1000)
+    assert "reading" in term.getvalue() and "run.mcap" in term.getvalue()
+    pipe = io.StringIO()
+    mcapio.load_run_shown(recording, Console(file=pipe, force_terminal=False), show_from=1000)
+    assert pipe.getvalue() == ""
+    assert shown.counts == plain.counts
+    assert plain.counts == {**{f"fleet/{i}/state": 1000 for i in range(3)},
+                            "fleet/foxglove/poses": 100}
+    assert sorted(shown.states) == sorted(plain.states) == list(range(1000))
