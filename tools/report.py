@@ -14,6 +14,31 @@ from rich.table import Table
 from fleetform.tools.analysis import fmt_value, link_rows, phase_rows, phase_table
 from fleetform.tools.mcapio import load_run_shown, metadata
 
+LINKS_SHOWN = 24  # links in the table of a large fleet: the worst, and a line for the rest
+
+
+def worst_links(links: list[dict], k: int = LINKS_SHOWN) -> tuple[list[dict], list[dict]]:
+    """(the ``k`` worst links, in the table's order; the rest): worst by share of states
+    lost, then ticks with no data to use, then age p99."""
+    if len(links) <= k:
+        return links, []
+
+    def badness(r: dict) -> tuple:
+        p99 = r["age_p99_ms"]  # None: no data used at all
+        return (r["loss_rate"], r["unused"], float("inf") if p99 is None else p99)
+    ranked = sorted(links, key=badness, reverse=True)
+    worst = {id(r) for r in ranked[:k]}
+    return [r for r in links if id(r) in worst], ranked[k:]
+
+
+def rest_summary(rest: list[dict]) -> str:
+    """One line for the links a table leaves out: their worst loss and age p99."""
+    loss = max(r["loss_rate"] for r in rest)
+    ages = [r["age_p99_ms"] for r in rest if r["age_p99_ms"] is not None]
+    age = f", age p99 at most {max(ages):.1f} ms" if ages else ""
+    return (f"the other {len(rest)} links: loss at most {loss * 100:.1f} %{age} "
+            f"(--all-links lists them)")
+
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
     rr = sub.add_parser("report", help="per-phase and per-link figures of a recording",
@@ -22,6 +47,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                                     "and max tilt; per link: data used, lost, and its age.")
     rr.add_argument("file", metavar="FILE.mcap")
     rr.add_argument("--json", action="store_true", help="JSON instead of tables")
+    rr.add_argument("--all-links", action="store_true",
+                    help=f"every link in the table (default: past {LINKS_SHOWN}, the "
+                         f"{LINKS_SHOWN} worst and a line for the rest; --json has all)")
     rr.set_defaults(func=run_report)
 
 
@@ -58,11 +86,13 @@ def run_report(args: argparse.Namespace) -> int:
     con = Console()
     con.print(phase_table(rep["phases"], f"{args.file}: {len(rep['agents'])} agents, "
                                          f"{rep['duration']:.1f} s"))
-    lt = Table(title="links j -> i (data the controller of i used from j)")
+    shown, rest = (rep["links"], []) if args.all_links else worst_links(rep["links"])
+    lt = Table(title="links j -> i (data the controller of i used from j)" +
+               (f": the {len(shown)} worst of {len(rep['links'])}" if rest else ""))
     for col in ("link", "ticks", "used", "none to use", "lost on link", "loss", "age p50",
                 "age p99"):
         lt.add_column(col, justify="right")
-    for r in rep["links"]:
+    for r in shown:
         lt.add_row(r["link"], str(r["ticks"]), str(r["used"]), str(r["unused"]), str(r["lost"]),
                    f"{r['loss_rate'] * 100:.1f} %", fmt_value(r["age_p50_ms"], " ms", digits=1),
                    fmt_value(r["age_p99_ms"], " ms", digits=1))
@@ -70,6 +100,8 @@ def run_report(args: argparse.Namespace) -> int:
         con.print(f"faults v{f['version']} from t={f['t_apply']:.1f} s: "
                   + ("; ".join(_rule(r) for r in f["rules"]) or "cleared"))
     con.print(lt)
+    if rest:
+        con.print(rest_summary(rest))
     if rep["undecodable"]:
         con.print(f"undecodable payloads: {rep['undecodable']}")
     if rep["foreign_states"]:
