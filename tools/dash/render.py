@@ -96,7 +96,7 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
     topo = m.active("topology")
     ids = sorted(m.agents)
     if 5 + 3 * len(ids) > width:  # not one column per sender: a list, the worst rows first
-        return link_list(m, width)
+        return link_list(m)
     cell = max(3, min(6, (width - 5) // max(len(ids), 1)))
     unit = "ms" if cell >= 6 else ""
     lost = "LOST" if cell >= 5 else "--"
@@ -135,7 +135,7 @@ def _link_cell(age: float | None, loss: float) -> tuple[int, str, str]:
     return 0, f"{age * 1e3:.0f}", "green"
 
 
-def link_list(m: FleetModel, width: int = 80) -> Text:
+def link_list(m: FleetModel) -> Text:
     """The links of a fleet too wide for the matrix: a line of totals (links in use, how
     many have nothing to use or are stale, the oldest), then one line per receiver i,
     ``i <- j age ...``, those with a lost or stale link first, then by id."""
