@@ -316,3 +316,21 @@ def test_what_happens_to_many_agents_at_once_is_one_event():
                                           "agents 0-99: takeoff -> flying", "agent 7 gone"]
     m.on_alive(9, False, NOW + 4.0)  # 1.5 s after 7's: a line of its own
     assert [e.text for e in m.events][-2:] == ["agent 7 gone", "agent 9 gone"]
+
+
+def test_the_map_colours_each_agent_by_its_mode_and_marks_a_large_fleet_with_dots():
+    from fleetform.tools.dash.render import MODE_STYLE, fleet_map
+    m = model()
+    feed(m, silent=(2,))
+    m.on_alive(2, False, NOW)
+    out = fleet_map(m, 38, 12, NOW)
+    styled = {out.plain[s.start:s.end]: str(s.style) for s in out.spans}
+    assert styled["2"] == MODE_STYLE["lost"] and styled["0"] == MODE_STYLE["flying"]
+    big = FleetModel("tcp/127.0.0.1:7447")
+    for i in range(40):
+        big.on_state(State(seq=1, t=5.0, stamp=int(NOW * 1e9), id=i, tick=500,
+                           pos=(float(i % 8), float(i // 8), 1.0), vel=(0.0, 0.0, 0.0),
+                           acc=(0.0, 0.0, 0.0), att=(0.0, 0.0, 0.0), topology_version=1,
+                           formation_version=2), NOW)
+    grid = fleet_map(big, 38, 12, NOW).plain.rsplit("\n", 1)[0]
+    assert grid.count("o") == 40 and not any(ch.isdigit() for ch in grid)

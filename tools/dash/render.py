@@ -169,8 +169,11 @@ def link_list(m: FleetModel) -> Text:
     return out
 
 
-def fleet_map(m: FleetModel, width: int = 38, height: int = 12) -> Text:
-    """Top-down map: agents as their id, formation targets as '+'."""
+def fleet_map(m: FleetModel, width: int = 38, height: int = 12, now: float | None = None
+              ) -> Text:
+    """Top-down map: formation targets as '+', agents as their id (its last digit) or, past
+    ten agents, as 'o', coloured by mode (as of ``now``) and those not flying drawn last, on
+    top of any they overlap."""
     pts, targets = {}, {}
     form = m.active("formation")
     for i, a in m.agents.items():
@@ -199,8 +202,9 @@ def fleet_map(m: FleetModel, width: int = 38, height: int = 12) -> Text:
 
     for p in targets.values():
         put(p, "+", "dim")
-    for i, p in pts.items():
-        put(p, str(i % 10), MODE_STYLE["flying"])
+    modes = {i: m.agents[i].mode(now) if now is not None else "flying" for i in pts}
+    for i in sorted(pts, key=lambda i: (modes[i] != "flying", i)):
+        put(pts[i], str(i % 10) if len(pts) <= 10 else "o", MODE_STYLE[modes[i]])
     # one string, styled by span: a Text.append per cell costs more than the whole frame
     out = Text("\n".join("".join(row) for row in grid), no_wrap=True, overflow="crop")
     for r, c, style in marks:
@@ -302,7 +306,7 @@ def compose(m: FleetModel, now: float, width: int, height: int) -> list[Line]:
     left = box(link_matrix(m, cols[0] - 4), "graph", cols[0], links_h)
     if cfg_h:
         left += box(config_panel(m), "formation / reference / faults", cols[0], cfg_h)
-    mid = box(fleet_map(m, max(cols[1] - 4, 8), max(body_h - 3, 3)), "map (+ = target)",
+    mid = box(fleet_map(m, max(cols[1] - 4, 8), max(body_h - 3, 3), now), "map (+ = target)",
               cols[1], body_h)
     right = box(event_log(m, now, max(body_h - 2, 1)), "events (s ago)", cols[2], body_h)
     return (lines + beside(left, mid, right))[:height]
