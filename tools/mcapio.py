@@ -15,6 +15,7 @@ import mcap.writer
 import zstandard
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Statistics
 from mcap.stream_reader import CRCValidationError, StreamReader, breakup_chunk
 from mcap.writer import CompressionType, Writer
 from rich.console import Console
@@ -216,14 +217,19 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
             raise RecordingError.unreadable(path, exc) from None
 
 
-def first_log_time(path: str | Path) -> int:
-    """The log time of a recording's first message, from its summary (0: none)."""
+def _statistics(path: str | Path) -> Statistics | None:
+    """A recording's summary statistics (None: it has no summary that holds them)."""
     try:
         with open(path, "rb") as f:
             summary = make_reader(f).get_summary()
     except (OSError, McapError, ValueError, EOFError) as exc:
         raise RecordingError.unreadable(path, exc) from None
-    stats = summary.statistics if summary is not None else None
+    return summary.statistics if summary is not None else None
+
+
+def first_log_time(path: str | Path) -> int:
+    """The log time of a recording's first message, from its summary (0: none)."""
+    stats = _statistics(path)
     return stats.message_start_time if stats else 0
 
 
@@ -280,12 +286,7 @@ class Run:
 
 def message_count(path: str | Path) -> int:
     """How many messages a recording holds, from its summary (0: no summary says)."""
-    try:
-        with open(path, "rb") as f:
-            summary = make_reader(f).get_summary()
-    except (OSError, McapError, ValueError, EOFError) as exc:
-        raise RecordingError.unreadable(path, exc) from None
-    stats = summary.statistics if summary is not None else None
+    stats = _statistics(path)
     return stats.message_count if stats else 0
 
 
