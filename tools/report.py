@@ -26,9 +26,8 @@ def worst_links(links: list[dict], k: int = LINKS_SHOWN) -> tuple[list[dict], li
     def badness(r: dict) -> tuple:
         p99 = r["age_p99_ms"]  # None: no data used at all
         return (r["loss_rate"], r["unused"], float("inf") if p99 is None else p99)
-    ranked = sorted(links, key=badness, reverse=True)
-    worst = {id(r) for r in ranked[:k]}
-    return [r for r in links if id(r) in worst], ranked[k:]
+    ranked = sorted(range(len(links)), key=lambda n: badness(links[n]), reverse=True)
+    return [links[n] for n in sorted(ranked[:k])], [links[n] for n in ranked[k:]]
 
 
 def rest_summary(rest: list[dict]) -> str:

@@ -4,6 +4,7 @@ renderables. No I/O; tests render synthetic models to text."""
 from __future__ import annotations
 
 import math
+from collections import Counter
 
 from rich.console import Console, ConsoleOptions, RenderableType, RenderResult
 from rich.text import Text
@@ -24,29 +25,25 @@ FLEET_COLS = (("id", 3), ("mode", 8), ("x", 7), ("y", 7), ("z", 5), ("vx", 6), (
               ("loop", 7), ("jitter", 8))
 
 
-def shown_agents(m: FleetModel, now: float, rows: int | None) -> tuple[list[int], list[int]]:
-    """(the agents a table of ``rows`` lines shows, in id order; those it leaves out). A
-    fleet taller than the table keeps its last line for the rest, and the agents not flying
-    come first: a lost or landed agent of a hundred must not sit below the box's edge."""
-    ids = sorted(m.agents)
+def shown_agents(modes: dict[int, str], rows: int | None) -> tuple[list[int], list[int]]:
+    """(the agents a table of ``rows`` lines shows, in id order; those it leaves out), of
+    the agents in ``modes`` (id -> mode). A fleet taller than the table keeps its last line
+    for the rest, and the agents not flying come first: a lost or landed agent of a hundred
+    must not sit below the box's edge."""
+    ids = sorted(modes)
     if rows is None or len(ids) <= rows:
         return ids, []
+    ranked = sorted(ids, key=lambda i: modes[i] == "flying")  # stable: by id within each
     room = max(rows - 1, 0)
-    odd = [i for i in ids if m.agents[i].mode(now) != "flying"]
-    first = set(odd[:room])
-    shown = set(odd[:room] + [i for i in ids if i not in first][:room - len(first)])
-    return sorted(shown), [i for i in ids if i not in shown]
+    return sorted(ranked[:room]), sorted(ranked[room:])
 
 
-def rest_line(m: FleetModel, now: float, hidden: list[int]) -> str:
+def rest_line(m: FleetModel, modes: dict[int, str], hidden: list[int]) -> str:
     """One line for the agents a table leaves out: how many in each mode, and the largest
     formation error among them."""
-    modes: dict[str, int] = {}
-    for i in hidden:
-        mode = m.agents[i].mode(now)
-        modes[mode] = modes.get(mode, 0) + 1
+    count = Counter(modes[i] for i in hidden)
     line = f"+{len(hidden)} more: " + ", ".join(f"{k} {mode}" for mode, k in
-                                                  sorted(modes.items()))
+                                                  sorted(count.items()))
     errs = [(e, i) for i in hidden if not math.isnan(e := m.formation_error(i))]
     if errs:
         e, i = max(errs)
@@ -61,10 +58,11 @@ def fleet_table(m: FleetModel, now: float, rows: int | None = None) -> Text:
     out = Text(no_wrap=True, overflow="crop")
     out.append(" ".join(f"{name:<{w}}" if k < 2 else f"{name:>{w}}"
                         for k, (name, w) in enumerate(FLEET_COLS)), "bold")
-    shown, hidden = shown_agents(m, now, rows)
+    modes = {i: a.mode(now) for i, a in m.agents.items()}
+    shown, hidden = shown_agents(modes, rows)
     for i in shown:
         a = m.agents[i]
-        mode = a.mode(now)
+        mode = modes[i]
         out.append("\n")
         out.append(f"{i:<3} ")
         out.append(f"{mode:<8}", MODE_STYLE[mode])
@@ -84,7 +82,7 @@ def fleet_table(m: FleetModel, now: float, rows: int | None = None) -> Text:
                    "red" if loss == loss and loss > 0.1 else "")
         out.append(f" {_f(rate, '{:.0f} Hz'):>7} {_f(jitter, '{:.1f} ms'):>8}")
     if hidden:
-        out.append("\n" + rest_line(m, now, hidden), "dim")
+        out.append("\n" + rest_line(m, modes, hidden), "dim")
     return out
 
 
@@ -169,8 +167,7 @@ def link_list(m: FleetModel) -> Text:
     return out
 
 
-def fleet_map(m: FleetModel, width: int = 38, height: int = 12, now: float | None = None
-              ) -> Text:
+def fleet_map(m: FleetModel, width: int, height: int, now: float) -> Text:
     """Top-down map: formation targets as '+', agents as their id (its last digit) or, past
     ten agents, as 'o', coloured by mode (as of ``now``) and those not flying drawn last, on
     top of any they overlap."""
@@ -202,7 +199,7 @@ def fleet_map(m: FleetModel, width: int = 38, height: int = 12, now: float | Non
 
     for p in targets.values():
         put(p, "+", "dim")
-    modes = {i: m.agents[i].mode(now) if now is not None else "flying" for i in pts}
+    modes = {i: m.agents[i].mode(now) for i in pts}
     for i in sorted(pts, key=lambda i: (modes[i] != "flying", i)):
         put(pts[i], str(i % 10) if len(pts) <= 10 else "o", MODE_STYLE[modes[i]])
     # one string, styled by span: a Text.append per cell costs more than the whole frame
