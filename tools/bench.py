@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import platform
-import re
 import signal
 import subprocess
 import sys
@@ -51,6 +50,7 @@ from fleetform.tools.client import FleetClient
 from fleetform.tools.harness import Fleet, Supervisor, module_argv, on_cpus
 from fleetform.tools.launcher import host_groups, placement
 from fleetform.tools.mcapio import records, vehicle_messages
+from fleetform.tools.recorder import behind_in_last_line
 
 ECHO_PING, ECHO_PONG = "bench/echo/ping", "bench/echo/pong"
 LATE_MS = 15.0  # a state interval above this is a miss (nominal 10 ms at 100 Hz)
@@ -210,17 +210,13 @@ def recording_figures(path: Path, n: int) -> dict:
             "commands": int(sum(per_vehicle.values()))}
 
 
-BEHIND_LINE = re.compile(r"at most ([0-9.]+) s behind the fleet")
-
-
 def recorder_behind_s(log: Path) -> float | None:
     """The most a recorder fell behind the fleet, from the last line of its log (None: it
     wrote none, e.g. it was killed)."""
     try:
-        found = BEHIND_LINE.findall(log.read_text(errors="replace"))
+        return behind_in_last_line(log.read_text(errors="replace"))
     except OSError:
         return None
-    return float(found[-1]) if found else None
 
 
 def realtime_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:

@@ -527,10 +527,26 @@ def run_record(args: argparse.Namespace) -> int:
                 live.stop()
     where = args.output if not split else \
         f"{len(sink.files)} files {sink.files[0]} .. {sink.files[-1]}"
-    print(f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
-          f"({st.gaps} missing by seq; at most {st.max_behind_ns / 1e9:.1f} s behind the "
-          f"fleet)", file=sys.stderr)
+    print(last_line(st, where), file=sys.stderr)
     return 0
+
+
+def last_line(st: RecorderStats, where: str) -> str:
+    """What a recorder says when it ends: counts, gaps, and the most it fell behind the
+    fleet (``behind_in_last_line`` reads that back, for the bench)."""
+    return (f"recorded {st.messages} messages on {len(st.per_key)} keys to {where} "
+            f"({st.gaps} missing by seq; at most {st.max_behind_ns / 1e9:.1f} s behind the "
+            f"fleet)")
+
+
+LAST_LINE_BEHIND = re.compile(r"; at most ([0-9.]+) s behind the fleet\)$", re.M)
+
+
+def behind_in_last_line(log: str) -> float | None:
+    """The s behind the fleet a recorder's log says in its last line (None: no such line,
+    e.g. it was killed)."""
+    found = LAST_LINE_BEHIND.findall(log)
+    return float(found[-1]) if found else None
 
 
 def recorder_name(text: str) -> str:

@@ -4,6 +4,7 @@ measured, never asserted: they belong to the machine)."""
 import pytest
 
 from fleetform.tools import bench
+from fleetform.tools.recorder import RecorderStats, behind_warning, last_line
 
 
 def _latency() -> dict:
@@ -127,9 +128,9 @@ def test_realtime_n100_is_the_run_of_median_reaction_lossless_only_if_every_run_
 
 def test_the_recorder_lag_is_read_from_its_last_line_and_shown_when_known(tmp_path):
     log = tmp_path / "recorder.log"
-    log.write_text("fleet record: fell 2.4 s behind the fleet: it cannot keep up ...\n"
-                   "recorded 240000 messages on 412 keys to x.mcap (0 missing by seq; at most "
-                   "3.3 s behind the fleet)\n")
+    st = RecorderStats(messages=240000, max_behind_ns=3_300_000_000)
+    log.write_text(f"{behind_warning(RecorderStats(max_behind_ns=2_400_000_000))}\n"
+                   f"{last_line(st, 'x.mcap')}\n")  # as the recorder writes them
     assert bench.recorder_behind_s(log) == 3.3
     assert bench.recorder_behind_s(tmp_path / "none.log") is None  # killed: no last line
     log.write_text("recording to x.mcap\n")
