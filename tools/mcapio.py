@@ -190,31 +190,45 @@ def check(path: str | Path) -> list[Damage]:
 
 
 def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
-    """Every message of an indexed recording, in log-time order. Every chunk is CRC-checked
-    first: a damaged file is refused in one line naming its first bad chunk, not read as if
-    nothing happened (``checked=False`` skips the check, for a file just checked)."""
-    if checked:
-        damage = check(path)
-        if damage:
-            try:
-                t0 = first_log_time(path)
-            except RecordingError:  # no summary to read it from: time from the damage
-                t0 = damage[0].start
-            more = f" (and {len(damage) - 1} more)" if len(damage) > 1 else ""
-            raise RecordingError(f"{path}: {damage[0].describe(t0)}{more}; 'fleet mcap "
-                                 f"recover {path} -o FIXED.mcap' keeps every intact chunk")
+    """Every message of an indexed recording, in log-time order. Every chunk's CRC is checked
+    as it is read: a damaged file stops the read in one line naming its first bad chunk, not
+    read as if nothing happened (so a caller that acts on each record should collect them
+    first, as every reader here does). ``checked=False`` skips the CRCs, for a file just
+    checked."""
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
         raise RecordingError.unreadable(path, exc) from None
     with f:
         try:
-            reader = make_reader(f)
+            # One pass: the reader decompresses each chunk once and checks its CRC then
+            # (a separate check() pass first cost a fifth of reading a large file).
+            reader = make_reader(f, validate_crcs=checked)
             for _schema, channel, msg in reader.iter_messages(log_time_order=True):
                 yield Record(channel.topic, msg.log_time, msg.publish_time, msg.sequence,
                              bytes(msg.data))
         except (McapError, ValueError, EOFError, OSError) as exc:
+            if checked:
+                _refuse_damaged(path)
             raise RecordingError.unreadable(path, exc) from None
+        except Exception:  # noqa: BLE001 - zstd/lz4 raise their own types on a bad chunk
+            if checked:
+                _refuse_damaged(path)
+            raise
+
+
+def _refuse_damaged(path: str | Path) -> None:
+    """Raise the one-line refusal naming the first damaged chunk, if ``check`` finds one."""
+    damage = check(path)
+    if not damage:
+        return
+    try:
+        t0 = first_log_time(path)
+    except RecordingError:  # no summary to read it from: time from the damage
+        t0 = damage[0].start
+    more = f" (and {len(damage) - 1} more)" if len(damage) > 1 else ""
+    raise RecordingError(f"{path}: {damage[0].describe(t0)}{more}; 'fleet mcap "
+                         f"recover {path} -o FIXED.mcap' keeps every intact chunk") from None
 
 
 def _statistics(path: str | Path) -> Statistics | None:

@@ -54,6 +54,17 @@ def test_an_intact_recording_checks_clean(recording):
     assert len(list(records(recording))) == 3000 + 100
 
 
+def test_an_intact_recording_is_read_in_one_pass(recording, monkeypatch):
+    """The CRCs are checked as the chunks are read; the separate pass runs only to name the
+    damage of a file that failed."""
+    from fleetform.tools import mcapio
+
+    def second_pass(path):
+        raise AssertionError("an intact file was read twice")
+    monkeypatch.setattr(mcapio, "check", second_pass)
+    assert len(list(records(recording))) == 3100
+
+
 @pytest.mark.parametrize("flip", [False, True], ids=["bytes overwritten", "one bit each"])
 def test_a_damaged_chunk_is_named_and_refused(recording, flip):
     n_chunks = len(chunk_offsets(recording))
