@@ -58,7 +58,7 @@ def report(path: str) -> dict:
     if len(s.t) == 0:
         raise ValueError(f"{path} holds no agent states to report on")
     return {"file": str(path), "agents": s.ids, "ticks": len(s.t),
-            "duration": float(s.t[-1] - s.t[0]), "phases": rows, "links": link_rows(run),
+            "duration": float(s.t[-1] - s.t[0]), "phases": rows, "links": link_rows(run, s),
             "faults": [{"version": f.version, "t_apply": f.t_apply,
                         "rules": [msgspec.structs.asdict(r) for r in f.rules]}
                        for f in run.faults],
