@@ -82,7 +82,7 @@ def test_late_joiner_fetches_configuration_by_itself(procs, watcher_factory):
     procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "-e", ep)
     for i in range(2):
         procs.module(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
-    w.wait_for(lambda: len(w.latest) == 2, 20, "agents 0 and 1")
+    w.wait_agents([0, 1], timeout=20)
     r = fleet_cli(ep, "scenario", "paper", "--no-wait")
     assert r.returncode == 0, r.stderr
     assert "applied by 2/2 agents" in r.stdout  # the live ones; the absent one is named

@@ -112,7 +112,7 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
                 out.append(f"{'·':>{cell}}", "dim")
                 continue
             age, loss = m.link(j, i)
-            _, _, style = _link_cell(age, loss)
+            _, style = _link_cell(age, loss)
             text = lost if age is None else f"{age * 1e3:.0f}{unit}"
             out.append(f"{text:>{cell}}", style)
         if topo is not None and row_topo is not None and row_topo.version != topo.version:
@@ -122,15 +122,15 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
     return out
 
 
-def _link_cell(age: float | None, loss: float) -> tuple[int, str, str]:
-    """(badness 0-2, text, style) of one link as the matrix colours it."""
+def _link_cell(age: float | None, loss: float) -> tuple[int, str]:
+    """(badness 0-2, style) of one link as the matrix and the list colour it."""
     if age is None:
-        return 2, "LOST", "bold red"
+        return 2, "bold red"
     if age > STALE_AGE or (loss == loss and loss > 0.5):
-        return 2, f"{age * 1e3:.0f}", "bold yellow"
+        return 2, "bold yellow"
     if loss == loss and loss > 0.05:
-        return 1, f"{age * 1e3:.0f}", "yellow"
-    return 0, f"{age * 1e3:.0f}", "green"
+        return 1, "yellow"
+    return 0, "green"
 
 
 def link_list(m: FleetModel) -> Text:
@@ -148,7 +148,8 @@ def link_list(m: FleetModel) -> Text:
         cells = []
         for j in sorted(heard):
             age, loss = m.link(j, i)
-            cells.append((j, *_link_cell(age, loss)))
+            text = "LOST" if age is None else f"{age * 1e3:.0f}"
+            cells.append((j, *_link_cell(age, loss), text))
             total += 1
             bad += cells[-1][1] == 2
             if age is not None and (oldest is None or age > oldest[0]):
@@ -161,7 +162,7 @@ def link_list(m: FleetModel) -> Text:
                    "dim")
     for _, i, pin, cells in sorted(rows, key=lambda r: (-r[0], r[1])):
         out.append(f"\n{i:>3}{'*' if pin else ' '}<-")
-        for j, _, text, style in cells:
+        for j, _, style, text in cells:
             out.append(f" {j}:")
             out.append(text, style)
     return out
