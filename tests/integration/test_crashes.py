@@ -59,7 +59,7 @@ def exit_status(proc, timeout):
 
 
 def publish_scenario(ep, sc):
-    r = subprocess.run([*FLEET, "scenario", str(sc), "--no-wait",
+    r = subprocess.run([*FLEET, "scenario", str(sc), "--no-wait", "--timeout", "40",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
 

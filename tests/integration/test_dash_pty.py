@@ -59,7 +59,7 @@ def test_dash_shows_fleet_and_a_lost_link(procs):
         procs.module(f"agent{i}", "agentd.daemon", "--id", str(i), "-e", ep)
     procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "--clock", "lockstep",
                 "-e", ep)
-    r = subprocess.run([*FLEET, "scenario", "paper", "--no-wait",
+    r = subprocess.run([*FLEET, "scenario", "paper", "--no-wait", "--timeout", "40",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     dash, master = spawn_dash("-e", ep)

@@ -35,7 +35,8 @@ def test_any_start_order_then_cli_changes(procs, watcher_factory):
     procs.module("router", "tools.cli", "router", "-l", ep)
     w = watcher_factory(ep)
     w.wait_connected()
-    r = fleet_cli(ep, "scenario", "paper", "--no-wait")
+    # agents started before the router: in a slow hour none may be live at once
+    r = fleet_cli(ep, "scenario", "paper", "--no-wait", "--timeout", "40", timeout=60)
     assert r.returncode == 0, r.stderr
     w.wait_for(lambda: len(w.latest) == 3 and all(s.mode == "flying" for s in w.latest.values()),
                20, "three flying agents")

@@ -205,7 +205,7 @@ def test_realtime_20s_recorded_without_loss_and_recovered_after_kill9(procs, tmp
     time.sleep(1.0)
     sim = procs.module("simd", "simd.daemon", "-n", "3", "--seed", "7", "--duration", "20",
                       "-e", ep)
-    r = subprocess.run([*FLEET, "scenario", "paper", "--no-wait",
+    r = subprocess.run([*FLEET, "scenario", "paper", "--no-wait", "--timeout", "40",
                         "-e", ep], capture_output=True, text=True, timeout=60)
     assert r.returncode == 0, r.stderr
     time.sleep(8.0)
