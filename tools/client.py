@@ -36,7 +36,7 @@ class FleetClient:
         self._status_event = threading.Event()
         self._sub = session.declare_subscriber(keys.SIM_STATUS, self._on_status)
         self._pubs: dict[str, zenoh.Publisher] = {}
-        self._seq = 0
+        self._seq: dict[str, int] = {}  # per key, as every publisher counts (docs/wire.md)
 
     def _on_status(self, sample: zenoh.Sample) -> None:
         try:
@@ -75,8 +75,7 @@ class FleetClient:
             if pub is None:
                 pub = self._pubs[key] = self.session.declare_publisher(
                     key, congestion_control=zenoh.CongestionControl.BLOCK)
-            self._seq += 1
-            m.seq = self._seq
+            m.seq = self._seq[key] = self._seq.get(key, 0) + 1
             m.stamp = time.time_ns()
             pub.put(encode(m))
 

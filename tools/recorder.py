@@ -345,6 +345,19 @@ class SplitSink:
         self._close()
 
 
+class TokenChanges:
+    """Liveliness changes as the recorder writes them: each token's key numbers its own
+    changes 1, 2, ... (as every other key's seq counts its messages), so a token that comes
+    and goes is not read as messages missing on its key."""
+
+    def __init__(self) -> None:
+        self._seq: dict[str, int] = {}
+
+    def change(self, key: str, alive: bool, stamp_ns: int) -> Liveliness:
+        seq = self._seq[key] = self._seq.get(key, 0) + 1
+        return Liveliness(seq=seq, t=0.0, stamp=stamp_ns, key=key, alive=alive)
+
+
 def record(session: zenoh.Session, sink: McapSink | SplitSink,
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
            | None = None, flush_period: float = 1.0, duration: float | None = None,
@@ -368,7 +381,7 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
         keys.recorder_alive(name or keys.new_recorder_name()))
     if on_ready is not None:
         on_ready()
-    alive_seq = 0
+    changes = TokenChanges()
     start = time.monotonic()
     last_flush = last_status = start
     last_count = 0
@@ -400,9 +413,7 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
                 # the one before it (a change taken after 20 000 messages was logged up to
                 # half a second before them, and replaying the parts failed)
                 key, alive, t_ns = alive_q.get_nowait()
-                alive_seq += 1
-                ev = Liveliness(seq=alive_seq, t=0.0, stamp=t_ns, key=key, alive=alive)
-                sink.write(key, encode(ev), time.time_ns())
+                sink.write(key, encode(changes.change(key, alive, t_ns)), time.time_ns())
             if not drain_all(20_000):
                 time.sleep(IDLE)
             now = time.monotonic()

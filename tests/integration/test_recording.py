@@ -56,6 +56,19 @@ def test_lockstep_run_recorded_without_loss(lockstep_recording):
     assert any(k.startswith("fleet/alive/agent/") for k in by_key)  # liveliness changes
 
 
+def test_every_key_counts_from_one_and_the_recorder_says_nothing_is_missing(
+        lockstep_recording):
+    """Every key of a lossless run, its configuration and tokens too, is seq 1, 2, ...: the
+    operator counts each configuration key apart, the recorder each token's changes (one
+    count for all had the recorder's last line read "10 missing by seq" for a perfect run)."""
+    by_key = seqs_by_key(lockstep_recording)
+    assert {"fleet/topology", "fleet/formation", "fleet/reference"} <= set(by_key)
+    assert len(by_key["fleet/formation"]) > 1  # the paper changes its formation
+    assert_contiguous(by_key, list(by_key))
+    last = (lockstep_recording.parent / "logs" / "recorder.log").read_text().splitlines()[-1]
+    assert "(0 missing by seq;" in last, last
+
+
 def test_view_stream_is_every_tenth_state(lockstep_recording):
     """fleet/<id>/view: the state of every 10th tick, field for field, with its own seq.
     Views give way to congestion (a viewer must never hold up an agent), so a recording

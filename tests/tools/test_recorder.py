@@ -85,6 +85,19 @@ def test_gaps_are_counted():
     assert sink.stats.gaps == 2 and sink.stats.messages == 4
 
 
+def test_tokens_that_come_and_go_are_no_gaps():
+    """Each token's key numbers its own changes: two agents' tokens going and coming back
+    in turn are 0 messages missing (one count for all keys read as 2 missing per key)."""
+    from fleetform.tools.recorder import TokenChanges
+
+    sink, changes = McapSink(io.BytesIO(), {}), TokenChanges()
+    for k, (i, alive) in enumerate([(0, True), (1, True), (0, False), (1, False), (0, True),
+                                    (1, True)]):
+        key = f"fleet/alive/agent/{i}"
+        sink.write(key, encode(changes.change(key, alive, 10**18 + k)), 10**18 + k)
+    assert sink.stats.messages == 6 and sink.stats.gaps == 0
+
+
 def test_recover_keeps_every_flushed_message(tmp_path):
     path = tmp_path / "cut.mcap"
     with open(path, "wb") as f:
