@@ -132,7 +132,8 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
            on_progress: Callable[[int, float, bool], None] | None = None,
            poll_key: Callable[[], str | None] = lambda: None,
            pubs: dict[str, zenoh.Publisher] | None = None) -> int:
-    """Publish ``recs`` once with their timing; returns how many were published."""
+    """Publish ``recs`` once with their timing; returns how many were replayed (puts, and
+    the token changes made)."""
     pubs = {} if pubs is None else pubs
     tokens: dict[str, zenoh.LivelinessToken] = {}
     live_dec = msgspec.json.Decoder(Liveliness)
@@ -168,8 +169,10 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
                     continue
                 if ev.alive and name not in tokens:
                     tokens[name] = session.liveliness().declare_token(name)
+                    sent += 1
                 elif not ev.alive and name in tokens:
                     tokens.pop(name).undeclare()
+                    sent += 1
                 continue
             pub = pubs.get(name)
             if pub is None:

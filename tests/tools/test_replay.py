@@ -14,6 +14,7 @@ SPACING_NS = 50_000_000  # 50 ms between recorded messages
 class FakeSession:
     def __init__(self) -> None:
         self.puts: list[tuple[float, str, bytes]] = []
+        self.tokens: list[tuple[str, str]] = []  # ("+" declared / "-" undeclared, key)
 
     def declare_publisher(self, name, **_kw):
         session = self
@@ -22,6 +23,19 @@ class FakeSession:
             def put(self, data):
                 session.puts.append((time.monotonic(), name, data))
         return Pub()
+
+    def liveliness(self):
+        session = self
+
+        class Liveliness:
+            def declare_token(self, name):
+                session.tokens.append(("+", name))
+
+                class Token:
+                    def undeclare(self):
+                        session.tokens.append(("-", name))
+                return Token()
+        return Liveliness()
 
 
 def recording(n=20):
@@ -36,6 +50,20 @@ def test_replays_every_payload_with_its_spacing():
     assert [p[2] for p in s.puts] == [b"%d" % k for k in range(20)]
     assert {p[1] for p in s.puts} == {"replay/fleet/0/state"}
     assert time.monotonic() - t0 >= 19 * 0.025 * 0.95  # rate 2: half the recorded time
+
+
+def test_token_changes_count_as_replayed():
+    """The count said at the end is that of the messages announced at the start: a
+    recording's token changes are replayed too (as tokens), and counted."""
+    from fleetform.bus.messages import Liveliness, encode
+
+    def change(k, alive):
+        ev = Liveliness(seq=k, t=0.0, stamp=10**18, key="fleet/alive/agent/0", alive=alive)
+        return Record("fleet/alive/agent/0", 10**18 + k, 0, k, encode(ev))
+    s = FakeSession()
+    recs = [change(1, True), *recording(3), change(2, False)]
+    assert replay(s, recs, rate=100.0, prefix="", stopper=Stopper()) == len(recs) == 5
+    assert s.tokens == [("+", "fleet/alive/agent/0"), ("-", "fleet/alive/agent/0")]
 
 
 def test_space_pauses_and_resumes():
