@@ -322,7 +322,22 @@ def run_up(args: argparse.Namespace) -> int:
         return 1
     if rc == 0:
         _summary(console, plan, args, views)
+    elif rc == 130:
+        print(stopped_line(args.record, recorder.returncode if recorder else None, log_dir),
+              file=sys.stderr)
     return rc
+
+
+def stopped_line(record: str | None, recorder_status: int | None, log_dir: Path) -> str:
+    """What ``fleet up`` says when stopped before the end (Ctrl-C): that nothing of the
+    fleet runs on, and whether the recording asked for is whole up to the stop."""
+    line = "fleet: stopped before the end of the scenario; every process of the fleet stopped"
+    if record is None:
+        return line
+    if recorder_status == 0:
+        return f"{line}; {record} holds the flight up to the stop ('fleet report {record}')"
+    return (f"{line}; the recorder exited with status {recorder_status}, so {record} may "
+            f"end early (see {log_dir}/recorder.log; 'fleet mcap recover' keeps what it can)")
 
 
 def _summary(console: Console, plan: Plan, args: argparse.Namespace, views: StateLog) -> None:

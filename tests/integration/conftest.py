@@ -26,7 +26,8 @@ def lockstep_recording(tmp_path_factory):
     ps = Procs(tmp)
     try:
         p = ps.module("fleet", "tools.cli", "up", "--clock", "lockstep", "-q", "--meeting",
-                     f"tcp/127.0.0.1:{free_port()}", "--record", str(out), "--log-dir", str(tmp / "logs"))
+                     f"tcp/127.0.0.1:{free_port()}", "--record", str(out),
+                     "--log-dir", str(tmp / "logs"))
         assert p.wait(300) == 0, ps.log("fleet")
         yield out
     finally:

@@ -51,3 +51,14 @@ def test_the_meeting_point_is_an_address_of_this_host():
     # the fleet's router listens there: never on every interface
     with pytest.raises(ValueError, match="will not listen on every interface"):
         endpoint_port("tcp/0.0.0.0:7447")
+
+
+def test_a_stopped_flight_says_whether_its_recording_is_whole(tmp_path):
+    from fleetform.tools.launcher import stopped_line
+
+    assert stopped_line(None, None, tmp_path).endswith("every process of the fleet stopped")
+    whole = stopped_line("run.mcap", 0, tmp_path)
+    assert "run.mcap holds the flight up to the stop" in whole and "fleet report" in whole
+    cut = stopped_line("run.mcap", -9, tmp_path)
+    assert "status -9" in cut and "may end early" in cut and "fleet mcap recover" in cut
+    assert "\n" not in whole + cut
