@@ -377,8 +377,8 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     alive_sub = session.liveliness().declare_subscriber(
         "fleet/alive/**", lambda s: alive_q.put(
             (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
-    token = session.liveliness().declare_token(
-        keys.recorder_alive(name or keys.new_recorder_name()))
+    own = keys.recorder_alive(name or keys.new_recorder_name())
+    token = session.liveliness().declare_token(own)
     if on_ready is not None:
         on_ready()
     changes = TokenChanges()
@@ -392,6 +392,18 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
         key = str(sample.key_expr)
         routes.seen(key)
         sink.write(key, sample.payload.to_bytes(), time.time_ns())
+
+    def take_changes() -> int:
+        n = 0
+        while not alive_q.empty():
+            # stamped when it happened, logged when taken, like every other message: log
+            # times then rise with the writes, so a split file never reaches back into
+            # the one before it (a change taken after 20 000 messages was logged up to
+            # half a second before them, and replaying the parts failed)
+            key, alive, t_ns = alive_q.get_nowait()
+            sink.write(key, encode(changes.change(key, alive, t_ns)), time.time_ns())
+            n += 1
+        return n
 
     def drain_all(limit: int) -> int:
         n = 0
@@ -407,13 +419,7 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
 
     try:
         while not should_stop() and (duration is None or time.monotonic() - start < duration):
-            while not alive_q.empty():
-                # stamped when it happened, logged when taken, like every other message: log
-                # times then rise with the writes, so a split file never reaches back into
-                # the one before it (a change taken after 20 000 messages was logged up to
-                # half a second before them, and replaying the parts failed)
-                key, alive, t_ns = alive_q.get_nowait()
-                sink.write(key, encode(changes.change(key, alive, t_ns)), time.time_ns())
+            take_changes()
             if not drain_all(20_000):
                 time.sleep(IDLE)
             now = time.monotonic()
@@ -423,12 +429,17 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
             if on_status and now - last_status >= 0.5:
                 on_status(sink.stats, (sink.stats.messages - last_count) / (now - last_status))
                 last_count, last_status = sink.stats.messages, now
-        # what is queued or still in flight belongs to the recording: drain until quiet
+        # what is queued or still in flight belongs to the recording, token changes too (a
+        # fleet that stopped while the recorder worked through a backlog lost every
+        # deletion): drain until quiet
         quiet_since = stop_at = time.monotonic()
         while time.monotonic() - quiet_since < QUIET and time.monotonic() - stop_at < DRAIN_MAX:
-            if drain_all(1 << 30):
+            if take_changes() + drain_all(1 << 30):
                 quiet_since = time.monotonic()
             time.sleep(0.005)
+        # its own token goes with the file: written here, as no change of it can arrive
+        # once the file is closed
+        sink.write(own, encode(changes.change(own, False, time.time_ns())), time.time_ns())
     finally:
         token.undeclare()
         alive_sub.undeclare()

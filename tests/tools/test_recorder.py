@@ -349,3 +349,39 @@ def test_a_recorder_behind_the_fleet_says_so():
     st.max_behind_ns = int(6.4e9)
     line = behind_warning(st)
     assert "6.4 s behind the fleet" in line and "ticks come late" in line
+
+
+def test_token_changes_during_the_last_drain_and_its_own_token_are_recorded():
+    """A token that goes after the stop request (a fleet stopping while the recorder still
+    drains) is recorded going, and the recorder's own token ends the file gone: before,
+    changes were taken only in the main loop, and a lockstep run of 100 agents, which
+    stopped during the recorder's backlog, had no deletion at all."""
+    import time
+
+    import zenoh
+
+    from fleetform.bus.messages import Liveliness, decode
+    from fleetform.bus.session import make_config
+    from fleetform.tools import recorder
+
+    buf = io.BytesIO()
+    sink = McapSink(buf, {"command_line": "test"})
+    stop = []
+    key = "fleet/alive/agent/7"
+    with zenoh.open(make_config(connect=[], listen=[])) as session:
+        token = session.liveliness().declare_token(key)
+
+        def should_stop() -> bool:
+            if not stop and sink.stats.per_key.get(key):
+                stop.append(time.monotonic())
+                token.undeclare()  # goes only after the stop was asked for
+            return bool(stop) or time.monotonic() > deadline
+        deadline = time.monotonic() + 10
+        recorder.record(session, sink, should_stop, name="probe")
+    buf.seek(0)
+    changes = [(c.topic, decode(m.data, Liveliness).alive)
+               for _, c, m in make_reader(buf).iter_messages(log_time_order=True)
+               if c.topic.startswith("fleet/alive/")]
+    assert (key, True) in changes and (key, False) in changes
+    assert changes[-1] == ("fleet/alive/recorder/probe", False)
+    assert sink.stats.gaps == 0
