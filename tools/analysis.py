@@ -16,7 +16,10 @@ from fleetform.tools.mcapio import Run
 from fleetform.topology.formations import formation_error, pairwise_error
 
 if TYPE_CHECKING:
+    from rich.console import Console
     from rich.table import Table
+
+TABLE_WIDTH = 110  # columns the phase table needs, its nine columns unsqueezed
 
 
 @dataclass
@@ -177,6 +180,18 @@ def fmt_cm(v: float | None) -> str:
     cm = v * 100
     return f"{cm:.3f} cm" if abs(cm) < 10 else f"{cm:.2f} cm" if abs(cm) < 100 else \
         f"{cm:.0f} cm"
+
+
+def table_console() -> Console:
+    """The Console the phase table is printed on (stdout): on a pipe or into a file, where
+    rich assumes 80 columns and squeezed the headers into "settl…", at least TABLE_WIDTH
+    wide."""
+    from rich.console import Console
+
+    console = Console()
+    if not console.is_terminal:
+        console.width = max(console.width, TABLE_WIDTH)
+    return console
 
 
 def phase_table(rows: list[dict], title: str) -> Table:

@@ -41,7 +41,7 @@ from fleetform.scenarios.scenario import (
     load,
     timeline,
 )
-from fleetform.tools.analysis import phase_rows, phase_table
+from fleetform.tools.analysis import phase_rows, phase_table, table_console
 from fleetform.tools.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.tools.client import FleetClient, StateLog
 from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
@@ -275,9 +275,7 @@ def simulated_hosts(n: int, hosts: int, port: int, per_process: int | None, prot
 
 def run_up(args: argparse.Namespace) -> int:
     plan = Plan.from_args(args)
-    console = Console(stderr=False)
-    if not console.is_terminal:
-        console.width = max(console.width, 110)  # the summary table's nine columns
+    console = table_console()
     if args.dash and not console.is_terminal:
         raise ValueError("--dash needs a terminal (run without it, or use 'fleet dash --plain' "
                          "from another shell)")

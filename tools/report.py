@@ -8,10 +8,9 @@ import argparse
 import json
 
 import msgspec
-from rich.console import Console
 from rich.table import Table
 
-from fleetform.tools.analysis import fmt_value, link_rows, phase_rows, phase_table
+from fleetform.tools.analysis import fmt_value, link_rows, phase_rows, phase_table, table_console
 from fleetform.tools.mcapio import load_run_shown, metadata
 
 LINKS_SHOWN = 24  # links in the table of a large fleet: the worst, and a line for the rest
@@ -82,7 +81,7 @@ def run_report(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(rep, indent=2))
         return 0
-    con = Console()
+    con = table_console()
     con.print(phase_table(rep["phases"], f"{args.file}: {len(rep['agents'])} agents, "
                                          f"{rep['duration']:.1f} s"))
     shown, rest = (rep["links"], []) if args.all_links else worst_links(rep["links"])

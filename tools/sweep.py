@@ -31,7 +31,7 @@ from rich.table import Table
 
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import ScenarioError, load
-from fleetform.tools.analysis import phase_rows
+from fleetform.tools.analysis import phase_rows, table_console
 from fleetform.tools.argtypes import nonneg, positive
 from fleetform.tools.harness import Supervisor, free_port, module_argv
 from fleetform.tools.launcher import absolute_controller
@@ -220,7 +220,7 @@ def run_sweep(args: argparse.Namespace) -> int:
     rows = [r for c in cells if c in results for r in results[c]]
     write_table(out_dir, rows, sc.name, args, duration)
     write_figure(out_dir / "sweep.png", rows, sc.name)
-    print_summary(Console(), rows)
+    print_summary(table_console(), rows)
     if not args.keep_runs and not failed:
         shutil.rmtree(runs_dir, ignore_errors=True)
     print(f"wrote {out_dir}/sweep.csv, sweep.json, sweep.png")

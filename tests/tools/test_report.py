@@ -24,3 +24,16 @@ def test_the_worst_links_of_a_large_fleet_in_table_order_and_a_line_for_the_rest
     assert len(rest) == 96
     assert rest_summary(rest) == ("the other 96 links: loss at most 0.0 %, age p99 at most "
                                   "10.0 ms (--all-links lists them)")
+
+
+def test_the_phase_table_is_not_squeezed_on_a_pipe(capsys):
+    """On a pipe rich assumes 80 columns, and the phase table's headers read "settl…":
+    ``fleet report`` / ``fleet up`` / ``fleet sweep`` print it at TABLE_WIDTH at least."""
+    from fleetform.tools.analysis import TABLE_WIDTH, phase_rows, phase_table, table_console
+    from tests.tools.test_analysis import synthetic_run
+
+    console = table_console()
+    assert not console.is_terminal and console.width >= TABLE_WIDTH
+    console.print(phase_table(phase_rows(synthetic_run(), names=["closing"])[3], "run"))
+    out = capsys.readouterr().out
+    assert "steady RMS" in out and "…" not in out
