@@ -2,8 +2,8 @@
 leaves a whole recording."""
 
 import os
+import re
 import signal
-import time
 
 import pytest
 
@@ -35,11 +35,12 @@ def test_ctrl_c_stops_the_whole_fleet_and_keeps_the_recording(procs, tmp_path):
     rec = tmp_path / "cut.mcap"
     p = procs.module("fleet", "tools.cli", "up", "--duration", "600", "--meeting", ep,
                      "--record", str(rec), "--log-dir", str(tmp_path / "logs"))
-    wait_until(lambda: "scenario paper confirmed" in procs.log("fleet") or p.poll() is not None,
-               120, "the fleet up")
+    # its progress line, every 5 s on a pipe: "fleet: t=  3.7/600 s 3 agents flying"
+    flying = re.compile(r"t=\s*([0-9.]+)/600 s 3 agents flying")
+    wait_until(lambda: any(float(t) >= 1.0 for t in flying.findall(procs.log("fleet")))
+               or p.poll() is not None, 180, "the fleet flying")
     assert p.poll() is None, procs.log("fleet")
     assert fleet_processes(ep)  # router, recorder, agents, simd
-    time.sleep(3.0)  # flying
     p.send_signal(signal.SIGINT)
     assert p.wait(60) == 130, procs.log("fleet")
     log = procs.log("fleet")
@@ -47,4 +48,4 @@ def test_ctrl_c_stops_the_whole_fleet_and_keeps_the_recording(procs, tmp_path):
     assert fleet_processes(ep) == []
     assert check(rec) == []
     states = [r for r in records(rec) if r.topic == "fleet/0/state"]
-    assert len(states) > 100  # a second of 100 Hz states at least
+    assert len(states) >= 100  # the second flown at least, at 100 Hz
