@@ -110,3 +110,16 @@ def test_a_hundred_agents_form_the_swarm_scenario():
     assert e[tr.at(25.0):].max() < 0.05  # measured: below 1e-12 m
     assert tr.leader_error[-1] < 0.01  # measured: 5e-6 m
     assert np.degrees(tilt(tr.att)).max() <= 40.0
+
+
+def test_the_directed_ring_probe_forms_at_ten_agents():
+    """docs/examples/directed_ring.toml (control-law.md section 5, "Directed rings at scale"):
+    at n = 10 the directed ring with only the leader pinned forms its circle (measured: the
+    error back to 0.000 m, no agent beyond 5.6 m); the rows for 30 and 100 agents, where it
+    swings out and diverges, are measured there, not held here."""
+    from pathlib import Path
+
+    probe = Path(__file__).resolve().parents[2] / "docs" / "examples" / "directed_ring.toml"
+    tr = fly(scenarios.load(str(probe)), 10)
+    assert tr.formation_error[-1] < 0.01
+    assert np.abs(tr.pos[tr.at(15.0):, :, :2]).max() < 10.0
