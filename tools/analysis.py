@@ -214,13 +214,11 @@ def phase_table(rows: list[dict], title: str) -> Table:
     return table
 
 
-def link_rows(run: Run, s: Series | None = None) -> list[dict]:
+def link_rows(run: Run, s: Series) -> list[dict]:
     """Per directed link j -> i of any topology flown: ticks i used j's data, ticks it had
     none to use, states lost on the link (the link layer's count, from i's state), and the
-    age of the data used. ``s``: the run's series, if the caller has it already (building
-    it is seconds at 100 agents)."""
-    if s is None:
-        s = series(run)
+    age of the data used. ``s``: the run's ``series`` (``phase_rows`` gives it; building it
+    is seconds at 100 agents)."""
     used: dict[tuple[int, int], list[float]] = {}
     unused: dict[tuple[int, int], int] = {}
     ticks: dict[tuple[int, int], int] = {}

@@ -207,13 +207,11 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
             for _schema, channel, msg in reader.iter_messages(log_time_order=True):
                 yield Record(channel.topic, msg.log_time, msg.publish_time, msg.sequence,
                              bytes(msg.data))
-        except (McapError, ValueError, EOFError, OSError) as exc:
+        except Exception as exc:  # noqa: BLE001 - zstd/lz4 raise their own types on a bad chunk
             if checked:
                 _refuse_damaged(path)
-            raise RecordingError.unreadable(path, exc) from None
-        except Exception:  # noqa: BLE001 - zstd/lz4 raise their own types on a bad chunk
-            if checked:
-                _refuse_damaged(path)
+            if isinstance(exc, (McapError, ValueError, EOFError, OSError)):
+                raise RecordingError.unreadable(path, exc) from None
             raise
 
 

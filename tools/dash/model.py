@@ -292,6 +292,11 @@ class FleetModel:
         used = self.topologies.get(a.state.topology_version)
         return used if used is not None else self.active("topology", a.state.t)
 
+    def row_in_neighbours(self, i: int) -> tuple[Topology | None, set[int]]:
+        """(``row_topology(i)``, the agents i listens to in it)."""
+        topo = self.row_topology(i)
+        return topo, (self.in_neighbours(topo).get(i, set()) if topo else set())
+
     def link(self, j: int, i: int) -> tuple[float | None, float]:
         """(age of j's data as i used it last tick, recent loss rate) for edge j -> i."""
         a = self.agents.get(i)

@@ -103,8 +103,7 @@ def link_matrix(m: FleetModel, width: int = 80) -> Text:
                "bold")
     out.append("\n i\\j" + "".join(f"{j:>{cell}}" for j in ids), "bold")
     for i in ids:
-        row_topo = m.row_topology(i)
-        heard = m.in_neighbours(row_topo).get(i, set()) if row_topo else set()
+        row_topo, heard = m.row_in_neighbours(i)
         pin = row_topo.pinned.get(i) if row_topo else None
         out.append(f"\n{i:>3}{'*' if pin else ' '} ")
         for j in ids:
@@ -143,8 +142,7 @@ def link_list(m: FleetModel) -> Text:
                "bold")
     rows, total, bad, oldest = [], 0, 0, None
     for i in sorted(m.agents):
-        row_topo = m.row_topology(i)
-        heard = m.in_neighbours(row_topo).get(i, set()) if row_topo else set()
+        row_topo, heard = m.row_in_neighbours(i)
         cells = []
         for j in sorted(heard):
             age, loss = m.link(j, i)
