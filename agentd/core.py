@@ -85,9 +85,10 @@ class AgentCore:
 
     def _listening(self, form: Formation, topo: Topology | None, ref: Reference | None
                    ) -> tuple[tuple[float, float] | None, float, list[tuple[int, Any]],
-                              tuple[int, ...]]:
+                              tuple[int, ...], bool]:
         """(delta_i, b_i, [(j, delta_j) for the in-neighbours j in the formation], those
-        j) under this configuration; the same every tick until it changes, so it is kept."""
+        j, whether the graph is directed) under this configuration; the same every tick
+        until it changes, so it is kept."""
         memo = self._listening_memo
         if memo is not None and memo[0] is form and memo[1] is topo and \
                 memo[2] == (ref is not None):
@@ -95,12 +96,14 @@ class AgentCore:
         delta_i = form.offsets.get(self.id)
         listened: list[tuple[int, Any]] = []
         pinned = 0.0
+        directed = False
         if topo is not None and delta_i is not None:
             graph = self.book.graphs[topo.version]
+            directed = graph.directed
             pinned = graph.pinned.get(self.id, 0.0) if ref is not None else 0.0
             listened = [(j, form.offsets[j]) for j in graph.in_neighbours(self.id)
                         if j in form.offsets]
-        value = (delta_i, pinned, listened, tuple(j for j, _ in listened))
+        value = (delta_i, pinned, listened, tuple(j for j, _ in listened), directed)
         self._listening_memo = (form, topo, ref is not None, value)
         return value
 
@@ -113,7 +116,7 @@ class AgentCore:
         if form is None:
             return None
         reference = evaluate(ref.kind, ref.params, t) if ref is not None else None
-        delta_i, pinned, listened, in_nb = self._listening(form, topo, ref)
+        delta_i, pinned, listened, in_nb, directed = self._listening(form, topo, ref)
         r = reference[0] if reference is not None else (0.0, 0.0)
         target = (float(r[0] + delta_i[0]), float(r[1] + delta_i[1])) if delta_i else (0.0, 0.0)
         usable: dict[int, Neighbour] = {}
@@ -131,7 +134,7 @@ class AgentCore:
         return Situation(agent=self.id, t=t, control_hz=self.control_hz, sensor=sensor,
                          altitude=form.altitude, offset=delta_i, target=target,
                          reference=reference, reference_msg=ref, pinned=pinned,
-                         in_neighbours=list(in_nb), neighbours=usable)
+                         in_neighbours=list(in_nb), neighbours=usable, directed=directed)
 
     def _decide(self, s: Situation, info: StepInfo) -> tuple[Inputs, Mode, Vec2]:
         """The controller's decision as checked plain values (u, mode, acc_d), or a level

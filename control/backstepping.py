@@ -61,6 +61,16 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     degree_normalized: bool = True
     approach_speed_max: float = 2.0  # m/s
     coupling_max: float = 1.0  # m
+    # share of the velocity and acceleration feed-forward (S_v, S_a of eq. 31 and 38) taken
+    # from the neighbours; the rest is the reference's own r', r'' (every agent holds
+    # fleet/reference). 1 is the paper's law. On a directed graph (a one-way edge) its
+    # error gain along a string of agents is exactly 1, and a directed ring of 100 with one
+    # pin diverged; below 1 the gain is below 1 at every frequency, at the cost of slower
+    # switches (control-law.md section 5). A bidirectional graph keeps 1: a change there
+    # crawls more slowly with less (the ring scenario at n = 100: 8.2 m from its circle at
+    # the end, not 2.2 m)
+    neighbour_feedforward: float = 1.0
+    neighbour_feedforward_directed: float = 0.7
     stale_after: float = 0.5  # s: older neighbour data leaves the sums
     # Latency compensation (docs/control-law.md section 7; our measurements in docs/faults.md):
     # a neighbour's acceleration enters S_a (eq. 38) only from data at most
@@ -87,13 +97,18 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
         base: dict[str, Any] = dict(latency_compensation=False, predict_neighbours=False,
                                     delay_model="none", degree_normalized=False,
                                     approach_speed_max=math.inf, coupling_max=math.inf,
-                                    neighbour_acc_source="measured", tilt_per_axis=True)
+                                    neighbour_acc_source="measured", tilt_per_axis=True,
+                                    neighbour_feedforward_directed=1.0)
         return gains_with({**base, **overrides})
 
     def check(self) -> Gains:
         for name in self.__struct_fields__:
             v = getattr(self, name)
             unbounded_ok = name in ("approach_speed_max", "coupling_max", "att_slew_max")
+            if name.startswith("neighbour_feedforward"):
+                if not 0.0 <= v <= 1.0:
+                    raise ValueError(f"gain {name} must be between 0 and 1, got {v}")
+                continue
             if isinstance(v, float) and not (v > 0 and (math.isfinite(v) or unbounded_ok)):
                 raise ValueError(f"gain {name} must be a positive finite number, got {v}")
         if self.neighbour_acc_source not in ("commanded", "measured"):

@@ -18,7 +18,8 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
                            acc_j: Rows, delta_j: Rows, a_ij: Sequence[float], b_i: float,
                            r: Vec, r_dot: Vec, r_ddot: Vec, a1: float, a2: float,
                            use_neighbour_acc: bool = True, normalize: bool = False,
-                           v_max: float = math.inf, e_max: float = math.inf
+                           v_max: float = math.inf, e_max: float = math.inf,
+                           neighbour_feedforward: float = 1.0
                            ) -> tuple[tuple[float, float], tuple[float, float],
                                       tuple[float, float]]:
     """Desired acceleration a_i (eq. 38 corrected) and the errors (e1_i, e2_i).
@@ -46,6 +47,16 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
     so e2' = p(e1) - a2 e2, and V = P(e1) + e2^2 / 2 (P' = p, radially unbounded) gives
     V' = -p(e1) s(a1 e1) - a2 e2^2 <= 0 for any error: an agent far from its place asks for
     at most about v_max approach speed and e_max of coupling, not a1 and 1 times metres.
+
+    ``neighbour_feedforward`` (lambda, default 1: the law above): the share of the
+    feed-forward in v* and a_i taken from the neighbours; the rest is the reference's,
+
+        F_v  = lambda S_v + (1 - lambda) d r',   F_a = lambda S_a + (1 - lambda) d r''
+        v*   = (F_v + s(a1 e1)) / d,   a_i = (F_a + s'(a1 e1) a1 e1') / d + d p(e1) - a2 e2
+
+    with e1' = S_v - d v_i as before. Each agent's V' then carries the term
+    (1 - lambda) p(e1) (S_v - d r'), zero once the neighbours move with the reference; the
+    network's stability and its string gain are in docs/control-law.md section 5.
     """
     # One computation for both forms: without normalisation or limits it is eq. 38 exactly
     # (scale 1, s(z) = z, s' = 1, p(z) = z), the same floats as the law as printed. Both
@@ -93,10 +104,16 @@ def consensus_acceleration(x_i: Vec, v_i: Vec, delta_i: Vec, x_j: Rows, v_j: Row
         p0, p1 = e_max * math.tanh(e10 / e_max), e_max * math.tanh(e11 / e_max)
     else:
         p0, p1 = e10, e11
-    e20 = v0 - (sv0 + s0) / dd
-    e21 = v1 - (sv1 + s1) / dd
-    acc0 = (sa0 + ds0 * a1 * (sv0 - dd * v0)) / dd + dd * p0 - a2 * e20
-    acc1 = (sa1 + ds1 * a1 * (sv1 - dd * v1)) / dd + dd * p1 - a2 * e21
+    if neighbour_feedforward != 1.0:  # 1: not computed, so the floats stay eq. 38's
+        lam, mu = neighbour_feedforward, (1.0 - neighbour_feedforward) * dd
+        fv0, fv1 = lam * sv0 + mu * r_dot[0], lam * sv1 + mu * r_dot[1]
+        fa0, fa1 = lam * sa0 + mu * r_ddot[0], lam * sa1 + mu * r_ddot[1]
+    else:
+        fv0, fv1, fa0, fa1 = sv0, sv1, sa0, sa1
+    e20 = v0 - (fv0 + s0) / dd
+    e21 = v1 - (fv1 + s1) / dd
+    acc0 = (fa0 + ds0 * a1 * (sv0 - dd * v0)) / dd + dd * p0 - a2 * e20
+    acc1 = (fa1 + ds1 * a1 * (sv1 - dd * v1)) / dd + dd * p1 - a2 * e21
     return (acc0, acc1), (e10, e11), (e20, e21)
 
 

@@ -64,6 +64,7 @@ class Situation:
     pinned: float  # b_i: > 0 when it sees the reference itself (the leader), else 0
     in_neighbours: list[int]  # every in-neighbour of the active topology
     neighbours: dict[int, Neighbour]  # those with usable data now
+    directed: bool = False  # the active topology has a one-way edge (topology.graph.Graph)
 
 
 @dataclass(slots=True)

@@ -112,7 +112,8 @@ class BacksteppingConsensus:
         if not xj and b_i == 0.0:
             return self._hold_acceleration(x, v), "holding"  # hears nobody, no reference
         self._hold = None
-        return self.consensus(x, v, s.offset, xj, vj, aj, dj, b_i, r, r_dot, r_ddot), "flying"
+        return self.consensus(x, v, s.offset, xj, vj, aj, dj, b_i, r, r_dot, r_ddot,
+                              s.directed), "flying"
 
     def _reference_at(self, ref, t: float) -> tuple[Vec2, Vec2, Vec2]:
         """r, r', r'' at t; neighbours of one age share it, so the last one is kept."""
@@ -125,14 +126,15 @@ class BacksteppingConsensus:
 
     def consensus(self, x: Vec2, v: Vec2, delta_i: Vec2, xj: list[Vec2], vj: list[Vec2],
                   aj: list[Vec2], dj: list[Vec2], b_i: float, r: Vec2, r_dot: Vec2,
-                  r_ddot: Vec2) -> Vec2:
+                  r_ddot: Vec2, directed: bool = False) -> Vec2:
         g = self.gains
         if g.law == "tanh":
             return self._tanh(x, v, delta_i, xj, dj, b_i, r)
+        share = g.neighbour_feedforward_directed if directed else g.neighbour_feedforward
         acc, self.e1, self.e2 = consensus_acceleration(
             x, v, delta_i, xj, vj, aj, dj, [1.0] * len(xj), b_i, r, r_dot, r_ddot, g.pos_a1,
             g.pos_a2, g.neighbour_acc, g.degree_normalized, g.approach_speed_max,
-            g.coupling_max)
+            g.coupling_max, share)
         return acc
 
     def _tanh(self, x, v, delta_i, xj, dj, b_i, r) -> Vec2:
@@ -177,5 +179,5 @@ class TanhConsensus(BacksteppingConsensus):
 
     def consensus(self, x: Vec2, v: Vec2, delta_i: Vec2, xj: list[Vec2], vj: list[Vec2],
                   aj: list[Vec2], dj: list[Vec2], b_i: float, r: Vec2, r_dot: Vec2,
-                  r_ddot: Vec2) -> Vec2:
+                  r_ddot: Vec2, directed: bool = False) -> Vec2:
         return self._tanh(x, v, delta_i, xj, dj, b_i, r)

@@ -76,6 +76,14 @@ class Graph:
             out.setdefault(i, []).append(j)
         return out
 
+    @cached_property
+    def directed(self) -> bool:
+        """True when some edge is one-way (j -> i without i -> j): the directed rings, a
+        chain, a star. The default law feeds forward less of the neighbours' motion on such a
+        graph (control-law.md section 5)."""
+        edges = set(self.edges)
+        return any((i, j) not in edges for j, i in edges)
+
     def in_neighbours(self, i: int) -> list[int]:
         """Who agent i listens to (asked every control tick: looked up, not searched)."""
         return self._in.get(i, [])

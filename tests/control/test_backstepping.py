@@ -92,3 +92,6 @@ def test_gains_check_rejects_nonsense():
         Gains(att_a1=-1.0).check()
     with pytest.raises(ValueError, match="law"):
         Gains(law="pid").check()
+    with pytest.raises(ValueError, match="neighbour_feedforward must be between 0 and 1"):
+        Gains(neighbour_feedforward=1.5).check()
+    assert Gains(neighbour_feedforward=0.0).check().neighbour_feedforward == 0.0

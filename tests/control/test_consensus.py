@@ -75,7 +75,7 @@ def test_tanh_protocol_saturates_and_vanishes_in_formation():
 
 
 def _plain_loop(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot, r_ddot, a1,
-                a2, use_neighbour_acc, normalize, v_max, e_max):
+                a2, use_neighbour_acc, normalize, v_max, e_max, lam=1.0):
     """The law of consensus_acceleration's docstring, axis by axis and term by term as the
     formula reads (the library's own form is written out for speed): the oracle it must
     equal bit for bit, since the reference figures and the lockstep parity pin its floats."""
@@ -109,10 +109,15 @@ def _plain_loop(x_i, v_i, delta_i, x_j, v_j, acc_j, delta_j, a_ij, b_i, r, r_dot
             if use_neighbour_acc:
                 s_a += wj * acc_j[j][k]
         e1_dot = s_v - dd * v_i[k]
+        if lam != 1.0:  # the feed-forward, partly the reference's
+            f_v = lam * s_v + (1.0 - lam) * dd * r_dot[k]
+            f_a = lam * s_a + (1.0 - lam) * dd * r_ddot[k]
+        else:
+            f_v, f_a = s_v, s_a
         s, ds = sat(a1 * e1, v_max)
         p, _ = sat(e1, e_max)
-        e2 = v_i[k] - (s_v + s) / dd
-        acc.append((s_a + ds * a1 * e1_dot) / dd + dd * p - a2 * e2)
+        e2 = v_i[k] - (f_v + s) / dd
+        acc.append((f_a + ds * a1 * e1_dot) / dd + dd * p - a2 * e2)
         e1s.append(e1)
         e2s.append(e2)
     return (acc[0], acc[1]), (e1s[0], e1s[1]), (e2s[0], e2s[1])
@@ -131,13 +136,33 @@ def test_law_is_bit_for_bit_the_plain_loop():
            nb=hs.lists(hs.tuples(vec, vec, vec, vec, hs.floats(0.1, 2.0)), max_size=4),
            b_i=hs.sampled_from([0.0, 1.0, 0.7]), a1=hs.floats(0.5, 10.0),
            a2=hs.floats(0.5, 10.0), use_acc=hs.booleans(), normalize=hs.booleans(),
-           v_max=limit, e_max=limit)
-    def check(x, v, d, r, nb, b_i, a1, a2, use_acc, normalize, v_max, e_max):
+           v_max=limit, e_max=limit, lam=hs.sampled_from([1.0, 0.7, 0.0]))
+    def check(x, v, d, r, nb, b_i, a1, a2, use_acc, normalize, v_max, e_max, lam):
         if b_i == 0.0 and not nb:
             return  # d = 0: the caller holds position instead
         xj, vj, aj, dj, a_ij = ([row[k] for row in nb] for k in range(5))
         args = (x, v, d, xj, vj, aj, dj, a_ij, b_i, *r, a1, a2, use_acc, normalize, v_max,
-                e_max)
+                e_max, lam)
         assert consensus_acceleration(*args) == _plain_loop(*args)
 
     check()
+
+
+def test_feedforward_share_changes_nothing_while_the_neighbours_move_with_the_reference():
+    """The reference's share of the feed-forward (neighbour_feedforward < 1) differs from the
+    neighbours' only by what they deviate from the reference's motion: with every neighbour
+    at r', r'' the law is the same for any share; with one that deviates, it is not."""
+    r, rd, rdd = evaluate("circle", REF, 1.3)
+    xj = [np.array(r) + dj for dj in DELTA_J]
+    vj, aj = [rd, rd], [rdd, rdd]
+    x, v = np.array([0.4, 0.9]), np.array([0.1, -0.3])
+
+    def acc(lam, vj=vj):
+        return np.array(consensus_acceleration(x, v, DELTA_I, xj, vj, aj, DELTA_J, np.ones(2),
+                                               0.0, r, rd, rdd, 5.0, 3.0, True, True, 2.0,
+                                               1.0, lam)[0])
+
+    for lam in (0.0, 0.3, 0.7):
+        assert np.allclose(acc(lam), acc(1.0), rtol=0, atol=1e-12)
+    faster = [np.array(rd) + [1.0, 0.0], rd]
+    assert not np.allclose(acc(0.7, faster), acc(1.0, faster))

@@ -45,15 +45,15 @@ def bad_network():
 
 def test_100ms_delay_and_30_percent_loss_on_every_link(bad_network):
     tr = bad_network
-    assert circle_rms(tr) <= 0.01  # target <= 1 cm (measured: 0.03 cm)
+    assert circle_rms(tr) <= 0.01  # target <= 1 cm (measured: 0.01 cm)
     assert pairwise(tr) <= 0.03  # target <= 3 cm (measured: 0.1 cm)
-    assert holds(tr) <= 1e-4  # target <= 0.01 cm (measured: 0.003 cm)
+    assert holds(tr) <= 1e-4  # target <= 0.01 cm (measured: 0.0003 cm)
 
 
 def test_200ms_delay_and_30_percent_loss_stays_stable():
     tr = paper(delay=200.0, loss=0.3)
     assert np.all(np.isfinite(tr.pos))
-    assert holds(tr) < 0.005 and circle_rms(tr) < 0.02  # measured: 0.04 cm, 0.3 cm
+    assert holds(tr) < 0.005 and circle_rms(tr) < 0.02  # measured: 0.002 cm, 0.04 cm
     assert tr.formation_error[tr.at(40.0):].max() < 0.05
 
 
@@ -66,7 +66,7 @@ def test_no_fault_figures_unchanged_or_better():
 
 def test_tilt_stays_within_40_degrees_of_a_35_degree_limit():
     for tr in (paper(), paper(delay=100.0, loss=0.3)):
-        assert np.degrees(tilt(tr.att)).max() <= 40.0  # measured: 36-37 deg (was 47.8)
+        assert np.degrees(tilt(tr.att)).max() <= 40.0  # measured: 35-36 deg (as printed: 47.8)
 
 
 NAMED = sorted(TOPOLOGIES)
@@ -112,14 +112,55 @@ def test_a_hundred_agents_form_the_swarm_scenario():
     assert np.degrees(tilt(tr.att)).max() <= 40.0
 
 
-def test_the_directed_ring_probe_forms_at_ten_agents():
+def _directed_ring_probe(n, **gains):
     """docs/examples/directed_ring.toml (control-law.md section 5, "Directed rings at scale"):
-    at n = 10 the directed ring with only the leader pinned forms its circle (measured: the
-    error back to 0.000 m, no agent beyond 5.6 m); the rows for 30 and 100 agents, where it
-    swings out and diverges, are measured there, not held here."""
+    a grid with every agent pinned, then at 15 s the directed ring L2 with only the leader
+    pinned and a circle formation. (trace, farthest any agent went in x or y after 15 s)."""
     from pathlib import Path
 
+    from fleetform.control.backstepping import gains_with
+
     probe = Path(__file__).resolve().parents[2] / "docs" / "examples" / "directed_ring.toml"
-    tr = fly(scenarios.load(str(probe)), 10)
-    assert tr.formation_error[-1] < 0.01
-    assert np.abs(tr.pos[tr.at(15.0):, :, :2]).max() < 10.0
+    tr = fly(scenarios.load(str(probe)), n, gains=gains_with(gains) if gains else None)
+    return tr, float(np.abs(tr.pos[tr.at(15.0):, :, :2]).max())
+
+
+def test_a_directed_ring_of_thirty_with_one_pin_stays_near_its_circle():
+    """The default on a directed graph (neighbour_feedforward_directed 0.7) against the
+    paper's all-neighbour feed-forward (1.0), whose string gain is 1: measured 10.2 m against
+    42.5 m out, the circle's radius 7.2 m."""
+    tr, farthest = _directed_ring_probe(30)
+    assert farthest < 15.0
+    assert tr.formation_error[-1] < 0.01  # measured: 0.000 m at 45 s
+    _, paper_farthest = _directed_ring_probe(30, neighbour_feedforward_directed=1.0)
+    assert paper_farthest > 30.0
+
+
+def test_a_directed_ring_of_a_hundred_with_one_pin_converges():
+    """Diverged with the paper's feed-forward (261 m error at 45 s, 904 m out); the default
+    stays within 38 m (the circle's radius 23.9 m) and its error decays: 2.46 m at 30 s,
+    0.24 m at 45 s."""
+    tr, farthest = _directed_ring_probe(100)
+    e = tr.formation_error
+    assert farthest < 45.0
+    assert e[-1] < 0.5 and e[-1] < e[tr.at(30.0)] / 5
+
+
+def test_the_feedforward_share_follows_the_graph():
+    """neighbour_feedforward applies on a bidirectional graph (default 1: the paper's law),
+    neighbour_feedforward_directed on one with a one-way edge (default 0.7)."""
+    def flight(topology, **gains):
+        from fleetform.control.backstepping import gains_with
+
+        sc = Scenario(name="share", duration=6.0, fleet=FleetSpec(n=5, seed=2, area=3.0),
+                      events=[Event(t=0.0, topology=topology, pinned="leader",
+                                    formation="circle", altitude=1.0,
+                                    reference={"kind": "hold", "x": 0.0, "y": 0.0})])
+        return fly(sc, gains=gains_with(gains) if gains else None).pos
+
+    assert np.array_equal(flight("biring"), flight("biring", neighbour_feedforward=1.0,
+                                                   neighbour_feedforward_directed=0.5))
+    assert not np.array_equal(flight("biring"), flight("biring", neighbour_feedforward=0.7))
+    assert np.array_equal(flight("L2"), flight("L2", neighbour_feedforward=0.5,
+                                               neighbour_feedforward_directed=0.7))
+    assert not np.array_equal(flight("L2"), flight("L2", neighbour_feedforward_directed=1.0))

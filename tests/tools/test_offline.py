@@ -22,8 +22,8 @@ def test_holds_below_1mm_within_5s_of_each_switch(paper):
 def test_circle_formation_and_leader_tracking(paper):
     k = paper.at(30.0)
     # reference: about 5 mm and 2 cm as printed; about 0.6 mm with a delay-aware policy
-    assert paper.formation_error[k:].max() < 0.002  # measured here: 0.8 mm
-    assert paper.leader_error[k:].max() < 0.01  # measured here: 2.8 mm
+    assert paper.formation_error[k:].max() < 0.002  # measured here: below 0.01 mm
+    assert paper.leader_error[k:].max() < 0.01  # measured here: 0.01 mm
 
 
 def test_everyone_flies_at_the_scenario_altitude(paper):

@@ -32,6 +32,15 @@ def test_strong_connectivity(name, strong):
     assert named_topology(name, 4).is_strongly_connected() is strong
 
 
+@pytest.mark.parametrize("name,directed", [("L1", True), ("L2", True), ("ring", True),
+                                           ("chain", True), ("star", True),
+                                           ("biring", False), ("complete", False)])
+def test_directed_means_a_one_way_edge(name, directed):
+    assert named_topology(name, 5).directed is directed
+    # at n = 2 the directed ring's two edges are each other's reverse
+    assert named_topology(name, 2).directed is (name in ("chain", "star"))
+
+
 def test_reachability_follows_edge_direction():
     g = Graph.build(3, [(0, 1), (1, 2)], {0: 1.0})
     assert g.reachable_from([0]) == {0, 1, 2}
