@@ -100,7 +100,7 @@ def test_a_long_directed_ring_follows_a_moving_reference():
 
 def test_a_hundred_agents_form_the_swarm_scenario():
     """The shipped ``swarm`` at n = 100, every agent pinned: each grid forms within 5 cm
-    well inside its phase (measured: 7.3 s after take-off, 1.9 s after the switch to the
+    well inside its phase (measured: 7.3 s after take-off, 1.8 s after the switch to the
     tighter grid on the directed ring), holds below 0.1 mm at the phase's end, and stays
     formed while the grid flies its circle, the leader back on its reference by the end."""
     tr = fly(scenarios.load("swarm"), 100)
