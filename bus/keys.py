@@ -124,7 +124,8 @@ def ids_spec(ids: list[int] | tuple[int, ...] | set[int]) -> str:
 
 
 def parse_ids(spec: str, limit: int = MAX_ID) -> list[int]:
-    """``0-9,20`` -> [0, ..., 9, 20]; ValueError with a one-line reason."""
+    """``0-9,20`` -> [0, ..., 9, 20]; ValueError with a one-line reason (also for an id
+    named twice, ``0-9,5``)."""
     ids: set[int] = set()
     digits = len(str(limit))
     for part in str(spec).split(","):
@@ -136,6 +137,9 @@ def parse_ids(spec: str, limit: int = MAX_ID) -> list[int]:
         lo, hi = int(a), int(b) if sep else int(a)
         if hi < lo or hi > limit:
             raise ValueError(f"bad id range {part!r} (ids 0..{limit}, low-high)")
+        twice = ids.intersection(range(lo, hi + 1))
+        if twice:  # 0-9,5 is a typo more often than a wish; say so rather than merge
+            raise ValueError(f"agent id {min(twice)} named twice in {str(spec)[:40]!r}")
         ids.update(range(lo, hi + 1))
     return sorted(ids)
 

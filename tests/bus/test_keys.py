@@ -57,6 +57,14 @@ def test_a_bad_id_list_is_one_line(spec):
     assert "\n" not in str(exc.value)
 
 
+@pytest.mark.parametrize("spec", ["0-9,5", "3,3", "0-4,2-6"])
+def test_an_id_named_twice_is_one_line(spec):
+    with pytest.raises(ValueError, match=r"agent id \d+ named twice") as exc:
+        keys.parse_ids(spec)
+    assert "\n" not in str(exc.value)
+    assert not keys.is_ids_spec(spec) and keys.host_ids(spec) is None
+
+
 def test_only_canonical_keys_carry_messages():
     assert message_type("fleet/1/state") is State
     assert message_type("fleet/0-9/sensor") is SensorBatch
