@@ -202,6 +202,27 @@ def test_an_agent_whose_controller_fails_is_shown_on_fallback():
     assert "agent 1: flying -> fallback" in text  # and the change is an event
 
 
+def test_a_link_counts_from_its_senders_first_state():
+    """A lossless fleet just started: on the first tick nobody's state can have arrived, so
+    that tick is no loss (it showed 1-3 %); a link silent once its sender flies is."""
+    def fly(stale=()):
+        m = model()
+        for k in range(20):
+            for i in range(3):
+                nb = {j: NeighbourUse(seq=k, age=0.01) for j, dst in L1.edges
+                      if dst == i and k > 0 and (j, i) not in stale}  # tick 0: nothing yet
+                m.on_state(State(seq=k + 1, t=5 + k / 100, stamp=int((NOW - 1 + k / 100) * 1e9),
+                                 id=i, tick=500 + k, pos=(float(i), 0.0, 1.0),
+                                 vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0), att=(0.0, 0.0, 0.0),
+                                 topology_version=1, formation_version=2, neighbours=nb,
+                                 target=(float(i), 0.0)), NOW)
+        return m
+
+    m = fly()
+    assert all(m.agents[i].link_loss() == 0.0 for i in range(3))  # was 1/20 each
+    assert fly(stale=((2, 1),)).agents[1].link_loss(2) == 1.0
+
+
 def test_link_loss_counts_follow_the_window_exactly():
     """The running per-link counts equal a recount of the window as it slides."""
     import random

@@ -45,6 +45,7 @@ class AgentView:
     # as the window moves, so a link's loss costs nothing to read at a hundred agents)
     expected_n: Counter = field(default_factory=Counter)
     used_n: Counter = field(default_factory=Counter)
+    first_tick: int | None = None  # of the first state seen from it (its links count after)
 
     silent: bool = False  # simd says: fed sensors, no command for 0.5 s (hung, cut off)
 
@@ -187,9 +188,18 @@ class FleetModel:
         a.state, a.seen = st, now
         a.stamps.append((st.tick, st.stamp / 1e9))
         a.losses.append((st.tick, dict(st.lost)))
+        if a.first_tick is None or st.tick < a.first_tick:  # (a new flight counts from 0)
+            a.first_tick = st.tick
         topo = self.active("topology", st.t)
         if topo is not None:
-            a.note_use(self.in_neighbours(topo).get(st.id, set()), set(st.neighbours))
+            # a link is expected to deliver only after its sender's first state: before, a
+            # fleet just started had nothing to use on its first tick, and a lossless one
+            # showed 1-3 % in-loss until the window moved past it
+            agents = self.agents
+            expected = {j for j in self.in_neighbours(topo).get(st.id, ())
+                        if j in agents and agents[j].first_tick is not None and
+                        agents[j].first_tick < st.tick}
+            a.note_use(expected, set(st.neighbours))
         self._updates += 1
         if prev_mode is not None and prev_mode != st.mode:
             self._agent_event(now, st.id, f": {prev_mode} -> {st.mode}")
