@@ -4,7 +4,6 @@ phases, formation error, leader tracking, tilt and per-link statistics. Pure fun
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -13,7 +12,7 @@ import numpy as np
 from fleetform.bus.messages import Formation, State, Topology
 from fleetform.scenarios.book import active_at
 from fleetform.tools.mcapio import Run
-from fleetform.topology.formations import formation_error, pairwise_error
+from fleetform.topology.formations import formation_error, pairwise_errors
 
 if TYPE_CHECKING:
     from rich.console import Console
@@ -48,16 +47,28 @@ def series(run: Run) -> Series:
 
 
 def formation_errors(t: np.ndarray, pos: np.ndarray, ids: list[int],
-                     formations: list[Formation],
-                     metric: Callable[[np.ndarray, np.ndarray], float] = formation_error
-                     ) -> np.ndarray:
-    """Formation error (or another ``metric`` of positions and offsets, e.g.
-    pairwise_error) at each time under the formation in force then (NaN before one)."""
+                     formations: list[Formation]) -> np.ndarray:
+    """Formation error at each time under the formation in force then (NaN before one)."""
     err = np.full(len(t), np.nan)
     for k, tk in enumerate(t):
         f = active_at(formations, tk)
         if f is not None and all(i in f.offsets for i in ids):
-            err[k] = metric(pos[k], np.array([f.offsets[i] for i in ids]))
+            err[k] = formation_error(pos[k], np.array([f.offsets[i] for i in ids]))
+    return err
+
+
+def pairwise_errors_at(t: np.ndarray, pos: np.ndarray, ids: list[int],
+                       formations: list[Formation]) -> np.ndarray:
+    """pairwise_error at each time under the formation in force then (NaN before one),
+    the times of one formation in one batch."""
+    err = np.full(len(t), np.nan)
+    under: dict[int, tuple[Formation, list[int]]] = {}
+    for k, tk in enumerate(t):
+        f = active_at(formations, tk)
+        if f is not None and all(i in f.offsets for i in ids):
+            under.setdefault(id(f), (f, []))[1].append(k)
+    for f, ks in under.values():
+        err[ks] = pairwise_errors(pos[ks], np.array([f.offsets[i] for i in ids]))
     return err
 
 
@@ -135,7 +146,6 @@ def phase_rows(run: Run, names: list[str] | None = None
     in the steady window, and the largest tilt of any agent."""
     s = series(run)
     err = formation_errors(s.t, s.pos, s.ids, run.formations)
-    pair = formation_errors(s.t, s.pos, s.ids, run.formations, pairwise_error)
     lead = leader_errors(s, run.topologies)
     til = tilt(s.att)
     end = float(s.t[-1]) + 1e-9 if len(s.t) else 0.0
@@ -147,7 +157,8 @@ def phase_rows(run: Run, names: list[str] | None = None
         t, e = s.t[sel], err[sel]
         steady = t >= max(ph.end - STEADY, (ph.start + ph.end) / 2)
         ee = e[steady & np.isfinite(e)]
-        pe = pair[sel][steady]
+        at = np.flatnonzero(sel)[steady]  # only there: N^2 distances per instant
+        pe = pairwise_errors_at(s.t[at], s.pos[at], s.ids, run.formations)
         pe = pe[np.isfinite(pe)]
         le = lead[sel][steady]
         le = le[np.isfinite(le)]

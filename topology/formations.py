@@ -110,10 +110,22 @@ def formation_error(positions: np.ndarray, offsets: np.ndarray) -> float:
 def pairwise_error(positions: np.ndarray, offsets: np.ndarray) -> float:
     """Largest error of any inter-agent distance against the formation's, metres: what an
     observer measures, blind to where the formation is and how it is turned."""
-    p = np.asarray(positions, float)[:, :2]
+    return float(pairwise_errors(np.asarray(positions, float)[None], offsets)[0])
+
+
+def pairwise_errors(positions: np.ndarray, offsets: np.ndarray) -> np.ndarray:
+    """``pairwise_error`` at each of T instants, positions (T, N, 2 or 3), one formation:
+    its distances computed once, the N^2 per instant in blocks (a hundred agents over a
+    run: 1.6 s one instant at a time)."""
+    p = np.asarray(positions, float)[:, :, :2]
     d = np.asarray(offsets, float)[:, :2]
-    if len(p) < 2:
-        return 0.0
-    dist_p = np.linalg.norm(p[:, None] - p[None], axis=2)
+    out = np.zeros(len(p))
+    if p.shape[1] < 2:
+        return out
     dist_d = np.linalg.norm(d[:, None] - d[None], axis=2)
-    return float(np.max(np.abs(dist_p - dist_d)))
+    block = max(1, 1_000_000 // (p.shape[1] ** 2))  # about 50 MB of differences at most
+    for k in range(0, len(p), block):
+        q = p[k:k + block]
+        dist_p = np.linalg.norm(q[:, :, None] - q[:, None], axis=3)
+        out[k:k + block] = np.max(np.abs(dist_p - dist_d), axis=(1, 2))
+    return out

@@ -10,6 +10,7 @@ from fleetform.topology.formations import (
     formation_error,
     formation_offsets,
     pairwise_error,
+    pairwise_errors,
 )
 from fleetform.topology.graph import TopologyError
 
@@ -77,6 +78,21 @@ def test_pairwise_error_ignores_where_the_formation_is_and_how_it_is_turned():
     pos[2, :2] = pos[1, :2] + 1.25 * (pos[2, :2] - pos[1, :2])  # 1 -> 2 stretched to 1.25 m
     assert pairwise_error(pos, off) == pytest.approx(0.25)
     assert pairwise_error(pos[:1], off[:1]) == 0.0
+
+
+@pytest.mark.parametrize("n,ticks", [(1, 3), (3, 5), (40, 700)])
+def test_pairwise_errors_at_many_instants_are_the_largest_distance_errors(n, ticks):
+    """Batched (and blocked: 700 instants of 40 agents span two blocks): at each instant
+    the largest |distance - formation distance| over all pairs, recounted pair by pair."""
+    rng = np.random.default_rng(n)
+    off = rng.uniform(-3, 3, (n, 2))
+    pos = rng.uniform(-3, 3, (ticks, n, 3))
+    got = pairwise_errors(pos, off)
+    for k in (0, ticks // 2, ticks - 1):
+        want = max((abs(math.dist(pos[k, a, :2], pos[k, b, :2]) - math.dist(off[a], off[b]))
+                    for a, b in itertools.combinations(range(n), 2)), default=0.0)
+        assert got[k] == pytest.approx(want, abs=1e-12)
+        assert pairwise_error(pos[k], off) == got[k]
 
 
 def test_all_formations_listed():
