@@ -46,14 +46,25 @@ def series(run: Run) -> Series:
     return Series(ticks, t, pos, att, ids, rows)
 
 
+def under_formations(t: np.ndarray, ids: list[int], formations: list[Formation]
+                     ) -> list[tuple[np.ndarray, list[int]]]:
+    """(the offsets of ``ids``, the indices of the times it was in force) per formation in
+    force at some time of ``t`` with a place for every one of ``ids``."""
+    under: dict[int, tuple[Formation, list[int]]] = {}
+    for k, tk in enumerate(t):
+        f = active_at(formations, tk)
+        if f is not None and all(i in f.offsets for i in ids):
+            under.setdefault(id(f), (f, []))[1].append(k)
+    return [(np.array([f.offsets[i] for i in ids]), ks) for f, ks in under.values()]
+
+
 def formation_errors(t: np.ndarray, pos: np.ndarray, ids: list[int],
                      formations: list[Formation]) -> np.ndarray:
     """Formation error at each time under the formation in force then (NaN before one)."""
     err = np.full(len(t), np.nan)
-    for k, tk in enumerate(t):
-        f = active_at(formations, tk)
-        if f is not None and all(i in f.offsets for i in ids):
-            err[k] = formation_error(pos[k], np.array([f.offsets[i] for i in ids]))
+    for offsets, ks in under_formations(t, ids, formations):
+        for k in ks:
+            err[k] = formation_error(pos[k], offsets)
     return err
 
 
@@ -62,13 +73,8 @@ def pairwise_errors_at(t: np.ndarray, pos: np.ndarray, ids: list[int],
     """pairwise_error at each time under the formation in force then (NaN before one),
     the times of one formation in one batch."""
     err = np.full(len(t), np.nan)
-    under: dict[int, tuple[Formation, list[int]]] = {}
-    for k, tk in enumerate(t):
-        f = active_at(formations, tk)
-        if f is not None and all(i in f.offsets for i in ids):
-            under.setdefault(id(f), (f, []))[1].append(k)
-    for f, ks in under.values():
-        err[ks] = pairwise_errors(pos[ks], np.array([f.offsets[i] for i in ids]))
+    for offsets, ks in under_formations(t, ids, formations):
+        err[ks] = pairwise_errors(pos[ks], offsets)
     return err
 
 
