@@ -189,12 +189,15 @@ def check(path: str | Path) -> list[Damage]:
         return out
 
 
-def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
+def records(path: str | Path, checked: bool = True, file_order: bool = False
+            ) -> Iterator[Record]:
     """Every message of an indexed recording, in log-time order. Every chunk's CRC is checked
     as it is read: a damaged file stops the read in one line naming its first bad chunk, not
     read as if nothing happened (so a caller that acts on each record should collect them
     first, as every reader here does). ``checked=False`` skips the CRCs, for a file just
-    checked."""
+    checked. ``file_order``: as written instead, which for the recorder's files is log-time
+    order too (it stamps each message as it writes it), without the mcap library's merge
+    (a third of reading a large file)."""
     try:
         f = open(path, "rb")  # noqa: SIM115 - closed below
     except OSError as exc:
@@ -204,7 +207,7 @@ def records(path: str | Path, checked: bool = True) -> Iterator[Record]:
             # One pass: the reader decompresses each chunk once and checks its CRC then
             # (a separate check() pass first cost a fifth of reading a large file).
             reader = make_reader(f, validate_crcs=checked)
-            for _schema, channel, msg in reader.iter_messages(log_time_order=True):
+            for _schema, channel, msg in reader.iter_messages(log_time_order=not file_order):
                 yield Record(channel.topic, msg.log_time, msg.publish_time, msg.sequence,
                              bytes(msg.data))
         except Exception as exc:  # noqa: BLE001 - zstd/lz4 raise their own types on a bad chunk
@@ -305,14 +308,35 @@ def message_count(path: str | Path) -> int:
 PROGRESS_EVERY = 5000  # records between two calls of load_run's progress
 
 
+class _NotInLogOrderError(Exception):
+    """A recording whose file order is not its log-time order (merged or rewritten)."""
+
+
 def load_run(path: str | Path, progress: Callable[[int], None] | None = None) -> Run:
     """The states, configuration and statuses of a recording, decoded; ``progress(k)`` is
-    told every ``PROGRESS_EVERY`` records how many were read."""
+    told every ``PROGRESS_EVERY`` records how many were read.
+
+    Read in file order, the recorder's order; a file whose messages go back in log time
+    somewhere is read again in log-time order, so the result is that of a log-time read
+    either way."""
+    try:
+        return _load_run(records(path, file_order=True), progress, in_order=True)
+    except _NotInLogOrderError:
+        return _load_run(records(path), progress)
+
+
+def _load_run(recs: Iterable[Record], progress: Callable[[int], None] | None,
+              in_order: bool = False) -> Run:
     run = Run()
     seen_versions: set[tuple[str, int]] = set()
-    for k, r in enumerate(records(path)):
+    last = 0
+    for k, r in enumerate(recs):
         if progress is not None and not k % PROGRESS_EVERY:
             progress(k)
+        if in_order:
+            if r.log_time < last:
+                raise _NotInLogOrderError
+            last = r.log_time
         run.counts[r.topic] = run.counts.get(r.topic, 0) + 1
         try:
             if r.topic.endswith("/state"):

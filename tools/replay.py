@@ -55,7 +55,10 @@ def select_records(paths: str | list[str], topics: list[str] | None, start_offse
     if len(paths) > 1:
         paths = sorted(paths, key=first_log_time)
     for path in paths:
-        these = [r for r in records(path) if r.topic not in keys.DERIVED]
+        # read as written and put in log-time order here: a stable sort of what is already
+        # in order (the recorder's files) is one pass, the mcap library's merge is not
+        these = [r for r in records(path, file_order=True) if r.topic not in keys.DERIVED]
+        these.sort(key=lambda r: r.log_time)
         if recs:
             until = repeats_until(path)
             these = [r for r in these if r.log_time >= until]

@@ -238,3 +238,38 @@ def test_reading_a_run_tells_its_progress_and_shows_a_bar_on_a_terminal(recordin
     assert plain.counts == {**{f"fleet/{i}/state": 1000 for i in range(3)},
                             "fleet/foxglove/poses": 100}
     assert sorted(shown.states) == sorted(plain.states) == list(range(1000))
+
+
+def test_a_run_is_read_once_in_file_order_when_that_is_log_order(recording, monkeypatch):
+    """The recorder's files are in log-time order as written: one pass, without the mcap
+    library's merge, giving what a log-time read gives."""
+    from fleetform.tools import mcapio
+
+    calls = []
+    real = mcapio.records
+
+    def counted(path, checked=True, file_order=False):
+        calls.append(file_order)
+        return real(path, checked, file_order)
+
+    monkeypatch.setattr(mcapio, "records", counted)
+    run = mcapio.load_run(recording)
+    assert calls == [True]
+    ordered = mcapio._load_run(real(recording), None)
+    assert run.states == ordered.states and run.counts == ordered.counts
+
+
+def test_a_file_out_of_log_order_is_read_in_log_order(tmp_path):
+    """Written out of order (as a merge could): the state recorded last in log time wins, as
+    in a log-time read, although the file holds it first."""
+    from fleetform.tools.mcapio import load_run
+
+    path = tmp_path / "run.mcap"
+    later, earlier = state(0, 2, 5), state(0, 1, 5)
+    later.pos = (7.0, 7.0, 1.0)
+    with open(path, "wb") as f:
+        sink = McapSink(f, {"scenario": "test"})
+        sink.write("fleet/0/state", encode(later), 10**18 + 2)
+        sink.write("fleet/0/state", encode(earlier), 10**18 + 1)
+        sink.finish()
+    assert load_run(path).states[5][0].pos == (7.0, 7.0, 1.0)
