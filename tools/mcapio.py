@@ -9,7 +9,7 @@ import os
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO
+from typing import BinaryIO, TypeVar
 
 import mcap.writer
 import zstandard
@@ -308,35 +308,46 @@ def message_count(path: str | Path) -> int:
 PROGRESS_EVERY = 5000  # records between two calls of load_run's progress
 
 
+T = TypeVar("T")
+
+
 class _NotInLogOrderError(Exception):
     """A recording whose file order is not its log-time order (merged or rewritten)."""
 
 
+def _rising(recs: Iterable[Record]) -> Iterator[Record]:
+    last = 0
+    for r in recs:
+        if r.log_time < last:
+            raise _NotInLogOrderError
+        last = r.log_time
+        yield r
+
+
+def read_in_log_order(path: str | Path, consume: Callable[[Iterable[Record]], T]) -> T:
+    """``consume`` (which must only collect) of a recording's records in log-time order.
+    Read in file order: the recorder's files are in log-time order as written, and the mcap
+    library's merge is a third of a read. A file that goes back in log time somewhere (a
+    merged one) is consumed again from a log-time read, so the result is that of a log-time
+    read either way."""
+    try:
+        return consume(_rising(records(path, file_order=True)))
+    except _NotInLogOrderError:
+        return consume(records(path))
+
+
 def load_run(path: str | Path, progress: Callable[[int], None] | None = None) -> Run:
     """The states, configuration and statuses of a recording, decoded; ``progress(k)`` is
-    told every ``PROGRESS_EVERY`` records how many were read.
-
-    Read in file order, the recorder's order; a file whose messages go back in log time
-    somewhere is read again in log-time order, so the result is that of a log-time read
-    either way."""
-    try:
-        return _load_run(records(path, file_order=True), progress, in_order=True)
-    except _NotInLogOrderError:
-        return _load_run(records(path), progress)
+    told every ``PROGRESS_EVERY`` records how many were read."""
+    return read_in_log_order(path, lambda recs: _load_run(recs, progress))
 
 
-def _load_run(recs: Iterable[Record], progress: Callable[[int], None] | None,
-              in_order: bool = False) -> Run:
+def _load_run(recs: Iterable[Record], progress: Callable[[int], None] | None) -> Run:
     run = Run()
     seen_versions: set[tuple[str, int]] = set()
-    last = 0
     for k, r in enumerate(recs):
         if progress is not None and not k % PROGRESS_EVERY:
             progress(k)
-        if in_order:
-            if r.log_time < last:
-                raise _NotInLogOrderError
-            last = r.log_time
         run.counts[r.topic] = run.counts.get(r.topic, 0) + 1
         try:
             if r.topic.endswith("/state"):

@@ -33,7 +33,7 @@ from fleetform.bus.session import (
     meeting_point,
     role_file,
 )
-from fleetform.tools.mcapio import Record, first_log_time, records, repeats_until
+from fleetform.tools.mcapio import Record, first_log_time, read_in_log_order, repeats_until
 
 # s between the last put and the session's close: closed at once, the last messages can be
 # lost (measured: after 30 000 puts to a subscriber in another process, 2 of 37 closes lost
@@ -55,10 +55,8 @@ def select_records(paths: str | list[str], topics: list[str] | None, start_offse
     if len(paths) > 1:
         paths = sorted(paths, key=first_log_time)
     for path in paths:
-        # read as written and put in log-time order here: a stable sort of what is already
-        # in order (the recorder's files) is one pass, the mcap library's merge is not
-        these = [r for r in records(path, file_order=True) if r.topic not in keys.DERIVED]
-        these.sort(key=lambda r: r.log_time)
+        these = read_in_log_order(path, lambda recs: [r for r in recs
+                                                      if r.topic not in keys.DERIVED])
         if recs:
             until = repeats_until(path)
             these = [r for r in these if r.log_time >= until]
