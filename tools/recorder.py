@@ -358,11 +358,28 @@ class TokenChanges:
         return Liveliness(seq=seq, t=0.0, stamp=stamp_ns, key=key, alive=alive)
 
 
+class LogClock:
+    """The recorder's clock for log times (ns): the wall clock when it starts, carried on by
+    the monotonic clock. So log times never go back, however the wall clock is stepped while
+    it records (a step back made the file go back in time, and every reader then took the
+    slower log-time merge, tools/mcapio.py), and they stay on wall time within the clocks'
+    drift: a NTP step of the wall clock is not followed, a slew is (Linux slews the
+    monotonic clock with it)."""
+
+    def __init__(self, wall_ns: Callable[[], int] = time.time_ns,
+                 monotonic_ns: Callable[[], int] = time.monotonic_ns) -> None:
+        self._monotonic_ns = monotonic_ns
+        self._offset = wall_ns() - monotonic_ns()
+
+    def __call__(self) -> int:
+        return self._monotonic_ns() + self._offset
+
+
 def record(session: zenoh.Session, sink: McapSink | SplitSink,
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
            | None = None, flush_period: float = 1.0, duration: float | None = None,
-           on_ready: Callable[[], None] | None = None, name: str | None = None
-           ) -> RecorderStats:
+           on_ready: Callable[[], None] | None = None, name: str | None = None,
+           clock: Callable[[], int] | None = None) -> RecorderStats:
     """Record into ``sink`` until ``should_stop()`` (or ``duration`` s); returns the counts.
     Its token, ``fleet/alive/recorder/<name>`` (default a random name), is declared once
     its subscriptions are.
@@ -370,13 +387,15 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     The loop takes everything waiting, then sleeps IDLE s when there was nothing: waking
     for each message (blocking on the channel) or every half millisecond cost a third more
     CPU here, and the recorder shares two cores with the fleet it records. log_time is when
-    the loop took the message, so within about IDLE of its arrival."""
+    the loop took the message, so within about IDLE of its arrival, on ``clock`` (default a
+    new LogClock)."""
+    now_ns = clock or LogClock()
     fleet = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(FIFO))
     sim = session.declare_subscriber("sim/**", zenoh.handlers.FifoChannel(FIFO))
     alive_q: queue.SimpleQueue[tuple[str, bool, int]] = queue.SimpleQueue()
     alive_sub = session.liveliness().declare_subscriber(
         "fleet/alive/**", lambda s: alive_q.put(
-            (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, time.time_ns())), history=True)
+            (str(s.key_expr), s.kind == zenoh.SampleKind.PUT, now_ns())), history=True)
     own = keys.recorder_alive(name or keys.new_recorder_name())
     token = session.liveliness().declare_token(own)
     if on_ready is not None:
@@ -391,7 +410,7 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     def take(sample: zenoh.Sample) -> None:
         key = str(sample.key_expr)
         routes.seen(key)
-        sink.write(key, sample.payload.to_bytes(), time.time_ns())
+        sink.write(key, sample.payload.to_bytes(), now_ns())
 
     def take_changes() -> int:
         n = 0
@@ -401,7 +420,7 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
             # the one before it (a change taken after 20 000 messages was logged up to
             # half a second before them, and replaying the parts failed)
             key, alive, t_ns = alive_q.get_nowait()
-            sink.write(key, encode(changes.change(key, alive, t_ns)), time.time_ns())
+            sink.write(key, encode(changes.change(key, alive, t_ns)), now_ns())
             n += 1
         return n
 
@@ -439,7 +458,8 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
             time.sleep(0.005)
         # its own token goes with the file: written here, as no change of it can arrive
         # once the file is closed
-        sink.write(own, encode(changes.change(own, False, time.time_ns())), time.time_ns())
+        end = now_ns()
+        sink.write(own, encode(changes.change(own, False, end)), end)
     finally:
         token.undeclare()
         alive_sub.undeclare()

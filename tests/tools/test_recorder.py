@@ -385,3 +385,41 @@ def test_token_changes_during_the_last_drain_and_its_own_token_are_recorded():
     assert (key, True) in changes and (key, False) in changes
     assert changes[-1] == ("fleet/alive/recorder/probe", False)
     assert sink.stats.gaps == 0
+
+
+def test_log_clock_starts_on_the_wall_clock_and_never_goes_back():
+    from fleetform.tools.recorder import LogClock
+    wall = iter([5_000, 1_000])  # read once; a later step back is never seen
+    mono = iter([100, 100, 150, 900])
+    clock = LogClock(lambda: next(wall), lambda: next(mono))
+    assert [clock(), clock(), clock()] == [5_000, 5_050, 5_800]
+
+
+def test_log_times_rise_while_the_wall_clock_steps_back(monkeypatch):
+    """Log times come from the recorder's LogClock: a wall clock stepped back while it
+    records (here by a millisecond at every reading) leaves the file in log-time order, as
+    readers expect (before, each log time was the wall clock's, and the file went back)."""
+    import time
+
+    import zenoh
+
+    from fleetform.bus.session import make_config
+    from fleetform.tools import recorder
+
+    falling = iter(range(2_000_000_000_000_000_000, 0, -1_000_000))
+    monkeypatch.setattr(recorder.time, "time_ns", lambda: next(falling))
+    buf = io.BytesIO()
+    sink = McapSink(buf, {"command_line": "test"})
+    with zenoh.open(make_config(connect=[], listen=[])) as session:
+        pub = session.declare_publisher("fleet/0/state")
+
+        def publish() -> None:
+            for tick in range(40):
+                pub.put(encode(state(0, tick + 1, tick)))
+        deadline = time.monotonic() + 10
+        recorder.record(session, sink, lambda: sink.stats.messages >= 40 or
+                        time.monotonic() > deadline, on_ready=publish)
+    assert sink.stats.per_key.get("fleet/0/state") == 40
+    buf.seek(0)
+    logged = [m.log_time for _, _, m in make_reader(buf).iter_messages(log_time_order=False)]
+    assert len(logged) > 40 and logged == sorted(logged)
