@@ -104,12 +104,10 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
     def check(self) -> Gains:
         for name in self.__struct_fields__:
             v = getattr(self, name)
-            unbounded_ok = name in ("approach_speed_max", "coupling_max", "att_slew_max")
-            if name.startswith("neighbour_feedforward"):
+            if name in SHARES:
                 if not 0.0 <= v <= 1.0:
                     raise ValueError(f"gain {name} must be between 0 and 1, got {v}")
-                continue
-            if isinstance(v, float) and not (v > 0 and (math.isfinite(v) or unbounded_ok)):
+            elif isinstance(v, float) and not (v > 0 and (math.isfinite(v) or name in LIMITS)):
                 raise ValueError(f"gain {name} must be a positive finite number, got {v}")
         if self.neighbour_acc_source not in ("commanded", "measured"):
             raise ValueError("gain neighbour_acc_source must be 'commanded' or 'measured', "
@@ -122,6 +120,11 @@ class Gains(msgspec.Struct, frozen=True, kw_only=True, forbid_unknown_fields=Tru
         if not self.tilt_max < math.pi / 2:
             raise ValueError("tilt_max must be below pi/2")
         return self
+
+
+# gains that are a share, 0..1 (0 allowed), and limits that may be inf (no limit)
+SHARES = ("neighbour_feedforward", "neighbour_feedforward_directed")
+LIMITS = ("approach_speed_max", "coupling_max", "att_slew_max")
 
 
 def gains_with(overrides: Mapping[str, Any], base: Gains | None = None) -> Gains:

@@ -6,6 +6,8 @@ import numpy as np
 import pytest
 
 from fleetform.control.backstepping import (
+    LIMITS,
+    SHARES,
     Gains,
     altitude_thrust,
     backstepping_input,
@@ -95,3 +97,12 @@ def test_gains_check_rejects_nonsense():
     with pytest.raises(ValueError, match="neighbour_feedforward must be between 0 and 1"):
         Gains(neighbour_feedforward=1.5).check()
     assert Gains(neighbour_feedforward=0.0).check().neighbour_feedforward == 0.0
+    with pytest.raises(ValueError, match="neighbour_feedforward_directed must be between"):
+        Gains(neighbour_feedforward_directed=-0.1).check()
+    with pytest.raises(ValueError, match="coupling_max must be a positive"):
+        Gains(coupling_max=0.0).check()
+    assert Gains(coupling_max=math.inf).check().coupling_max == math.inf
+    with pytest.raises(ValueError, match="pos_a1 must be a positive finite"):
+        Gains(pos_a1=math.inf).check()
+    # the named exceptions are gains (a misspelt one would quietly check nothing)
+    assert set(SHARES + LIMITS) <= set(Gains.__struct_fields__)
