@@ -14,6 +14,7 @@ from fleetform.bus.messages import (
 )
 from fleetform.tools.dash.model import FleetModel
 from fleetform.tools.dash.render import render
+from fleetform.topology.named import TOPOLOGIES
 
 NOW = 1000.0
 L1 = Topology(seq=1, t=0, stamp=0, version=1, name="L1", n=3, edges=[(1, 0), (2, 1), (0, 2)],
@@ -271,7 +272,7 @@ def test_a_fleet_taller_than_its_box_shows_who_is_not_flying_and_sums_up_the_res
     other 28 by mode and names the largest error among them."""
     n = 40
     ring = Topology(seq=1, t=0, stamp=0, version=1, name="biring", n=n,
-                    edges=[(j, i) for i in range(n) for j in ((i + 1) % n, (i - 1) % n)],
+                    edges=TOPOLOGIES["biring"](n),
                     pinned={0: 1.0})
     line = Formation(seq=1, t=0, stamp=0, version=2, name="line",
                      offsets={i: (float(i), 0.0) for i in range(n)}, altitude=1.0)
@@ -300,7 +301,7 @@ def test_a_fleet_too_wide_for_the_link_matrix_lists_its_links_worst_first():
     totals count 80 links, one of them lost."""
     n = 40
     ring = Topology(seq=1, t=0, stamp=0, version=1, name="biring", n=n,
-                    edges=[(j, i) for i in range(n) for j in ((i + 1) % n, (i - 1) % n)],
+                    edges=TOPOLOGIES["biring"](n),
                     pinned={0: 1.0})
     m = FleetModel("tcp/127.0.0.1:7447")
     m.on_config(ring, NOW)
