@@ -378,8 +378,8 @@ class LogClock:
 def record(session: zenoh.Session, sink: McapSink | SplitSink,
            should_stop: Callable[[], bool], on_status: Callable[[RecorderStats, float], None]
            | None = None, flush_period: float = 1.0, duration: float | None = None,
-           on_ready: Callable[[], None] | None = None, name: str | None = None,
-           clock: Callable[[], int] | None = None) -> RecorderStats:
+           on_ready: Callable[[], None] | None = None, name: str | None = None
+           ) -> RecorderStats:
     """Record into ``sink`` until ``should_stop()`` (or ``duration`` s); returns the counts.
     Its token, ``fleet/alive/recorder/<name>`` (default a random name), is declared once
     its subscriptions are.
@@ -387,9 +387,8 @@ def record(session: zenoh.Session, sink: McapSink | SplitSink,
     The loop takes everything waiting, then sleeps IDLE s when there was nothing: waking
     for each message (blocking on the channel) or every half millisecond cost a third more
     CPU here, and the recorder shares two cores with the fleet it records. log_time is when
-    the loop took the message, so within about IDLE of its arrival, on ``clock`` (default a
-    new LogClock)."""
-    now_ns = clock or LogClock()
+    the loop took the message, so within about IDLE of its arrival, on a LogClock."""
+    now_ns = LogClock()
     fleet = session.declare_subscriber("fleet/**", zenoh.handlers.FifoChannel(FIFO))
     sim = session.declare_subscriber("sim/**", zenoh.handlers.FifoChannel(FIFO))
     alive_q: queue.SimpleQueue[tuple[str, bool, int]] = queue.SimpleQueue()
