@@ -295,9 +295,9 @@ def test_parts_replay_in_recorded_order_whatever_the_order_given(tmp_path):
         select_records([sink.files[0], str(bad)], None, 0.0)
 
 
-def test_the_loop_gives_way_every_few_messages(monkeypatch):
-    """Niceness sets the recorder's share of a CPU, not how long it keeps one: it yields
-    the CPU every YIELD_EVERY messages it writes (a session-local Zenoh session, 40 states)."""
+def record_states(sink: McapSink, n: int) -> None:
+    """``record`` into ``sink`` of ``n`` states of agent 0, put on a session-local Zenoh
+    session once the recorder is ready (10 s at most)."""
     import time
 
     import zenoh
@@ -305,18 +305,26 @@ def test_the_loop_gives_way_every_few_messages(monkeypatch):
     from fleetform.bus.session import make_config
     from fleetform.tools import recorder
 
-    yields: list[int] = []
-    monkeypatch.setattr(recorder.os, "sched_yield", lambda: yields.append(1))
-    sink = McapSink(io.BytesIO(), {"command_line": "test"})
     with zenoh.open(make_config(connect=[], listen=[])) as session:
         pub = session.declare_publisher("fleet/0/state")
 
         def publish() -> None:
-            for tick in range(40):
+            for tick in range(n):
                 pub.put(encode(state(0, tick + 1, tick)))
         deadline = time.monotonic() + 10
-        recorder.record(session, sink, lambda: sink.stats.messages >= 40 or
+        recorder.record(session, sink, lambda: sink.stats.messages >= n or
                         time.monotonic() > deadline, on_ready=publish)
+
+
+def test_the_loop_gives_way_every_few_messages(monkeypatch):
+    """Niceness sets the recorder's share of a CPU, not how long it keeps one: it yields
+    the CPU every YIELD_EVERY messages it writes (a session-local Zenoh session, 40 states)."""
+    from fleetform.tools import recorder
+
+    yields: list[int] = []
+    monkeypatch.setattr(recorder.os, "sched_yield", lambda: yields.append(1))
+    sink = McapSink(io.BytesIO(), {"command_line": "test"})
+    record_states(sink, 40)
     states = sink.stats.per_key.get("fleet/0/state", 0)
     assert states == 40
     assert len(yields) >= states // recorder.YIELD_EVERY
@@ -399,26 +407,13 @@ def test_log_times_rise_while_the_wall_clock_steps_back(monkeypatch):
     """Log times come from the recorder's LogClock: a wall clock stepped back while it
     records (here by a millisecond at every reading) leaves the file in log-time order, as
     readers expect (before, each log time was the wall clock's, and the file went back)."""
-    import time
-
-    import zenoh
-
-    from fleetform.bus.session import make_config
     from fleetform.tools import recorder
 
     falling = iter(range(2_000_000_000_000_000_000, 0, -1_000_000))
     monkeypatch.setattr(recorder.time, "time_ns", lambda: next(falling))
     buf = io.BytesIO()
     sink = McapSink(buf, {"command_line": "test"})
-    with zenoh.open(make_config(connect=[], listen=[])) as session:
-        pub = session.declare_publisher("fleet/0/state")
-
-        def publish() -> None:
-            for tick in range(40):
-                pub.put(encode(state(0, tick + 1, tick)))
-        deadline = time.monotonic() + 10
-        recorder.record(session, sink, lambda: sink.stats.messages >= 40 or
-                        time.monotonic() > deadline, on_ready=publish)
+    record_states(sink, 40)
     assert sink.stats.per_key.get("fleet/0/state") == 40
     buf.seek(0)
     logged = [m.log_time for _, _, m in make_reader(buf).iter_messages(log_time_order=False)]
