@@ -356,3 +356,20 @@ def test_the_map_colours_each_agent_by_its_mode_and_marks_a_large_fleet_with_dot
                            formation_version=2), NOW)
     grid = fleet_map(big, 38, 12, NOW).plain.rsplit("\n", 1)[0]
     assert grid.count("o") == 40 and not any(ch.isdigit() for ch in grid)
+
+
+def test_the_dashboard_keeps_as_many_versions_as_the_agents_do():
+    """A dashboard left on a fleet that is changed all day keeps the newest KEEP_PER_KIND
+    formations, as each agent's book does, not every version ever sent (each frame looks
+    through them); one older than all it keeps is passed over without an event."""
+    from fleetform.scenarios.book import KEEP_PER_KIND
+
+    m = model()
+    n = KEEP_PER_KIND + 8
+    for v in range(100, 100 + n):
+        m.on_config(msgspec.structs.replace(HLINE, version=v, t_apply=(v - 100) / 100), NOW)
+    assert sorted(m.formations) == list(range(100 + n - KEEP_PER_KIND, 100 + n))
+    assert m.active("formation").version == 100 + n - 1
+    events = len(m.events)
+    m.on_config(msgspec.structs.replace(HLINE, version=100), NOW)
+    assert 100 not in m.formations and len(m.events) == events

@@ -25,7 +25,7 @@ from fleetform.bus.messages import (
     config_kind,
     describe_version,
 )
-from fleetform.scenarios.book import active_at, config_problem
+from fleetform.scenarios.book import KEEP_PER_KIND, active_at, config_problem
 
 LOST_AFTER = 1.0  # s without a state: an agent is shown as lost
 STALE_AGE = 0.1  # s: a link whose data is older than this is stale
@@ -255,7 +255,13 @@ class FleetModel:
             key = "dash:" + config_kind(msg).key  # counted like undecodable input
             self.rejected[key] = self.rejected.get(key, 0) + 1
             return
+        if len(store) >= KEEP_PER_KIND and msg.version < min(store):
+            return  # older than every version the agents still keep: long superseded
         store[msg.version] = msg
+        if len(store) > KEEP_PER_KIND:
+            # as each agent's book keeps them (scenarios/book.py): a dashboard left on a
+            # fleet changed all day would look through every version ever sent each frame
+            del store[min(store)]
         self.events.append(Event(now, f"{kind} v{describe_version(msg.version)} "
                                       f"{_name(msg)} at t={msg.t_apply:.2f}"))
         self._note_switches(now)
