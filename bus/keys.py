@@ -132,11 +132,14 @@ def parse_ids(spec: str, limit: int = MAX_ID) -> list[int]:
         a, sep, b = part.strip().partition("-")
         if not _ascii_digits(a) or (sep and not _ascii_digits(b)):
             raise ValueError(f"agent ids are ranges and ids like 0-9,20; bad part {part!r}")
-        if max(len(a), len(b)) > digits:  # int() of 4300 digits or more raises
-            raise ValueError(f"bad id range {part[:20]!r}... (ids 0..{limit}, low-high)")
-        lo, hi = int(a), int(b) if sep else int(a)
+        shown = repr(part) if len(part) <= 20 else repr(part[:20]) + "..."
+        # past the limit's digits: above it (and int() of 4300 digits or more raises)
+        lo, hi = (0, limit + 1) if max(len(a), len(b)) > digits else \
+            (int(a), int(b) if sep else int(a))
+        if not sep and hi > limit:
+            raise ValueError(f"agent id {shown} is out of range (ids 0..{limit})")
         if hi < lo or hi > limit:
-            raise ValueError(f"bad id range {part!r} (ids 0..{limit}, low-high)")
+            raise ValueError(f"bad id range {shown} (ids 0..{limit}, low-high)")
         twice = ids.intersection(range(lo, hi + 1))
         if twice:  # 0-9,5 is a typo more often than a wish; say so rather than merge
             raise ValueError(f"agent id {min(twice)} named twice in {str(spec)[:40]!r}")

@@ -52,9 +52,17 @@ def test_id_of_under_a_prefix_reads_the_key_below_it():
 @pytest.mark.parametrize("spec", ["\u00b2", "\u0661", "1-\u00b2", "x", "", "1,,2", "3-1",
                                   "1-", "0-10000", "1" * 5000, "0-" + "9" * 5000])
 def test_a_bad_id_list_is_one_line(spec):
-    with pytest.raises(ValueError, match=r"agent ids are ranges|bad id range") as exc:
+    with pytest.raises(ValueError, match=r"agent ids are ranges|bad id range|out of range"
+                       ) as exc:
         keys.parse_ids(spec)
-    assert "\n" not in str(exc.value)
+    assert "\n" not in str(exc.value) and len(str(exc.value)) < 100
+
+
+def test_an_id_past_the_last_is_said_to_be_out_of_range():
+    with pytest.raises(ValueError, match=r"^agent id '10000' is out of range \(ids 0..9999\)$"):
+        keys.parse_ids("10000")
+    with pytest.raises(ValueError, match=r"^bad id range '9990-10000' \(ids 0..9999"):
+        keys.parse_ids("9990-10000")
 
 
 @pytest.mark.parametrize("spec", ["0-9,5", "3,3", "0-4,2-6"])
