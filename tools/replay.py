@@ -18,6 +18,7 @@ import time
 import tty
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
+from operator import attrgetter
 
 import msgspec
 import zenoh
@@ -42,13 +43,31 @@ from fleetform.tools.mcapio import Record, first_log_time, read_in_log_order, re
 CLOSE_LINGER = 0.5
 
 
-def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float
-                   ) -> list[Record]:
+TIMINGS = ("log", "publish")  # which of a record's times a replay follows (--timing)
+
+
+def time_of(timing: str, recs: list[Record]) -> Callable[[Record], int]:
+    """A record's time (ns) under ``timing``: ``log``, when the recorder took it (its lag
+    included), or ``publish``, when its sender stamped it (the fleet's own timing), and no
+    earlier than the first of ``recs`` was taken: what was stamped before the recording
+    began (the configuration a later part repeats) plays at its start, not after a wait."""
+    if timing == "log":
+        return attrgetter("log_time")
+    if timing != "publish":
+        raise ValueError(f"--timing is one of {', '.join(TIMINGS)}, got {timing!r}")
+    start = min((r.log_time for r in recs), default=0)
+    return lambda r: max(r.publish_time, start)
+
+
+def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float,
+                   timing: str = "log") -> list[Record]:
     """The records to replay: of one file, or of several that follow each other in time (a
     split recording's FILE_0.mcap, FILE_1.mcap, ...), played in the order they were
     recorded whatever the order given (a shell sorts FILE_10.mcap before FILE_2.mcap). A
     later part's repeated configuration (tools.recorder.SplitSink) is replayed when the
-    part is played alone, not after the part it repeats."""
+    part is played alone, not after the part it repeats. With ``timing`` ``publish`` they
+    are put in the order of their senders' stamps (stable: one sender's messages, stamped
+    in order, keep it), and ``start_offset`` counts on those."""
     recs: list[Record] = []
     prev = ""
     paths = [paths] if isinstance(paths, str) else paths
@@ -67,9 +86,12 @@ def select_records(paths: str | list[str], topics: list[str] | None, start_offse
         prev = path
     if topics:
         recs = [r for r in recs if any(fnmatch.fnmatchcase(r.topic, p) for p in topics)]
+    at = time_of(timing, recs)
+    if timing != "log":
+        recs.sort(key=at)
     if recs and start_offset > 0:
-        t0 = recs[0].log_time + int(start_offset * 1e9)
-        recs = [r for r in recs if r.log_time >= t0]
+        t0 = at(recs[0]) + int(start_offset * 1e9)
+        recs = [r for r in recs if at(r) >= t0]
     return recs
 
 
@@ -132,21 +154,23 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
            stopper: Stopper,
            on_progress: Callable[[int, float, bool], None] | None = None,
            poll_key: Callable[[], str | None] = lambda: None,
-           pubs: dict[str, zenoh.Publisher] | None = None) -> int:
-    """Publish ``recs`` once with their timing; returns how many were replayed (puts, and
-    the token changes made)."""
+           pubs: dict[str, zenoh.Publisher] | None = None, timing: str = "log") -> int:
+    """Publish ``recs`` once with their timing (``timing``: ``time_of``; ``recs`` in that
+    order, as ``select_records`` gives them); returns how many were replayed (puts, and the
+    token changes made)."""
     pubs = {} if pubs is None else pubs
     tokens: dict[str, zenoh.LivelinessToken] = {}
     live_dec = msgspec.json.Decoder(Liveliness)
     if not recs:
         return 0
-    t_rec0 = recs[0].log_time
+    at = time_of(timing, recs)
+    t_rec0 = at(recs[0])
     wall0 = time.monotonic()
     paused_at: float | None = None
     sent = 0
     try:
         for k, r in enumerate(recs):
-            target = wall0 + (r.log_time - t_rec0) / 1e9 / rate
+            target = wall0 + (at(r) - t_rec0) / 1e9 / rate
             while True:
                 key = poll_key()
                 if key == " ":
@@ -182,9 +206,9 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
             pub.put(r.data)
             sent += 1
             if on_progress and k % 50 == 0:
-                on_progress(k + 1, (r.log_time - t_rec0) / 1e9, paused_at is not None)
+                on_progress(k + 1, (at(r) - t_rec0) / 1e9, paused_at is not None)
         if on_progress:
-            on_progress(len(recs), (recs[-1].log_time - t_rec0) / 1e9, False)
+            on_progress(len(recs), (at(recs[-1]) - t_rec0) / 1e9, False)
     finally:
         for tok in tokens.values():
             tok.undeclare()
@@ -218,6 +242,12 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("--loop", action="store_true", help="start again at the end")
     rp.add_argument("--start-offset", type=float, default=0.0, metavar="S",
                     help="skip the first S seconds")
+    rp.add_argument("--timing", choices=TIMINGS, default="log",
+                    help="whose clock the replay follows: log (default), when the recorder "
+                         "took each message (a recorder that fell behind, as at lockstep "
+                         "N = 100, took them bunched); publish, when each sender stamped it "
+                         "(the fleet's own timing; senders' clocks must agree, as on one "
+                         "machine)")
     rp.add_argument("--topics", nargs="+", metavar="PATTERN",
                     help="only keys matching these shell patterns, e.g. 'fleet/*/state'")
     rp.add_argument("--prefix", default="", metavar="P",
@@ -233,7 +263,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 def run_replay(args: argparse.Namespace) -> int:
     if args.rate <= 0:
         raise ValueError("--rate must be > 0")
-    recs = select_records(args.file, args.topics, args.start_offset)
+    recs = select_records(args.file, args.topics, args.start_offset, args.timing)
     if not recs:
         raise ValueError(f"nothing to replay in {' '.join(args.file)} (check --topics / "
                          "--start-offset)")
@@ -253,7 +283,8 @@ def run_replay(args: argparse.Namespace) -> int:
             skip = set(tokens)
             recs = [r for r in recs if args.prefix + r.topic not in skip]
     stopper = Stopper()
-    span = (recs[-1].log_time - recs[0].log_time) / 1e9
+    at = time_of(args.timing, recs)
+    span = (at(recs[-1]) - at(recs[0])) / 1e9
     total = 0
     conf, holds = config_holding_meeting_point(args)
     sec = f" --secure {args.secure}" if args.secure else ""
@@ -293,7 +324,7 @@ def run_replay(args: argparse.Namespace) -> int:
                     prog.update(task, completed=t, state="paused (space)" if paused else
                                 f"x{args.rate:g}")
                 total += replay(session, recs, args.rate, args.prefix, stopper, progress,
-                                poll, pubs)
+                                poll, pubs, args.timing)
             if not args.loop or stopper.stopped:
                 break
         if not stopper.stopped:

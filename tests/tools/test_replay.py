@@ -142,7 +142,65 @@ def test_the_session_stays_open_a_moment_after_the_last_put(monkeypatch):
     monkeypatch.setattr(rp.time, "sleep", lambda s: events.append(("sleep", s)))
     args = argparse.Namespace(rate=1.0, file=["x.mcap"], topics=None, start_offset=0.0,
                               secure=None, wait_listener=0.0, prefix="replay/", quiet=True,
-                              loop=False)
+                              loop=False, timing="log")
     assert rp.run_replay(args) == 0
     assert events == ["puts", ("sleep", rp.CLOSE_LINGER), "close"]
     assert rp.CLOSE_LINGER > 0
+
+
+def test_by_publish_time_a_replay_keeps_the_senders_spacing_not_the_recorder_s():
+    """A recorder that fell behind took messages bunched (here all at one log time); by
+    their senders' stamps (``timing="publish"``) the replay spaces them as they were sent."""
+    bunched = [Record("fleet/0/state", 10**18, 10**18 + k * SPACING_NS, k + 1, b"%d" % k)
+               for k in range(20)]
+    s = FakeSession()
+    t0 = time.monotonic()
+    assert replay(s, bunched, rate=2.0, prefix="", stopper=Stopper(), timing="publish") == 20
+    assert [p[2] for p in s.puts] == [b"%d" % k for k in range(20)]
+    assert s.puts[-1][0] - t0 >= 19 * 0.025 * 0.95
+
+
+def test_by_publish_time_records_are_in_stamp_order_and_offset_on_stamps(tmp_path):
+    """Agent 0's states reached the recorder late (logged after agent 1's); by publish time
+    they interleave as stamped, and --start-offset counts on the stamps."""
+    from fleetform.bus.messages import State, encode
+    from fleetform.tools.recorder import McapSink
+    from fleetform.tools.replay import select_records
+
+    def st(i, k):  # agent 1 stamps each tick 5 ns before agent 0
+        return State(seq=k + 1, t=k / 100, stamp=10**18 + k * 10**7 + 5 * (1 - i), id=i, tick=k,
+                     pos=(0.0, 0.0, 1.0), vel=(0.0, 0.0, 0.0), acc=(0.0, 0.0, 0.0),
+                     att=(0.0, 0.0, 0.0), topology_version=1, formation_version=1)
+    path = tmp_path / "late.mcap"
+    with open(path, "wb") as f:
+        sink = McapSink(f, {"command_line": "test"})
+        for k in range(10):  # agent 1 first, taken as stamped
+            sink.write("fleet/1/state", encode(st(1, k)), 10**18 + k * 10**7)
+        for k in range(10):  # agent 0 taken a second late, all at once
+            sink.write("fleet/0/state", encode(st(0, k)), 10**18 + 10**9 + k)
+        sink.finish()
+    by_log = select_records(str(path), None, 0.0)
+    assert [r.topic[6] for r in by_log] == ["1"] * 10 + ["0"] * 10
+    by_stamp = select_records(str(path), None, 0.0, "publish")
+    assert [r.topic[6] for r in by_stamp] == ["1", "0"] * 10
+    assert [r.publish_time for r in by_stamp] == sorted(r.publish_time for r in by_stamp)
+    later = select_records(str(path), None, 0.05, "publish")  # from the 6th tick's stamps
+    assert len(later) == 10 and later[0].publish_time == 10**18 + 5 * 10**7
+    assert len(select_records(str(path), None, 0.05)) == 15  # by log time: agent 0's all late
+
+
+def test_by_publish_time_what_was_stamped_before_the_recording_plays_at_its_start():
+    """A configuration stamped an hour before the recording began (a later part's repeat)
+    is played first and at once, not after an hour: by publish time nothing is earlier
+    than the first message taken."""
+    from fleetform.tools.replay import time_of
+
+    old = Record("fleet/formation", 10**18, 10**18 - 3600 * 10**9, 1, b"f")
+    recs = [old, *recording(3)]
+    at = time_of("publish", recs)
+    assert [at(r) for r in recs] == [10**18, 10**18, 10**18, 10**18]  # recording()'s stamps
+    # are 0: all from its start
+    s = FakeSession()
+    t0 = time.monotonic()
+    assert replay(s, recs, rate=1.0, prefix="", stopper=Stopper(), timing="publish") == 4
+    assert s.puts[0][2] == b"f" and s.puts[0][0] - t0 < 3600
