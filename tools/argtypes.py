@@ -23,6 +23,14 @@ def probability(text: str) -> float:
     return v
 
 
+def finite(text: str) -> float:
+    """Any finite number (a sim time, which may lie in the past)."""
+    v = _number(text)
+    if not (-1e12 < v < 1e12):
+        raise argparse.ArgumentTypeError(f"must be a finite number, got {v}")
+    return v
+
+
 def nonneg(text: str) -> float:
     v = _number(text)
     if not (v >= 0.0 and v < 1e6):

@@ -42,7 +42,7 @@ from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
 from fleetform.scenarios.book import first_refusal
 from fleetform.scenarios.scenario import Scenario, load, timeline
-from fleetform.tools.argtypes import burst, nonneg, positive, probability, window
+from fleetform.tools.argtypes import burst, finite, nonneg, positive, probability, window
 from fleetform.tools.client import FleetClient
 from fleetform.tools.harness import Tokens, configs_held, configs_held_by_kind
 from fleetform.topology.formations import FORMATIONS, formation_offsets
@@ -400,7 +400,7 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
         c = sub.add_parser(name, help=help_, description=help_ + ". Applies on the same sim "
                            "tick in every agent: --at T, or a moment after now. Waits until "
                            "every live agent holds it.")
-        c.add_argument("--at", type=float, default=None, metavar="T",
+        c.add_argument("--at", type=finite, default=None, metavar="T",
                        help="sim time at which it applies (default: 0.1 s of wall time "
                             "from now, at the fleet's speed)")
         _confirm_args(c)
@@ -448,11 +448,11 @@ def add_parsers(sub: argparse._SubParsersAction) -> None:
                     help="lose everything between these sim times (repeatable)")
     fs.add_argument("--replace", action="store_true", help="drop the rules active so far")
     fs.add_argument("--seed", type=int, default=None, help="seed of every random draw")
-    fs.add_argument("--at", type=float, default=None, metavar="T")
+    fs.add_argument("--at", type=finite, default=None, metavar="T")
     _confirm_args(fs)
     fc = fls.add_parser("clear", help="remove every fault rule")
     fc.add_argument("--seed", type=int, default=None)
-    fc.add_argument("--at", type=float, default=None, metavar="T")
+    fc.add_argument("--at", type=finite, default=None, metavar="T")
     _confirm_args(fc)
     fl.set_defaults(func=cmd_faults)
 

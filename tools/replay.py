@@ -34,6 +34,7 @@ from fleetform.bus.session import (
     meeting_point,
     role_file,
 )
+from fleetform.tools.argtypes import nonneg, positive
 from fleetform.tools.mcapio import Record, first_log_time, read_in_log_order, repeats_until
 
 # s between the last put and the session's close: closed at once, the last messages can be
@@ -238,9 +239,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     rp.add_argument("file", metavar="FILE.mcap", nargs="+",
                     help="a recording, or the parts of a split one (FILE_*.mcap: played in "
                          "the order recorded, whatever the order given)")
-    rp.add_argument("--rate", type=float, default=1.0, help="speed factor (default 1)")
+    rp.add_argument("--rate", type=positive, default=1.0, help="speed factor (default 1)")
     rp.add_argument("--loop", action="store_true", help="start again at the end")
-    rp.add_argument("--start-offset", type=float, default=0.0, metavar="S",
+    rp.add_argument("--start-offset", type=nonneg, default=0.0, metavar="S",
                     help="skip the first S seconds")
     rp.add_argument("--timing", choices=TIMINGS, default="log",
                     help="whose clock the replay follows: log (default), when the recorder "
@@ -252,7 +253,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                     help="only keys matching these shell patterns, e.g. 'fleet/*/state'")
     rp.add_argument("--prefix", default="", metavar="P",
                     help="publish under P + key, e.g. 'replay/' (default: the recorded keys)")
-    rp.add_argument("--wait-listener", type=float, default=3600.0, metavar="S",
+    rp.add_argument("--wait-listener", type=nonneg, default=3600.0, metavar="S",
                     help="wait up to S s for a subscriber before replaying (default an hour; "
                          "0 = replay at once, even to nobody)")
     rp.add_argument("-q", "--quiet", action="store_true", help="no progress bar")
@@ -261,8 +262,6 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
 
 
 def run_replay(args: argparse.Namespace) -> int:
-    if args.rate <= 0:
-        raise ValueError("--rate must be > 0")
     recs = select_records(args.file, args.topics, args.start_offset, args.timing)
     if not recs:
         raise ValueError(f"nothing to replay in {' '.join(args.file)} (check --topics / "

@@ -73,6 +73,17 @@ def test_bad_input_is_one_line_and_nonzero(module, args, why):
      "argument --spacing: must be > 0"),
     (["formation", "hline", "--altitude", "-1", "-e", "tcp/127.0.0.1:1"],
      "argument --altitude: must be >= 0"),
+    # --rate nan replayed nothing, forever; the others were taken and quietly ignored (or,
+    # --refresh nan, failed after the first frame)
+    (["replay", "x.mcap", "--rate", "nan"], "argument --rate: must be > 0, got nan"),
+    (["replay", "x.mcap", "--start-offset", "-3"], "argument --start-offset: must be >= 0"),
+    (["replay", "x.mcap", "--wait-listener", "nan"], "argument --wait-listener: must be >= 0"),
+    (["dash", "--plain", "--refresh", "nan", "-e", "tcp/127.0.0.1:1"],
+     "argument --refresh: must be > 0, got nan"),
+    (["formation", "hline", "--at", "nan", "-e", "tcp/127.0.0.1:1"],
+     "argument --at: must be a finite number, got nan"),
+    (["faults", "clear", "--at", "inf", "-e", "tcp/127.0.0.1:1"],
+     "argument --at: must be a finite number, got inf"),
 ])
 def test_bad_option_values_are_argparse_errors(args, why):
     """The usage, then the one line that says what is wrong (argparse's own form)."""

@@ -147,7 +147,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                        description="A rich live dashboard: fleet table, link matrix, map, sim "
                                    "status, formation/reference/faults, events. Attaches to a "
                                    "running fleet or a 'fleet replay' (--prefix).")
-    d.add_argument("--refresh", type=float, default=10.0, help="frames per second (default 10)")
+    d.add_argument("--refresh", type=positive, default=10.0,
+                   help="frames per second (default 10)")
     d.add_argument("--prefix", default="", help="watch keys under this prefix (a replay's)")
     d.add_argument("--full-states", action="store_true",
                    help="watch every agent's fleet/<id>/state instead of its 10 Hz "
