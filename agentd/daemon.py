@@ -32,6 +32,7 @@ from fleetform.agentd.core import AgentCore
 from fleetform.agentd.neighbours import NeighbourTracker
 from fleetform.agentd.pacing import StatePacing
 from fleetform.bus import keys
+from fleetform.bus.argtypes import positive
 from fleetform.bus.messages import (
     CONFIG_KINDS,
     Command,
@@ -101,8 +102,6 @@ class AgentSettings:
     @classmethod
     def from_args(cls, args: argparse.Namespace) -> AgentSettings:
         ids = tuple(keys.parse_ids(args.id))
-        if args.control_hz <= 0:
-            raise ValueError("--control-hz must be > 0")
         if args.view_every < 0:
             raise ValueError(f"--view-every must be >= 0, got {args.view_every}")
         controller = load_controller(args.controller) if args.controller else \
@@ -693,7 +692,7 @@ def build_parser() -> argparse.ArgumentParser:
                     "the bus.")
     p.add_argument("--id", required=True, metavar="IDS",
                    help="the agent id(s) this process runs: 2, or ranges and lists: 0-9,20")
-    p.add_argument("--control-hz", type=float, default=100.0,
+    p.add_argument("--control-hz", type=positive, default=100.0,
                    help="control rate used for the desired-angle rate (default 100)")
     p.add_argument("--controller", default=None, metavar="MODULE:CLASS",
                    help="the controller to fly (docs/controllers.md): a class of the contract "

@@ -21,6 +21,7 @@ import numpy as np
 import zenoh
 
 from fleetform.bus import keys
+from fleetform.bus.argtypes import positive, seed
 from fleetform.bus.messages import (
     STATUS_PERIOD,
     Command,
@@ -107,8 +108,6 @@ class SimSettings:
         area = args.area if args.area is not None else (sc.fleet.area if sc else 3.0)
         if area <= 0:
             raise ValueError("--area must be > 0")
-        if args.lockstep_timeout <= 0:
-            raise ValueError("--lockstep-timeout must be > 0")
         if args.duration is not None and not args.duration > 0:
             raise ValueError(f"--duration must be > 0, got {args.duration}")
         zconf = config_from_args(args, "simd")  # checks the profile first
@@ -548,16 +547,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "scenario's, else 3)")
     p.add_argument("--scenario", metavar="NAME|FILE",
                    help="take fleet size, spawn, seed and rates from a scenario")
-    p.add_argument("--seed", type=int, default=None, help="spawn seed")
-    p.add_argument("--area", type=float, default=None,
+    p.add_argument("--seed", type=seed, default=None, help="spawn seed")
+    p.add_argument("--area", type=positive, default=None,
                    help="spawn uniformly in [-area, area]^2 m (default 3)")
     p.add_argument("--clock", choices=["realtime", "lockstep"], default="realtime",
                    help="realtime (wall clock) or lockstep (deterministic, waits for agents)")
-    p.add_argument("--control-hz", type=float, default=None, help="sensor/command rate (100)")
-    p.add_argument("--physics-hz", type=float, default=None, help="RK4 rate (1000)")
+    p.add_argument("--control-hz", type=positive, default=None,
+                   help="sensor/command rate (100)")
+    p.add_argument("--physics-hz", type=positive, default=None, help="RK4 rate (1000)")
     p.add_argument("--duration", type=float, default=None,
                    help="stop after this many sim seconds (default: run until stopped)")
-    p.add_argument("--lockstep-timeout", type=float, default=3.0,
+    p.add_argument("--lockstep-timeout", type=positive, default=3.0,
                    help="s of wall time to wait for a live but silent agent in lockstep; it "
                         "is not waited for again until it answers (default 3)")
     p.add_argument("--fresh", action="store_true",

@@ -20,6 +20,7 @@ from collections.abc import Callable, Iterator
 import zenoh
 
 from fleetform.bus import keys
+from fleetform.bus.argtypes import burst, finite, nonneg, positive, probability, window
 from fleetform.bus.faults import rule_problem
 from fleetform.bus.messages import (
     STATUS_PERIOD,
@@ -42,7 +43,6 @@ from fleetform.control.reference import DEFAULTS as REFERENCE_DEFAULTS
 from fleetform.control.reference import check_reference
 from fleetform.scenarios.book import first_refusal
 from fleetform.scenarios.scenario import Scenario, load, timeline
-from fleetform.tools.argtypes import burst, finite, nonneg, positive, probability, window
 from fleetform.tools.client import FleetClient
 from fleetform.tools.harness import Tokens, configs_held, configs_held_by_kind
 from fleetform.topology.formations import FORMATIONS, formation_offsets

@@ -23,6 +23,7 @@ import zenoh
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn
 
+from fleetform.bus.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.bus.messages import ConfigMessage, FaultRule, Faults, SimStatus, config_kind
 from fleetform.bus.node import Stopper, serve_configs, setup_logging
 from fleetform.bus.session import (
@@ -42,7 +43,6 @@ from fleetform.scenarios.scenario import (
     timeline,
 )
 from fleetform.tools.analysis import phase_rows, phase_table, table_console
-from fleetform.tools.argtypes import count, nonneg, port, positive, probability, seed
 from fleetform.tools.client import FleetClient, StateLog
 from fleetform.tools.harness import ChildDiedError, Fleet, Supervisor, on_cpus
 from fleetform.tools.mcapio import check_output, load_run_shown

@@ -32,6 +32,7 @@ from foxglove import messages as fm
 
 from fleetform import __version__
 from fleetform.bus import keys
+from fleetform.bus.argtypes import count, positive
 from fleetform.bus.messages import (
     DecodeError,
     FleetMetrics,
@@ -51,7 +52,6 @@ from fleetform.bus.messages import (
 from fleetform.bus.node import KeyRoutes, Stopper
 from fleetform.bus.session import add_zenoh_args, config_from_args
 from fleetform.scenarios.book import ConfigBook
-from fleetform.tools.argtypes import count, positive
 from fleetform.tools.mcapio import REPEATS_UNTIL, check_output, mcap_writer, split_name
 from fleetform.tools.scene.draw import SceneFromMessages
 from fleetform.tools.scene.draw import quaternion as euler_quaternion

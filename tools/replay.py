@@ -26,6 +26,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeRemainingColumn
 
 from fleetform.bus import keys
+from fleetform.bus.argtypes import nonneg, positive
 from fleetform.bus.messages import Liveliness
 from fleetform.bus.node import Stopper, alive_tokens
 from fleetform.bus.session import (
@@ -34,7 +35,6 @@ from fleetform.bus.session import (
     meeting_point,
     role_file,
 )
-from fleetform.tools.argtypes import nonneg, positive
 from fleetform.tools.mcapio import Record, first_log_time, read_in_log_order, repeats_until
 
 # s between the last put and the session's close: closed at once, the last messages can be

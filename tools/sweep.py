@@ -29,10 +29,10 @@ from rich.progress import (
 )
 from rich.table import Table
 
+from fleetform.bus.argtypes import nonneg, positive
 from fleetform.control.contract import ControllerError, load_controller
 from fleetform.scenarios.scenario import ScenarioError, load
 from fleetform.tools.analysis import phase_rows, table_console
-from fleetform.tools.argtypes import nonneg, positive
 from fleetform.tools.harness import Supervisor, free_port, module_argv
 from fleetform.tools.launcher import absolute_controller
 from fleetform.tools.mcapio import load_run

@@ -38,9 +38,9 @@ def run(module, *args, timeout=30):
     ("fleetform.agentd.daemon", ["--id", "1", "--cpus", "4095"], "not CPUs this process may"),
     ("fleetform.tools.cli", ["record", "-o", "x.mcap", "--nice", "30"], "--nice must be 0..19"),
     ("fleetform.simd.daemon", ["--duration", "-1"], "--duration must be > 0"),
-    # 0 was read as "not given" (the scenario's 100 Hz)
-    ("fleetform.simd.daemon", ["--control-hz", "0", "-e", "tcp/127.0.0.1:1"],
-     "need 0 < --control-hz"),
+    # a physics rate below the control rate (the rates themselves are argparse types)
+    ("fleetform.simd.daemon", ["--control-hz", "200", "--physics-hz", "100", "-e",
+                               "tcp/127.0.0.1:1"], "need 0 < --control-hz <= --physics-hz"),
     ("fleetform.tools.cli", ["up", "--record", "/nonexistent/dir/run.mcap", "--meeting",
                              MEETING], "no directory /nonexistent/dir to write it in"),
     ("fleetform.tools.cli", ["record", "-o", "/nonexistent/dir/run.mcap", "-e", MEETING],
@@ -88,6 +88,24 @@ def test_bad_input_is_one_line_and_nonzero(module, args, why):
 def test_bad_option_values_are_argparse_errors(args, why):
     """The usage, then the one line that says what is wrong (argparse's own form)."""
     r = run("fleetform.tools.cli", *args)
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert why in r.stderr.strip().splitlines()[-1], r.stderr
+
+
+@pytest.mark.parametrize("module,args,why", [
+    # 0 was once read as "not given" (the scenario's 100 Hz)
+    ("fleetform.simd.daemon", ["--control-hz", "0"], "argument --control-hz: must be > 0"),
+    # each taken before: nan flew as nan, or failed later in numpy's words or a traceback
+    ("fleetform.simd.daemon", ["--area", "nan"], "argument --area: must be > 0, got nan"),
+    ("fleetform.simd.daemon", ["--physics-hz", "nan"], "argument --physics-hz: must be > 0"),
+    ("fleetform.simd.daemon", ["--lockstep-timeout", "nan"],
+     "argument --lockstep-timeout: must be > 0"),
+    ("fleetform.simd.daemon", ["--seed", "-1"], "a seed is a whole number >= 0"),
+    ("fleetform.agentd.daemon", ["--id", "1", "--control-hz", "inf"],
+     "argument --control-hz: must be > 0, got inf"),
+])
+def test_bad_daemon_option_values_are_argparse_errors(module, args, why):
+    r = run(module, *args, "-e", MEETING)
     assert r.returncode == 2 and "Traceback" not in r.stderr
     assert why in r.stderr.strip().splitlines()[-1], r.stderr
 

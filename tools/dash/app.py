@@ -19,11 +19,11 @@ from rich.console import Console
 from rich.live import Live
 
 from fleetform.bus import keys
+from fleetform.bus.argtypes import count, nonneg, positive
 from fleetform.bus.messages import CONFIG_KINDS, DecodeError, SimStatus, decode, own_state
 from fleetform.bus.node import KeyRoutes, Stopper, fetch_configs
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_verifier
-from fleetform.tools.argtypes import count, nonneg, positive
 from fleetform.tools.dash.model import Event, FleetModel
 from fleetform.tools.dash.render import fleet_table, render, sim_line
 

@@ -28,6 +28,7 @@ import zenoh
 from foxglove.channels import SceneUpdateChannel
 
 from fleetform.bus import keys
+from fleetform.bus.argtypes import positive
 from fleetform.bus.messages import (
     CONFIG_KINDS,
     ConfigMessage,
@@ -39,7 +40,6 @@ from fleetform.bus.messages import (
 from fleetform.bus.node import Stopper, setup_logging
 from fleetform.bus.session import add_zenoh_args, config_from_args, meeting_point
 from fleetform.bus.signing import profile_verifier
-from fleetform.tools.argtypes import positive
 from fleetform.tools.dash.app import DashFeed
 from fleetform.tools.dash.model import FleetModel
 from fleetform.tools.scene.draw import fleet_metrics, scene_update
