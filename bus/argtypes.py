@@ -1,4 +1,5 @@
-"""argparse value types shared by several ``fleet`` commands: each gives a one-line error."""
+"""argparse value types shared by the daemons and the ``fleet`` commands: each gives a
+one-line error (argparse's own form, after the usage)."""
 
 from __future__ import annotations
 
