@@ -13,7 +13,7 @@ import itertools
 import tomllib
 from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import Annotated, Any
 
 import msgspec
 
@@ -41,14 +41,22 @@ class ScenarioError(ValueError):
     """A scenario that cannot be flown; one-line reason."""
 
 
+# bounds of what no message checks later (TOML has nan and inf: taken, they flew as nan, or
+# failed later in another process's words)
+Time = Annotated[float, msgspec.Meta(ge=0.0, le=1e6)]  # s of sim time from the start
+Positive = Annotated[float, msgspec.Meta(gt=0.0, le=1e6)]
+Coordinate = Annotated[float, msgspec.Meta(ge=-1e6, le=1e6)]  # m
+Point = tuple[Coordinate, Coordinate]
+
+
 class Event(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    t: float
+    t: Time
     topology: str | None = None
     edges: list[tuple[int, int]] | None = None  # explicit graph instead of a name
     pinned: str | dict[str, float] | None = None  # leader | all | none | {"id": b}
     formation: str | None = None
     offsets: dict[str, tuple[float, float]] | None = None  # explicit instead of a name
-    spacing: float = 1.0
+    spacing: float = 1.0  # (these three: checked as the agents check the formation)
     altitude: float | None = None
     reference: dict[str, Any] | None = None  # {kind = "...", <params>}
     faults: list[dict[str, Any]] | None = None  # FaultRule tables; [] clears
@@ -56,18 +64,18 @@ class Event(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
 
 
 class FleetSpec(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
-    n: int | None = None
-    seed: int = 1
-    area: float = 3.0  # spawn uniformly in [-area, area]^2 on the ground
-    spawn: dict[str, tuple[float, float]] | None = None
+    n: Annotated[int, msgspec.Meta(ge=1)] | None = None
+    seed: Annotated[int, msgspec.Meta(ge=0)] = 1  # numpy's generators take >= 0
+    area: Positive = 3.0  # spawn uniformly in [-area, area]^2 on the ground
+    spawn: dict[str, Point] | None = None
 
 
 class Scenario(msgspec.Struct, kw_only=True, forbid_unknown_fields=True):
     name: str
     description: str = ""
-    duration: float
-    control_hz: float = 100.0
-    physics_hz: float = 1000.0
+    duration: Positive
+    control_hz: Positive = 100.0
+    physics_hz: Positive = 1000.0
     fleet: FleetSpec = msgspec.field(default_factory=FleetSpec)
     gains: dict[str, Any] = {}
     controller: str | None = None  # MODULE:CLASS or FILE.py:CLASS (docs/controllers.md)
@@ -136,8 +144,8 @@ def load(name_or_path: str) -> Scenario:
         sc = msgspec.convert(raw, Scenario)
     except msgspec.ValidationError as exc:
         raise ScenarioError(f"{path}: {exc}") from None
-    if sc.duration <= 0:
-        raise ScenarioError(f"{path}: duration must be > 0")
+    if sc.physics_hz < sc.control_hz:
+        raise ScenarioError(f"{path}: physics_hz must be >= control_hz")
     if [e.t for e in sc.events] != sorted(e.t for e in sc.events):
         raise ScenarioError(f"{path}: events must be in time order")
     if sc.controller:

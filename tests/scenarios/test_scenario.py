@@ -64,3 +64,31 @@ def test_a_size_the_scenario_does_not_fly_names_those_that_fly_any():
     assert str(exc.value) == ("scenario 'paper' is for 3 agents, not 100 (any size: "
                               "--scenario ring or swarm)")
     assert load("swarm").n_agents(100) == 100
+
+
+@pytest.mark.parametrize("text, where", [
+    ("duration = nan\n", "$.duration"),
+    ("duration = 10\ncontrol_hz = inf\n", "$.control_hz"),
+    ("duration = 10\nphysics_hz = -5.0\n", "$.physics_hz"),
+    ("duration = 10\n[fleet]\narea = nan\n", "$.fleet.area"),
+    ("duration = 10\n[fleet]\nseed = -2\n", "$.fleet.seed"),
+    ("duration = 10\n[fleet]\nn = 0\n", "$.fleet.n"),
+    ('duration = 10\n[fleet]\nspawn = {"0" = [nan, 0.0]}\n', "$.fleet.spawn"),
+    ('duration = 10\n[[events]]\nt = nan\nformation = "hline"\n', "$.events[0].t"),
+])
+def test_values_no_message_checks_are_refused_at_load(tmp_path, text, where):
+    """What only simd or the launcher would use (rates, spawn, times) is bounded in the
+    file's own terms: before, `duration = nan` started a fleet whose simd then stopped
+    ("simd exited with status 2"), `area = nan` ended in an OverflowError."""
+    f = tmp_path / "bad.toml"
+    f.write_text('name = "bad"\n' + text)
+    with pytest.raises(ScenarioError) as exc:
+        load(str(f))
+    assert where in str(exc.value) and "\n" not in str(exc.value)
+
+
+def test_a_physics_rate_below_the_control_rate_is_refused_at_load(tmp_path):
+    f = tmp_path / "bad.toml"
+    f.write_text('name = "bad"\nduration = 10\ncontrol_hz = 200\nphysics_hz = 100\n')
+    with pytest.raises(ScenarioError, match="physics_hz must be >= control_hz"):
+        load(str(f))
