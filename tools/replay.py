@@ -47,17 +47,24 @@ CLOSE_LINGER = 0.5
 TIMINGS = ("log", "publish")  # which of a record's times a replay follows (--timing)
 
 
-def time_of(timing: str, recs: list[Record]) -> Callable[[Record], int]:
+def time_of(timing: str, start_ns: int = 0) -> Callable[[Record], int]:
     """A record's time (ns) under ``timing``: ``log``, when the recorder took it (its lag
     included), or ``publish``, when its sender stamped it (the fleet's own timing), and no
-    earlier than the first of ``recs`` was taken: what was stamped before the recording
-    began (the configuration a later part repeats) plays at its start, not after a wait."""
+    earlier than ``start_ns``, the recording's first log time: what was stamped before the
+    recording began (the configuration a later part repeats) plays at its start, not after
+    a wait."""
     if timing == "log":
         return attrgetter("log_time")
     if timing != "publish":
         raise ValueError(f"--timing is one of {', '.join(TIMINGS)}, got {timing!r}")
-    start = min((r.log_time for r in recs), default=0)
-    return lambda r: max(r.publish_time, start)
+    return lambda r: max(r.publish_time, start_ns)
+
+
+def replay_clock(timing: str, paths: str | list[str]) -> Callable[[Record], int]:
+    """``time_of`` for a recording of one or several parts: the same whatever is selected
+    from it (topics, a start offset), since its start is the files' (their summaries)."""
+    paths = [paths] if isinstance(paths, str) else paths
+    return time_of(timing, min(first_log_time(p) for p in paths) if timing != "log" else 0)
 
 
 def select_records(paths: str | list[str], topics: list[str] | None, start_offset: float,
@@ -87,7 +94,7 @@ def select_records(paths: str | list[str], topics: list[str] | None, start_offse
         prev = path
     if topics:
         recs = [r for r in recs if any(fnmatch.fnmatchcase(r.topic, p) for p in topics)]
-    at = time_of(timing, recs)
+    at = replay_clock(timing, paths)
     if timing != "log":
         recs.sort(key=at)
     if recs and start_offset > 0:
@@ -155,8 +162,9 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
            stopper: Stopper,
            on_progress: Callable[[int, float, bool], None] | None = None,
            poll_key: Callable[[], str | None] = lambda: None,
-           pubs: dict[str, zenoh.Publisher] | None = None, timing: str = "log") -> int:
-    """Publish ``recs`` once with their timing (``timing``: ``time_of``; ``recs`` in that
+           pubs: dict[str, zenoh.Publisher] | None = None,
+           at: Callable[[Record], int] = attrgetter("log_time")) -> int:
+    """Publish ``recs`` once with their timing (``at``: ``replay_clock``; ``recs`` in that
     order, as ``select_records`` gives them); returns how many were replayed (puts, and the
     token changes made)."""
     pubs = {} if pubs is None else pubs
@@ -164,7 +172,6 @@ def replay(session: zenoh.Session, recs: list[Record], rate: float, prefix: str,
     live_dec = msgspec.json.Decoder(Liveliness)
     if not recs:
         return 0
-    at = time_of(timing, recs)
     t_rec0 = at(recs[0])
     wall0 = time.monotonic()
     paused_at: float | None = None
@@ -282,7 +289,7 @@ def run_replay(args: argparse.Namespace) -> int:
             skip = set(tokens)
             recs = [r for r in recs if args.prefix + r.topic not in skip]
     stopper = Stopper()
-    at = time_of(args.timing, recs)
+    at = replay_clock(args.timing, args.file)
     span = (at(recs[-1]) - at(recs[0])) / 1e9
     total = 0
     conf, holds = config_holding_meeting_point(args)
@@ -323,7 +330,7 @@ def run_replay(args: argparse.Namespace) -> int:
                     prog.update(task, completed=t, state="paused (space)" if paused else
                                 f"x{args.rate:g}")
                 total += replay(session, recs, args.rate, args.prefix, stopper, progress,
-                                poll, pubs, args.timing)
+                                poll, pubs, at)
             if not args.loop or stopper.stopped:
                 break
         if not stopper.stopped:

@@ -6,7 +6,7 @@ import time
 
 from fleetform.bus.node import Stopper
 from fleetform.tools.mcapio import Record
-from fleetform.tools.replay import replay
+from fleetform.tools.replay import replay, time_of
 
 SPACING_NS = 50_000_000  # 50 ms between recorded messages
 
@@ -155,7 +155,8 @@ def test_by_publish_time_a_replay_keeps_the_senders_spacing_not_the_recorder_s()
                for k in range(20)]
     s = FakeSession()
     t0 = time.monotonic()
-    assert replay(s, bunched, rate=2.0, prefix="", stopper=Stopper(), timing="publish") == 20
+    assert replay(s, bunched, rate=2.0, prefix="", stopper=Stopper(),
+                  at=time_of("publish")) == 20
     assert [p[2] for p in s.puts] == [b"%d" % k for k in range(20)]
     assert s.puts[-1][0] - t0 >= 19 * 0.025 * 0.95
 
@@ -193,14 +194,12 @@ def test_by_publish_time_what_was_stamped_before_the_recording_plays_at_its_star
     """A configuration stamped an hour before the recording began (a later part's repeat)
     is played first and at once, not after an hour: by publish time nothing is earlier
     than the first message taken."""
-    from fleetform.tools.replay import time_of
-
     old = Record("fleet/formation", 10**18, 10**18 - 3600 * 10**9, 1, b"f")
     recs = [old, *recording(3)]
-    at = time_of("publish", recs)
+    at = time_of("publish", 10**18)  # the recording's first log time
     assert [at(r) for r in recs] == [10**18, 10**18, 10**18, 10**18]  # recording()'s stamps
     # are 0: all from its start
     s = FakeSession()
     t0 = time.monotonic()
-    assert replay(s, recs, rate=1.0, prefix="", stopper=Stopper(), timing="publish") == 4
+    assert replay(s, recs, rate=1.0, prefix="", stopper=Stopper(), at=at) == 4
     assert s.puts[0][2] == b"f" and s.puts[0][0] - t0 < 3600
