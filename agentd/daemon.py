@@ -339,9 +339,9 @@ class Host:
 
     # -- zenoh entities ------------------------------------------------------------------
     def _declare(self) -> None:
+        """Everything but the sensor subscription (``_declare_inbox``)."""
         sess = self.session
-        sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
-        self.inbox = Inbox(sess, sensor_key, wake_every=0.1, size=1024)
+        self.inbox: Inbox | None = None
         self._subs = [
             *[sess.declare_subscriber(k.key, self._on_config) for k in CONFIG_KINDS],
             sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
@@ -355,6 +355,16 @@ class Host:
                                               congestion_control=zenoh.CongestionControl.BLOCK)
         for node in self.nodes.values():
             node.declare(sess)
+
+    def _declare_inbox(self) -> None:
+        """The sensor subscription, once this process holds its agents' ids: a FIFO that
+        its loop drains, and a full one holds up simd (its puts block, as Zenoh delivers
+        every message). A second agentd of a flying id declared it at start-up, took
+        nothing from it while it checked, and stalled the fleet's lockstep, its own check
+        too (its receive thread blocked behind the sensors). Before the tokens: simd waits
+        for the subscription of every agent it sees."""
+        sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
+        self.inbox = Inbox(self.session, sensor_key, wake_every=0.1, size=1024)
 
     def _declare_tokens(self) -> None:
         if not self.single:
@@ -551,7 +561,7 @@ class Host:
     def run(self) -> int:
         self._declare()
         refetch = None
-        try:  # from here on the inbox's wake-ups run: stopped on every way out
+        try:  # the inbox (its wake-ups), once declared, is closed on every way out
             # ask linked peers (the checks below); not linked yet, it runs on and says so
             reached = wait_linked(self.session, lambda: self.stopper.stopped, timeout=3.0)
             linked_at = time.monotonic()
@@ -571,6 +581,7 @@ class Host:
                     f"vehicle; stop that one first, or start other --id")
             self.claims.settle(lambda: self.stopper.stopped)
             self.claims.check(self.cfg.meeting)
+            self._declare_inbox()
             self._declare_tokens()
             refetch = threading.Thread(target=self._refetch_loop, name="late-join", daemon=True)
             refetch.start()
@@ -578,8 +589,9 @@ class Host:
                           else f"{len(self.ids)} agents {keys.ids_spec(self.ids)}",
                           self.cfg.meeting, "" if reached else ": not reached yet")
             last_wait_log = time.monotonic()
+            inbox = self.inbox
             while not self.stopper.stopped:
-                sample = self.inbox.get()
+                sample = inbox.get()
                 if sample is None:  # a wake-up: periodic work, then wait again
                     if time.monotonic() - last_wait_log > 5.0 and not self._flying():
                         last_wait_log = time.monotonic()
@@ -593,13 +605,14 @@ class Host:
                     # realtime: act on the newest sample only (older ones are late). Lockstep
                     # answers every one in order: simd may send two in one tick (a delayed
                     # sensor falling due) and waits for both.
-                    while sensors and (newer := self.inbox.try_get()) is not None:
+                    while sensors and (newer := inbox.try_get()) is not None:
                         sensors, answered, lockstep = self._sensors(newer)
                 if sensors:
                     self._tick(sensors, answered, lockstep, arrived)
             self.claims.check(self.cfg.meeting)
         finally:
-            self.inbox.close()
+            if self.inbox is not None:
+                self.inbox.close()
             if refetch is not None:
                 # before the session closes: a query racing the close raised in that thread
                 # ("Already mutably borrowed", zenoh-python), a traceback at every stop

@@ -159,22 +159,28 @@ class Sim:
         self.routes = KeyRoutes(sess)
         self.tx_batching = TransmitBatching()
         self.token: zenoh.LivelinessToken | None = None  # once linked: _wait_ready
-        if self.cfg.lockstep:
-            # received on the loop's own thread: no hand-off on the lockstep's critical path
-            self.inbox: Inbox | None = Inbox(sess, keys.ALL_CMDS, wake_key="fleet/simd/cmd",
-                                             wake_every=0.05, size=1 << 14)
-            cmd_sub = []
-        else:
-            self.inbox = None
-            cmd_sub = [sess.declare_subscriber(keys.ALL_CMDS, self._receive)]
+        self.inbox: Inbox | None = None  # lockstep, once it holds the role: _declare_commands
         self._subs = [
-            *cmd_sub,
             sess.declare_subscriber(keys.FAULTS, self._on_faults),
             sess.liveliness().declare_subscriber(keys.HOST_ALIVE, self._on_host, history=True),
             sess.liveliness().declare_subscriber(keys.AGENT_ALIVE, self._on_alive, history=True),
         ]
         self.sensor_pubs = [self._sensor_publisher(keys.sensor(v)) for v in range(self.phys.n)]
         self.status_pub = sess.declare_publisher(keys.SIM_STATUS)
+
+    def _declare_commands(self) -> None:
+        """The command subscription, once this process holds the simd role. A lockstep
+        simd's is a FIFO its loop drains, and a full one holds up the agents (their puts
+        block, as Zenoh delivers every message): a second simd declared it at start-up,
+        took nothing from it while it checked, and stalled the fleet, its own check too
+        (its receive thread blocked behind the commands). Before the token, so that the
+        agents know it before the first sensor."""
+        if self.cfg.lockstep:
+            # received on the loop's own thread: no hand-off on the lockstep's critical path
+            self.inbox = Inbox(self.session, keys.ALL_CMDS, wake_key="fleet/simd/cmd",
+                               wake_every=0.05, size=1 << 14)
+        else:
+            self._subs.append(self.session.declare_subscriber(keys.ALL_CMDS, self._receive))
 
     def _sensor_publisher(self, key: str) -> zenoh.Publisher:
         # not express, as commands (docs/architecture.md, "Threads")
@@ -418,6 +424,7 @@ class Sim:
                              "stop that one first")
         self.claims.settle(lambda: self.stopper.stopped)
         self.claims.check(cfg.meeting)
+        self._declare_commands()
         self.token = self.session.liveliness().declare_token(keys.SIMD_ALIVE)
         for m in fetch_configs(self.session, ["faults"], timeout=0.5)["faults"]:
             with self.lock:

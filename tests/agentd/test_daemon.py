@@ -40,6 +40,7 @@ def configured_host(n: int, scenario: str, *argv: str):
     with zenoh.open(cfg.zenoh) as session:
         h = Host(session, cfg, Stopper())
         h._declare()
+        h._declare_inbox()
         try:
             for msg in timeline(sc, n):
                 h._add_config(msg)

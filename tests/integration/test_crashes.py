@@ -160,6 +160,37 @@ def test_simd_killed_and_restarted_resumes_every_vehicle(procs, watcher_factory,
     assert hline_error(w) < 0.01
 
 
+def test_a_second_agent_or_simd_is_refused_without_holding_up_a_lockstep_fleet(
+        procs, watcher_factory, tmp_path):
+    """A second `agentd --id 2` and a second simd started beside a flying lockstep fleet
+    each stop with one line (exit 2), and the fleet never waits on them. Before, each
+    subscribed to the fleet's hot key (sensors, commands) at start-up, took nothing while it
+    checked, and once its channel was full held up every put to it: the fleet stalled (simd
+    waited 3 s for the agent whose sensor could not be delivered) and the second process
+    never finished its check."""
+    ep = f"tcp/127.0.0.1:{free_port()}"
+    sc = tmp_path / "hold.toml"
+    sc.write_text(HOLD.replace("duration = 600.0", "duration = 100000.0"))  # outlasts it
+    harness.start_fleet(procs, ep, 3, simd_args=("--scenario", str(sc), "--clock",
+                                                 "lockstep"))
+    w = watcher_factory(ep)
+    w.wait_connected()
+    publish_scenario(ep, sc)
+    w.wait_for(lambda: hline_error(w) < 0.01, 60, "the line formed")
+    for name, module, args, says in (
+            ("agent2b", "agentd.daemon", ("--id", "2"), "agent 2 already flying"),
+            ("simd2", "simd.daemon", ("--scenario", str(sc), "--clock", "lockstep"),
+             "a simd already runs")):
+        t0 = w.status.t
+        dup = procs.module(name, module, *args, "-e", ep)
+        assert exit_status(dup, 30) == 2, procs.log(name)
+        assert says in procs.log(name), procs.log(name)
+        w.wait_for(lambda t0=t0: w.status.t > t0 + 10.0, 30, "the fleet flying on")
+    assert "no command from" not in procs.log("simd"), procs.log("simd")
+    assert all(procs.procs[p].poll() is None for p in ("simd", "agent0", "agent1", "agent2"))
+    assert hline_error(w) < 0.01
+
+
 def test_hung_agent_is_reported_dropped_and_rejoins(procs, watcher_factory, tmp_path):
     """Realtime, SIGSTOP of an agent (its liveliness token stays for 10 s): simd reports it
     silent within 1 s, its neighbours leave its data out after 0.5 s; SIGCONT: it answers
