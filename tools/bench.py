@@ -475,6 +475,7 @@ def realtime_latency(port: int, seconds: float, log_dir: Path,
     res.update(echo_p50_ms=float(echo50), echo_p99_ms=float(echo99),
                echo_samples=len(box["zenoh"]), echo_fleet_p50_ms=float(fleet50),
                echo_fleet_p99_ms=float(fleet99), paired=box["pairs"],
+               echo_ratio=res["latency_p50_ms"] / float(echo50),
                wakeup_cpu_us=wakeup_cpu_us())
     return res
 
@@ -789,8 +790,12 @@ def run_bench(args: argparse.Namespace) -> int:
     if "step" in parts:
         jobs.append(("control step", lambda: res.__setitem__("step", control_step_us())))
     if "latency" in parts:
+        # the target's ratio moves by a third from one flight to the next here (the VM's
+        # speed drifts within minutes): three flights, the one of median ratio reported
         jobs.append(("realtime N=3, one process per agent, with a zenoh echo", lambda:
-                     res.__setitem__("latency", realtime_latency(port + 1, rt_s, log_dir))))
+                     res.__setitem__("latency", median_run(
+                         1 if quick else 3, lambda: realtime_latency(port + 1, rt_s, log_dir),
+                         key="echo_ratio"))))
     if "realtime" in parts:
         for k, n in enumerate((10, 30, 100)):
             # N = 100 bears the targets: three runs, the one of median reaction reported
@@ -957,12 +962,15 @@ def render(res: dict, rt_s: float) -> str:
     if "latency" in res:
         lt = res["latency"]
         ratio = lt["latency_p50_ms"] / lt["echo_p50_ms"]
+        runs = lt.get("echo_ratio_runs", [])  # one flight's, before flights were repeated
         rows += [
             ("realtime N=3, one process per agent: sensor-to-command p50 / p99",
              f"{lt['latency_p50_ms']:.3f} / {lt['latency_p99_ms']:.3f} ms", "", ""),
             ("plain zenoh echo round trip (Zenoh's default runtimes), same run, 100 Hz, "
              "p50 / p99", f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
-            ("latency / echo at p50", f"{ratio:.2f}", "<= 1.5", _mark(ratio <= 1.5)),
+            ("latency / echo at p50", f"{ratio:.2f}" + (
+                f" (median of {len(runs)}: {min(runs):.2f}-{max(runs):.2f})"
+                if len(runs) > 1 else ""), "<= 1.5", _mark(ratio <= 1.5)),
             # runs from before the paired rounds had only the whole-flight ratio
             *([(f"the same in {len(lt['paired'])} paired rounds (the fleet alone "
                 f"{PAIRED_FLEET_S:.0f} s, then the echo {PAIRED_ECHO_S:.0f} s): median "
@@ -1109,7 +1117,11 @@ def render(res: dict, rt_s: float) -> str:
             "the plain echo; each round's ratio is of two figures taken seconds apart, where "
             "the whole-flight ratio sets a flight of a minute against two echo windows "
             "within it (and the fleet's figure includes the time the echoes ran beside it). "
-            "The target is marked on the whole-flight ratio. The wake-up row: a thread of a "
+            "The target is marked on the whole-flight ratio. The flight is flown three "
+            "times in a row and the one of median ratio reported (the three ratios in "
+            "brackets): this VM's speed drifts within minutes, and one flight's ratio moved "
+            "by a third from one to the next (0.96-1.79 in six flights, December 2026). "
+            "The wake-up row: a thread of a "
             "bare session blocked in a zenoh FIFO receive, fed one empty session-local sample "
             "every 10 ms by another thread; its CPU time (thread_time) per sample.",
             "- realtime N=10/30/100: the ring scenario flown by agentd processes as `fleet up` "

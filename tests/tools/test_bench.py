@@ -110,6 +110,20 @@ def test_paired_rounds_report_their_median_ratio_and_range():
     assert "paired rounds (the fleet" not in bench.render({"latency": _latency()}, 20.0)
 
 
+def test_the_latency_target_is_marked_on_the_flight_of_median_ratio_with_the_range():
+    def flight(fleet, echo):
+        return {**_latency(), "latency_p50_ms": fleet, "echo_p50_ms": echo,
+                "echo_ratio": fleet / echo}
+    flights = iter([flight(0.30, 0.19), flight(0.45, 0.47), flight(0.29, 0.20)])
+    lt = bench.median_run(3, lambda: next(flights), key="echo_ratio")
+    assert lt["latency_p50_ms"] == 0.29  # one flight's figures, not a mix
+    text = bench.render({"latency": lt}, 20.0)
+    assert "| latency / echo at p50 | 1.45 (median of 3: 0.96-1.58) | <= 1.5 | met |" in text
+    # a report of one flight (before flights were repeated, or --quick) shows no range
+    assert "| latency / echo at p50 | 1.50 | <= 1.5 | met |" in \
+        bench.render({"latency": _latency()}, 20.0)
+
+
 def test_realtime_n100_is_the_run_of_median_reaction_lossless_only_if_every_run_was():
     def run(p50, lossless, late):
         return {"latency_p50_ms": p50, "latency_p99_ms": 5.0, "late_pct": late,
