@@ -480,22 +480,37 @@ def realtime_latency(port: int, seconds: float, log_dir: Path,
     return res
 
 
-def security_cost(port: int, seconds: float, log_dir: Path) -> dict:
+def security_cost(port: int, seconds: float, log_dir: Path, rounds: int = 3) -> dict:
     """The paper, N = 3, plain and with the security profile, one after the other in this
-    run: lockstep speed and realtime sensor-to-command latency (no recorder)."""
+    run: lockstep speed and realtime sensor-to-command latency (no recorder). ``rounds``
+    pairs, the one of median realtime ratio reported, with every pair's ratios
+    (``rt_ratio_runs``, ``ls_ratio_runs``): one 20 s flight's p50 moves by a fifth or more
+    from one to the next here, so a ratio of two single flights moved by as much."""
     from fleetform.tools.launcher import host_groups as groups
     from fleetform.tools.secure import DEFAULT_ADDRESSES, init
 
     prof = log_dir / "profile"
     init(prof, 3, groups(3), DEFAULT_ADDRESSES, f"tls/127.0.0.1:{port}")
-    out = {}
-    for k, (name, sec) in enumerate((("plain", None), ("secure", prof))):
-        ls = fly(port + 2 * k, 3, "paper", "lockstep", 45.0, log_dir / f"sec-ls-{name}",
-                 secure=sec)
-        rt = fly(port + 2 * k + 1, 3, "paper", "realtime", seconds, log_dir / f"sec-rt-{name}",
-                 secure=sec)
-        out[name] = {"lockstep_rtf": ls["rtf"], "latency_p50_ms": rt["latency_p50_ms"],
-                     "latency_p99_ms": rt["latency_p99_ms"]}
+
+    def pair() -> dict:
+        out: dict = {}
+        for k, (name, sec) in enumerate((("plain", None), ("secure", prof))):
+            ls = fly(port + 2 * k, 3, "paper", "lockstep", 45.0, log_dir / f"sec-ls-{name}",
+                     secure=sec)
+            rt = fly(port + 2 * k + 1, 3, "paper", "realtime", seconds,
+                     log_dir / f"sec-rt-{name}", secure=sec)
+            out[name] = {"lockstep_rtf": ls["rtf"], "latency_p50_ms": rt["latency_p50_ms"],
+                         "latency_p99_ms": rt["latency_p99_ms"]}
+        out["rt_ratio"] = out["secure"]["latency_p50_ms"] / out["plain"]["latency_p50_ms"]
+        out["ls_ratio"] = out["plain"]["lockstep_rtf"] / out["secure"]["lockstep_rtf"]
+        return out
+    done: list[dict] = []
+
+    def measured() -> dict:
+        done.append(pair())
+        return done[-1]
+    out = median_run(rounds, measured, key="rt_ratio")
+    out["ls_ratio_runs"] = sorted(r["ls_ratio"] for r in done)
     return out
 
 
@@ -834,7 +849,7 @@ def run_bench(args: argparse.Namespace) -> int:
             "memory", memory_per_hosted_agent(port + 40, log_dir))))
     if "secure" in parts:
         jobs.append(("the paper, plain and secured", lambda: res.__setitem__(
-            "secure", security_cost(port + 60, rt_s, log_dir))))
+            "secure", security_cost(port + 60, rt_s, log_dir, 1 if quick else 3))))
     if "recorder" in parts:
         jobs.append(("recorder under synthetic load", lambda: res.__setitem__(
             "rec", recorder_figures(port + 50, 5.0 if quick else 10.0, log_dir))))
@@ -1044,13 +1059,18 @@ def render(res: dict, rt_s: float) -> str:
         pl, se = res["secure"]["plain"], res["secure"]["secure"]
         slow = pl["lockstep_rtf"] / se["lockstep_rtf"]
         lat = se["latency_p50_ms"] / pl["latency_p50_ms"]
+
+        def pairs(key: str) -> str:  # runs from before the pairs were repeated had one
+            runs = res["secure"].get(key, [])
+            return f" (of {len(runs)} pairs: {min(runs):.2f}-{max(runs):.2f})" \
+                if len(runs) > 1 else ""
         rows += [
             ("security profile: lockstep N=3 plain / secured (no recorder)",
              f"{pl['lockstep_rtf']:.1f}x / {se['lockstep_rtf']:.1f}x real time: {slow:.2f} "
-             "slower", "<= 1.3", _mark(slow <= 1.3)),
+             "slower" + pairs("ls_ratio_runs"), "<= 1.3", _mark(slow <= 1.3)),
             ("security profile: realtime N=3 sensor-to-command p50, plain / secured",
-             f"{pl['latency_p50_ms']:.3f} / {se['latency_p50_ms']:.3f} ms: {lat:.2f}",
-             "<= 1.3", _mark(lat <= 1.3)),
+             f"{pl['latency_p50_ms']:.3f} / {se['latency_p50_ms']:.3f} ms: {lat:.2f}"
+             + pairs("rt_ratio_runs"), "<= 1.3", _mark(lat <= 1.3)),
         ]
     if "dash" in res:
         d = res["dash"]
@@ -1154,6 +1174,10 @@ def render(res: dict, rt_s: float) -> str:
             "(the latency row) not placed (docs/architecture.md, 'Placement').",
             "- memory per hosted agent: RSS of an agentd hosting 50 agents minus one hosting "
             "1, over 49, both configured and idle.",
+            "- security profile: the paper (N = 3, one agentd, no recorder) in lockstep and "
+            "in real time, plain and then with `fleet secure init`'s profile (TLS, access "
+            "control, signed configuration), each pair flown three times and the pair of "
+            "median realtime ratio reported (every pair's ratios in brackets).",
             "- dashboard: CPU time of `fleet dash` in a 150x45 pseudo-terminal watching a "
             "realtime ring of 10 agents (and of 100: the fleet's own processes then share "
             "the two cores with it).",

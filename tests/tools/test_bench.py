@@ -124,6 +124,30 @@ def test_the_latency_target_is_marked_on_the_flight_of_median_ratio_with_the_ran
         bench.render({"latency": _latency()}, 20.0)
 
 
+def test_the_security_rows_are_the_pair_of_median_realtime_ratio_with_every_pairs_range(
+        monkeypatch, tmp_path):
+    flights = iter([  # (lockstep rtf, realtime p50) per flight: plain, then secured
+        (50.0, 0.20), (45.0, 0.25),  # ratios 1.25 realtime, 1.11 lockstep
+        (50.0, 0.30), (40.0, 0.30),  # 1.00, 1.25
+        (50.0, 0.20), (50.0, 0.28)])  # 1.40, 1.00
+    state = {}
+
+    def fly(port, n, scenario, clock, *a, **k):
+        if clock == "lockstep":
+            state["ls"], state["rt"] = next(flights)
+            return {"rtf": state["ls"]}
+        return {"latency_p50_ms": state["rt"], "latency_p99_ms": 1.0}
+    monkeypatch.setattr(bench, "fly", fly)
+    monkeypatch.setattr("fleetform.tools.secure.init", lambda *a: None)
+    sec = bench.security_cost(1, 20.0, tmp_path, rounds=3)
+    assert sec["rt_ratio"] == pytest.approx(1.25)  # the median pair's figures, not a mix
+    assert (sec["plain"]["lockstep_rtf"], sec["secure"]["lockstep_rtf"]) == (50.0, 45.0)
+    text = bench.render({"secure": sec}, 20.0)
+    assert "50.0x / 45.0x real time: 1.11 slower (of 3 pairs: 1.00-1.25) | <= 1.3 | met" \
+        in text
+    assert "0.200 / 0.250 ms: 1.25 (of 3 pairs: 1.00-1.40) | <= 1.3 | met" in text
+
+
 def test_realtime_n100_is_the_run_of_median_reaction_lossless_only_if_every_run_was():
     def run(p50, lossless, late):
         return {"latency_p50_ms": p50, "latency_p99_ms": 5.0, "late_pct": late,
