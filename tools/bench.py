@@ -977,15 +977,14 @@ def render(res: dict, rt_s: float) -> str:
     if "latency" in res:
         lt = res["latency"]
         ratio = lt["latency_p50_ms"] / lt["echo_p50_ms"]
-        runs = lt.get("echo_ratio_runs", [])  # one flight's, before flights were repeated
         rows += [
             ("realtime N=3, one process per agent: sensor-to-command p50 / p99",
              f"{lt['latency_p50_ms']:.3f} / {lt['latency_p99_ms']:.3f} ms", "", ""),
             ("plain zenoh echo round trip (Zenoh's default runtimes), same run, 100 Hz, "
              "p50 / p99", f"{lt['echo_p50_ms']:.3f} / {lt['echo_p99_ms']:.3f} ms", "", ""),
-            ("latency / echo at p50", f"{ratio:.2f}" + (
-                f" (median of {len(runs)}: {min(runs):.2f}-{max(runs):.2f})"
-                if len(runs) > 1 else ""), "<= 1.5", _mark(ratio <= 1.5)),
+            ("latency / echo at p50",
+             f"{ratio:.2f}{_runs(lt.get('echo_ratio_runs'), unit='', digits=2)}", "<= 1.5",
+             _mark(ratio <= 1.5)),
             # runs from before the paired rounds had only the whole-flight ratio
             *([(f"the same in {len(lt['paired'])} paired rounds (the fleet alone "
                 f"{PAIRED_FLEET_S:.0f} s, then the echo {PAIRED_ECHO_S:.0f} s): median "
@@ -1059,18 +1058,20 @@ def render(res: dict, rt_s: float) -> str:
         pl, se = res["secure"]["plain"], res["secure"]["secure"]
         slow = pl["lockstep_rtf"] / se["lockstep_rtf"]
         lat = se["latency_p50_ms"] / pl["latency_p50_ms"]
-
-        def pairs(key: str) -> str:  # runs from before the pairs were repeated had one
-            runs = res["secure"].get(key, [])
-            return f" (of {len(runs)} pairs: {min(runs):.2f}-{max(runs):.2f})" \
-                if len(runs) > 1 else ""
+        # the pair is the one of median realtime ratio; its lockstep ratio need not be the
+        # median of theirs, so that row shows only their range (runs from before the pairs
+        # were repeated had one of each)
+        ls_runs = res["secure"].get("ls_ratio_runs") or []
+        ls_range = f" ({len(ls_runs)} pairs: {min(ls_runs):.2f}-{max(ls_runs):.2f})" \
+            if len(ls_runs) > 1 else ""
         rows += [
             ("security profile: lockstep N=3 plain / secured (no recorder)",
              f"{pl['lockstep_rtf']:.1f}x / {se['lockstep_rtf']:.1f}x real time: {slow:.2f} "
-             "slower" + pairs("ls_ratio_runs"), "<= 1.3", _mark(slow <= 1.3)),
+             f"slower{ls_range}", "<= 1.3", _mark(slow <= 1.3)),
             ("security profile: realtime N=3 sensor-to-command p50, plain / secured",
              f"{pl['latency_p50_ms']:.3f} / {se['latency_p50_ms']:.3f} ms: {lat:.2f}"
-             + pairs("rt_ratio_runs"), "<= 1.3", _mark(lat <= 1.3)),
+             f"{_runs(res['secure'].get('rt_ratio_runs'), unit='', digits=2)}", "<= 1.3",
+             _mark(lat <= 1.3)),
         ]
     if "dash" in res:
         d = res["dash"]

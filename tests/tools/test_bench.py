@@ -143,9 +143,9 @@ def test_the_security_rows_are_the_pair_of_median_realtime_ratio_with_every_pair
     assert sec["rt_ratio"] == pytest.approx(1.25)  # the median pair's figures, not a mix
     assert (sec["plain"]["lockstep_rtf"], sec["secure"]["lockstep_rtf"]) == (50.0, 45.0)
     text = bench.render({"secure": sec}, 20.0)
-    assert "50.0x / 45.0x real time: 1.11 slower (of 3 pairs: 1.00-1.25) | <= 1.3 | met" \
+    assert "50.0x / 45.0x real time: 1.11 slower (3 pairs: 1.00-1.25) | <= 1.3 | met" \
         in text
-    assert "0.200 / 0.250 ms: 1.25 (of 3 pairs: 1.00-1.40) | <= 1.3 | met" in text
+    assert "0.200 / 0.250 ms: 1.25 (median of 3: 1.00-1.40) | <= 1.3 | met" in text
 
 
 def test_realtime_n100_is_the_run_of_median_reaction_lossless_only_if_every_run_was():
