@@ -162,6 +162,9 @@ class AgentNode:
         self.pub_view = sess.declare_publisher(
             keys.view(self.id), priority=zenoh.Priority.DATA_LOW,
             congestion_control=zenoh.CongestionControl.DROP)
+
+    def declare_answers(self, sess: zenoh.Session) -> None:
+        """Its queryables, which answer for its id: once the process holds it."""
         self.held = sess.declare_queryable(keys.config_held(self.id), self._on_held)
         self.snapshot = sess.declare_queryable(keys.vehicle(self.id), self._on_vehicle)
 
@@ -339,7 +342,7 @@ class Host:
 
     # -- zenoh entities ------------------------------------------------------------------
     def _declare(self) -> None:
-        """Everything but the sensor subscription (``_declare_inbox``)."""
+        """Everything but what listens and answers for the agents' ids (``_declare_role``)."""
         sess = self.session
         self.inbox: Inbox | None = None
         self._subs = [
@@ -356,15 +359,19 @@ class Host:
         for node in self.nodes.values():
             node.declare(sess)
 
-    def _declare_inbox(self) -> None:
-        """The sensor subscription, once this process holds its agents' ids: a FIFO that
-        its loop drains, and a full one holds up simd (its puts block, as Zenoh delivers
-        every message). A second agentd of a flying id declared it at start-up, took
-        nothing from it while it checked, and stalled the fleet's lockstep, its own check
-        too (its receive thread blocked behind the sensors). Before the tokens: simd waits
-        for the subscription of every agent it sees."""
+    def _declare_role(self) -> None:
+        """What listens and answers for the agents' ids, once this process holds them: the
+        sensor subscription and each agent's queryables (``fleet/<id>/config``,
+        ``fleet/<id>/vehicle``; a second agentd of a flying id answered for it while it
+        checked). The subscription is a FIFO that the loop drains, and a full one holds up
+        simd (its puts block, as Zenoh delivers every message): a second agentd declared
+        it at start-up, took nothing from it while it checked, and stalled the fleet's
+        lockstep, its own check too (its receive thread blocked behind the sensors).
+        Before the tokens: simd waits for the subscription of every agent it sees."""
         sensor_key = keys.sensor(self.ids[0]) if self.single else keys.host_sensor(self.ids)
         self.inbox = Inbox(self.session, sensor_key, wake_every=0.1, size=1024)
+        for node in self.nodes.values():
+            node.declare_answers(self.session)
 
     def _declare_tokens(self) -> None:
         if not self.single:
@@ -581,7 +588,7 @@ class Host:
                     f"vehicle; stop that one first, or start other --id")
             self.claims.settle(lambda: self.stopper.stopped)
             self.claims.check(self.cfg.meeting)
-            self._declare_inbox()
+            self._declare_role()
             self._declare_tokens()
             refetch = threading.Thread(target=self._refetch_loop, name="late-join", daemon=True)
             refetch.start()

@@ -11,6 +11,7 @@ import zenoh
 
 from fleetform.agentd import daemon
 from fleetform.agentd.daemon import AgentSettings, Host, build_parser
+from fleetform.bus import keys
 from fleetform.bus.messages import CommandBatch, State, decode
 from fleetform.bus.node import Stopper
 from fleetform.bus.session import make_config
@@ -40,7 +41,7 @@ def configured_host(n: int, scenario: str, *argv: str):
     with zenoh.open(cfg.zenoh) as session:
         h = Host(session, cfg, Stopper())
         h._declare()
-        h._declare_inbox()
+        h._declare_role()
         try:
             for msg in timeline(sc, n):
                 h._add_config(msg)
@@ -235,3 +236,30 @@ def test_a_topology_change_reaches_every_hosted_agents_subscriptions(monkeypatch
         assert sorted(synced) == [0, 1, 2, 3]
         for node in h.nodes.values():
             assert node.local == ({0} if node.id else set()) and not node.remote
+
+
+def test_nothing_listens_or_answers_for_an_agent_id_before_the_process_holds_it():
+    """A second agentd of a flying id declares its sensor subscription and its agents'
+    queryables only once its check passed (``_declare_role``): before, it took the sensors
+    into a channel nobody drained (a lockstep fleet stalled behind it) and answered for the
+    id while it checked."""
+    cfg = AgentSettings.from_args(build_parser().parse_args(["--id", "0-1"]))
+    cfg.zenoh = make_config(connect=[], listen=["tcp/127.0.0.1:0"])
+    with zenoh.open(cfg.zenoh) as session:
+        h = Host(session, cfg, Stopper())
+        h._declare()
+
+        def answers(key: str) -> int:
+            return sum(r.ok is not None for r in session.get(key, timeout=0.3))
+        sensor = session.declare_publisher(keys.host_sensor([0, 1]))
+        try:
+            assert h.inbox is None and not sensor.matching_status.matching
+            assert answers(keys.config_held(0)) == answers(keys.config_held(1)) == 0
+            h._declare_role()
+            assert sensor.matching_status.matching
+            assert answers(keys.config_held(0)) == answers(keys.config_held(1)) == 1
+        finally:
+            sensor.undeclare()
+            if h.inbox is not None:
+                h.inbox.close()
+
