@@ -229,16 +229,20 @@ def realtime_scale(port: int, n: int, seconds: float, log_dir: Path) -> dict:
     return res
 
 
-def median_run(runs: int, measure: Callable[[], dict], key: str = "rtf") -> dict:
+def median_run(runs: int, measure: Callable[[], dict], key: str = "rtf",
+               also: tuple[str, ...] = ()) -> dict:
     """``measure()`` run ``runs`` times one after another: the run of median ``key``, with
     every run's ``key`` as ``<key>_runs`` (a lockstep run of a few wall seconds moves by
     10-20 % from one to the next on a shared 2-core VM, a realtime N = 100 run's reaction
     p50 by as much; the median of three is steadier than any one, and the range says how
-    steady). ``lossless``, where measured, is that of every run."""
+    steady), and likewise every run's value of each of ``also`` (sorted: the chosen run's
+    need not be their median). ``lossless``, where measured, is that of every run."""
     done = [measure() for _ in range(runs)]
     done.sort(key=lambda r: r[key])
     out = dict(done[len(done) // 2])
     out[f"{key}_runs"] = [r[key] for r in done]
+    for k in also:
+        out[f"{k}_runs"] = sorted(r[k] for r in done)
     if "lossless" in out:
         out["lossless"] = all(r["lossless"] for r in done)
     return out
@@ -504,14 +508,7 @@ def security_cost(port: int, seconds: float, log_dir: Path, rounds: int = 3) -> 
         out["rt_ratio"] = out["secure"]["latency_p50_ms"] / out["plain"]["latency_p50_ms"]
         out["ls_ratio"] = out["plain"]["lockstep_rtf"] / out["secure"]["lockstep_rtf"]
         return out
-    done: list[dict] = []
-
-    def measured() -> dict:
-        done.append(pair())
-        return done[-1]
-    out = median_run(rounds, measured, key="rt_ratio")
-    out["ls_ratio_runs"] = sorted(r["ls_ratio"] for r in done)
-    return out
+    return median_run(rounds, pair, key="rt_ratio", also=("ls_ratio",))
 
 
 # -- memory per hosted agent ---------------------------------------------------------------

@@ -262,4 +262,3 @@ def test_nothing_listens_or_answers_for_an_agent_id_before_the_process_holds_it(
             sensor.undeclare()
             if h.inbox is not None:
                 h.inbox.close()
-
