@@ -79,18 +79,33 @@ def cpu_list(text: str) -> set[int]:
 
 def place_process(cpus: set[int] | None, nice: int = 0) -> None:
     """Run this process on ``cpus`` only (None: leave it) and ``nice`` steps nicer. Called
-    before the session opens, so every thread Zenoh starts inherits both."""
+    before the session opens, so every thread Zenoh starts inherits both. The threads
+    already running are placed too: importing numpy starts OpenBLAS's (idle) worker, which
+    would otherwise keep every CPU."""
     if not 0 <= nice <= 19:
         raise ValueError(f"--nice must be 0..19, got {nice}")
     if cpus:
         try:
             os.sched_setaffinity(0, cpus)
+            for tid in _threads():
+                try:
+                    os.sched_setaffinity(tid, cpus)
+                except ProcessLookupError:
+                    pass  # a thread that just ended
         except OSError:
             raise ValueError(f"--cpus {','.join(map(str, sorted(cpus)))}: not CPUs this "
                              f"process may run on (this machine has {os.cpu_count()})"
                              ) from None
     if nice:
         os.nice(nice)
+
+
+def _threads() -> list[int]:
+    """This process's threads (none where there is no /proc)."""
+    try:
+        return [int(t) for t in os.listdir("/proc/self/task")]
+    except OSError:
+        return []
 
 
 def set_zenoh_runtime() -> None:

@@ -1169,7 +1169,8 @@ def render(res: dict, rt_s: float) -> str:
             "- placement: every fleet runs as `fleet up` places it: agents in one agentd "
             "(N = 3, 10 here) with simd on the first CPU, router, recorder and viewers on "
             "the others; several hosts (N = 30, 100) one per CPU; one process per agent "
-            "(the latency row) not placed (docs/architecture.md, 'Placement').",
+            "(the latency row) with simd on the first CPU and the agents round robin from "
+            "the next (docs/architecture.md, 'Placement').",
             "- memory per hosted agent: RSS of an agentd hosting 50 agents minus one hosting "
             "1, over 49, both configured and idle.",
             "- security profile: the paper (N = 3, one agentd, no recorder) in lockstep and "

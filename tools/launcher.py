@@ -95,7 +95,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
                    help="which CPUs the processes run on. auto (default), on a machine of "
                         f"two or more CPUs: agents in one agentd (up to {AGENTS_PER_HOST} by "
                         "default) run with simd on the first CPU, the router, recorder and "
-                        "viewers on the others; several hosts run one per CPU, round robin "
+                        "viewers on the others; several hosts run one per CPU, round robin; "
+                        "processes of one agent each round robin from the CPU after simd's "
                         "(docs/architecture.md, 'Placement'); none: wherever the OS puts "
                         "them")
     u.add_argument("--dash", action="store_true", help="show the live dashboard while flying")
@@ -164,8 +165,13 @@ def placement(groups: list[list[int]], cpus: set[int], mode: str = "auto") -> Pl
       where the OS puts them: two hosts of 50 no longer share one core now and then (realtime
       N = 100, when placement came in: 3.0-3.8 % of state intervals late, against 4.5-6.9 %
       unplaced);
-    - processes of one agent each are not placed (all on one CPU they answered in 2.1 ms,
-      against 1.6 ms unplaced)."""
+    - processes of one agent each (``--agents-per-process 1``): simd on the first CPU, agent
+      process k on the CPU k + 1 after it (round robin), the observers where the OS puts
+      them. Each process's threads then hand off on one core, and the first sensor simd
+      puts goes to an agent on another CPU than simd's (realtime N = 3 on the 2-core VM,
+      December 2026: sensor-to-command p50 0.17-0.19 ms against 0.25-0.27 ms unplaced; all
+      on one CPU they had answered in 2.1 ms against 1.6 ms unplaced, on the slower CPU);
+    - a mix of lone agents and hosts: not placed (not measured)."""
     none = Placement([None] * len(groups))
     if mode == "none" or len(cpus) < 2 or not groups:
         return none
@@ -174,7 +180,14 @@ def placement(groups: list[list[int]], cpus: set[int], mode: str = "auto") -> Pl
         return Placement([{order[0]}], {order[0]}, set(order[1:]))
     if all(len(g) > 1 for g in groups):
         return Placement([{order[k % len(order)]} for k in range(len(groups))])
+    if all(len(g) == 1 for g in groups):
+        return Placement([{order[(k + 1) % len(order)]} for k in range(len(groups))],
+                         {order[0]})
     return none
+
+
+def _cpus(cpus: set[int]) -> str:
+    return ",".join(map(str, sorted(cpus)))
 
 
 def endpoint_port(endpoint: str) -> tuple[str, int]:
@@ -364,11 +377,13 @@ def _fly(plan: Plan, args: argparse.Namespace, kids: Supervisor, console: Consol
                       args.placement)
     if place.observers:
         log.info("placement: simd and the agents on CPU %s, the router, recorder and viewers "
-                 "on CPU %s", ",".join(map(str, sorted(place.simd or ()))),
-                 ",".join(map(str, sorted(place.observers))))
+                 "on CPU %s", _cpus(place.simd or set()), _cpus(place.observers))
+    elif place.simd:
+        log.info("placement: simd on CPU %s, agent process k on CPU %s", _cpus(place.simd),
+                 ", ".join(_cpus(c) for c in place.hosts if c))
     elif any(place.hosts):
         log.info("placement: agent host k on CPU %s", ", ".join(
-            ",".join(map(str, sorted(c))) for c in place.hosts if c))
+            _cpus(c) for c in place.hosts if c))
     # this process, and every process it starts without --cpus, observes: the router, the
     # recorder, the Foxglove bridge, the dashboard (--dash runs here)
     with on_cpus(place.observers):

@@ -2,6 +2,8 @@
 
 import argparse
 import os
+import subprocess
+import sys
 
 import pytest
 
@@ -43,7 +45,29 @@ def test_cli_main_places_the_process_before_it_runs():
                         ["--cpus", str(first)]) == 1
         assert os.sched_getaffinity(0) == {first}
     finally:
-        os.sched_setaffinity(0, mine)
+        for tid in os.listdir("/proc/self/task"):  # it placed every thread of this process
+            try:
+                os.sched_setaffinity(int(tid), mine)
+            except OSError:
+                pass
+
+
+@pytest.mark.skipif(len(os.sched_getaffinity(0)) < 2, reason="needs two CPUs")
+def test_place_process_places_the_threads_already_running():
+    """Importing numpy starts OpenBLAS's worker before a daemon is placed: it follows."""
+    first = min(os.sched_getaffinity(0))
+    code = ("import os, threading\n"
+            "from fleetform.bus.session import place_process\n"
+            "ev = threading.Event()\n"
+            "t = threading.Thread(target=ev.wait)\n"
+            "t.start()\n"
+            f"place_process({{{first}}})\n"
+            "print(sorted(os.sched_getaffinity(t.native_id)))\n"
+            "ev.set()\n")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=60, process_group=0)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip() == f"[{first}]"
 
 
 def test_cli_main_gives_zenoh_the_fleet_runtimes_unless_the_user_chose(monkeypatch):

@@ -1,5 +1,6 @@
 """fleet up places a fleet whose agents are in one agentd: simd and that host on the first
-CPU (every thread of them), the router and the recorder on the others."""
+CPU (every thread of them), the router and the recorder on the others; and a fleet of one
+process per agent: simd on the first CPU, the agents round robin from the next."""
 
 import os
 import signal
@@ -19,28 +20,41 @@ ROLES = {"simd.daemon": "simd", "agentd.daemon": "agentd", "cli router": "router
          "cli record": "recorder"}
 
 
-def children(pid: int) -> dict[str, int]:
-    """fleet up's children by role (their parent is it)."""
+def command_lines(pid: int) -> dict[int, list[str]]:
+    """The command line of each child of ``pid``."""
     out = {}
     for d in Path("/proc").iterdir():
         if not d.name.isdigit():
             continue
         try:
             ppid = int((d / "stat").read_text().rsplit(")", 1)[1].split()[1])
-            cmd = (d / "cmdline").read_bytes().replace(b"\0", b" ").decode()
+            argv = (d / "cmdline").read_bytes().decode().split("\0")
         except (OSError, IndexError, ValueError):
             continue
         if ppid == pid:
-            for pattern, role in ROLES.items():
-                if f"fleetform.{pattern}" in cmd or f"tools.{pattern}" in cmd:
-                    out[role] = int(d.name)
+            out[int(d.name)] = argv
+    return out
+
+
+def children(pid: int) -> dict[str, int]:
+    """fleet up's children by role (their parent is it)."""
+    out = {}
+    for child, argv in command_lines(pid).items():
+        cmd = " ".join(argv)
+        for pattern, role in ROLES.items():
+            if f"fleetform.{pattern}" in cmd or f"tools.{pattern}" in cmd:
+                out[role] = child
     return out
 
 
 def thread_cpus(pid: int) -> set[frozenset[int]]:
     """The CPU sets of every thread of ``pid``."""
-    out = set()
-    for t in Path(f"/proc/{pid}/task").iterdir():
+    out: set[frozenset[int]] = set()
+    try:
+        tasks = list(Path(f"/proc/{pid}/task").iterdir())
+    except FileNotFoundError:
+        return out  # it ended (a transient child): none
+    for t in tasks:
         try:
             out.add(frozenset(os.sched_getaffinity(int(t.name))))
         except OSError:
@@ -85,6 +99,42 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
         # the recorder also yields by priority: nice 10 above the fleet
         assert os.getpriority(os.PRIO_PROCESS, seen["recorder"]) == \
             min(os.getpriority(os.PRIO_PROCESS, seen["simd"]) + 10, 19)
+    finally:
+        procs.stop(["fleet"], timeout=30)
+        for pid in seen.values():  # never left behind, whatever happened above
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except ProcessLookupError:
+                pass
+
+
+def test_fleet_up_places_processes_of_one_agent_each(procs, tmp_path):
+    """simd on the first CPU, agent process k on the CPU k + 1 after it (round robin)."""
+    mine = sorted(os.sched_getaffinity(0))
+    want = {"simd": {frozenset({mine[0]})}}
+    want.update({f"agent {k}": {frozenset({mine[(k + 1) % len(mine)]})} for k in range(3)})
+    p = procs.module("fleet", "tools.cli", "up", "-n", "3", "--agents-per-process", "1",
+                     "--clock", "lockstep", "--duration", "900",
+                     "--meeting", f"tcp/127.0.0.1:{free_port()}", "--record",
+                     str(tmp_path / "run.mcap"))
+    seen: dict[str, int] = {}
+    try:
+        deadline = time.monotonic() + 120
+        got: dict[str, set] = {}
+        while time.monotonic() < deadline and p.poll() is None:
+            for child, argv in command_lines(p.pid).items():
+                if any(a.endswith("simd.daemon") for a in argv):
+                    seen["simd"] = child
+                elif any(a.endswith("agentd.daemon") for a in argv):
+                    seen[f"agent {argv[argv.index('--id') + 1]}"] = child
+            got = {role: thread_cpus(pid) for role, pid in seen.items()}
+            if got == want:
+                break
+            time.sleep(0.2)
+        assert got == want, (got, procs.log("fleet"))
+        assert (f"placement: simd on CPU {mine[0]}, agent process k on CPU "
+                f"{', '.join(str(mine[(k + 1) % len(mine)]) for k in range(3))}"
+                ) in procs.log("fleet")
     finally:
         procs.stop(["fleet"], timeout=30)
         for pid in seen.values():  # never left behind, whatever happened above

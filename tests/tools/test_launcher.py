@@ -22,8 +22,16 @@ def test_several_hosts_run_one_per_cpu_round_robin():
     assert placement([[0, 1], [2, 3], [4, 5]], {0, 1}) == Placement([{0}, {1}, {0}])
 
 
+def test_processes_of_one_agent_run_round_robin_from_the_cpu_after_simds():
+    # the first sensor simd puts (agent 0's) goes to another CPU than simd's
+    assert placement([[0], [1], [2]], {0, 1}) == Placement([{1}, {0}, {1}], {0})
+    assert placement([[0], [1], [2]], {2, 3, 5}) == Placement([{3}, {5}, {2}], {2})
+
+
 @pytest.mark.parametrize("groups, cpus, mode", [
-    ([[0], [1], [2]], {0, 1}, "auto"),  # one process per agent
+    ([[0], [1], [2]], {0}, "auto"),  # one process per agent, one CPU
+    ([[0], [1], [2]], {0, 1}, "none"),
+    ([[0, 1], [2]], {0, 1}, "auto"),  # a mix of hosts and lone agents: not measured
     ([[0, 1, 2]], {0}, "auto"),  # one CPU: nothing to separate
     ([[0, 1], [2, 3]], {0}, "auto"),
     ([[0, 1, 2]], {0, 1}, "none"),  # asked not to
