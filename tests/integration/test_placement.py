@@ -5,6 +5,7 @@ process per agent: simd on the first CPU, the agents round robin from the next."
 import os
 import signal
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -62,6 +63,41 @@ def thread_cpus(pid: int) -> set[frozenset[int]]:
     return out
 
 
+def simd_and_agents(pid: int) -> dict[str, int]:
+    """fleet up's simd and agentd children: "simd", "agent <id>"."""
+    out = {}
+    for child, argv in command_lines(pid).items():
+        if any(a.endswith("simd.daemon") for a in argv):
+            out["simd"] = child
+        elif any(a.endswith("agentd.daemon") for a in argv):
+            out[f"agent {argv[argv.index('--id') + 1]}"] = child
+    return out
+
+
+def wait_placed(p, procs, roles: Callable[[int], dict[str, int]],
+                want: dict[str, set[frozenset[int]]], seen: dict[str, int]) -> None:
+    """Until (at most 120 s) the threads of each of fleet up's children ``roles(p.pid)``
+    run on the CPUs ``want`` says; ``seen`` collects their pids for the teardown."""
+    deadline = time.monotonic() + 120
+    got: dict[str, set] = {}
+    while time.monotonic() < deadline and p.poll() is None:
+        seen.update(roles(p.pid))
+        got = {role: thread_cpus(pid) for role, pid in seen.items()}
+        if got == want:
+            return
+        time.sleep(0.2)
+    assert got == want, (got, procs.log("fleet"))
+
+
+def stop_all(procs, seen: dict[str, int]) -> None:
+    procs.stop(["fleet"], timeout=30)
+    for pid in seen.values():  # never left behind, whatever happened in the test
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+
+
 def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
     monkeypatch.delenv("ZENOH_RUNTIME", raising=False)  # a user's own would be kept
     mine = os.sched_getaffinity(0)
@@ -73,15 +109,7 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
                      str(tmp_path / "run.mcap"))
     seen: dict[str, int] = {}
     try:
-        deadline = time.monotonic() + 120
-        got: dict[str, set] = {}
-        while time.monotonic() < deadline and p.poll() is None:
-            seen.update(children(p.pid))
-            got = {role: thread_cpus(pid) for role, pid in seen.items()}
-            if got == want:
-                break
-            time.sleep(0.2)
-        assert got == want, (got, procs.log("fleet"))
+        wait_placed(p, procs, children, want, seen)
         assert f"placement: simd and the agents on CPU {first}" in procs.log("fleet")
         # every process on the fleet's Zenoh runtimes (bus/session.py ZENOH_RUNTIME), read
         # before its first session: the receive runtime took the link runtimes' work (on
@@ -100,12 +128,7 @@ def test_fleet_up_places_a_one_host_fleet(procs, tmp_path, monkeypatch):
         assert os.getpriority(os.PRIO_PROCESS, seen["recorder"]) == \
             min(os.getpriority(os.PRIO_PROCESS, seen["simd"]) + 10, 19)
     finally:
-        procs.stop(["fleet"], timeout=30)
-        for pid in seen.values():  # never left behind, whatever happened above
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        stop_all(procs, seen)
 
 
 def test_fleet_up_places_processes_of_one_agent_each(procs, tmp_path):
@@ -119,26 +142,9 @@ def test_fleet_up_places_processes_of_one_agent_each(procs, tmp_path):
                      str(tmp_path / "run.mcap"))
     seen: dict[str, int] = {}
     try:
-        deadline = time.monotonic() + 120
-        got: dict[str, set] = {}
-        while time.monotonic() < deadline and p.poll() is None:
-            for child, argv in command_lines(p.pid).items():
-                if any(a.endswith("simd.daemon") for a in argv):
-                    seen["simd"] = child
-                elif any(a.endswith("agentd.daemon") for a in argv):
-                    seen[f"agent {argv[argv.index('--id') + 1]}"] = child
-            got = {role: thread_cpus(pid) for role, pid in seen.items()}
-            if got == want:
-                break
-            time.sleep(0.2)
-        assert got == want, (got, procs.log("fleet"))
+        wait_placed(p, procs, simd_and_agents, want, seen)
         assert (f"placement: simd on CPU {mine[0]}, agent process k on CPU "
                 f"{', '.join(str(mine[(k + 1) % len(mine)]) for k in range(3))}"
                 ) in procs.log("fleet")
     finally:
-        procs.stop(["fleet"], timeout=30)
-        for pid in seen.values():  # never left behind, whatever happened above
-            try:
-                os.kill(pid, signal.SIGKILL)
-            except ProcessLookupError:
-                pass
+        stop_all(procs, seen)
