@@ -18,6 +18,13 @@ from tests.foxglove_client import FoxgloveClient
 pytestmark = pytest.mark.integration
 
 
+VEHICLES = {"vehicle/0", "vehicle/1", "vehicle/2"}
+
+
+def entity_ids(scene) -> set[str]:
+    return {e.id for e in scene.entities}
+
+
 def test_a_foxglove_client_watches_a_lockstep_run(tmp_path):
     meeting = f"tcp/127.0.0.1:{free_port()}"
     port = free_port()
@@ -44,9 +51,13 @@ def test_a_foxglove_client_watches_a_lockstep_run(tmp_path):
             assert key in topics
         client.subscribe("fleet/0/state")
         client.subscribe("fleet/foxglove/scene")
+        # a scene that draws every vehicle: the first ones come before any view does (the
+        # agents are alive before simd ticks), and the client takes frames only while it
+        # waits here, so "five scenes" could all be of that moment
         client.wait_for(lambda: len(client.received.get("fleet/0/state", [])) >= 200
-                        and len(client.received.get("fleet/foxglove/scene", [])) >= 5,
-                        120, "states and scenes")
+                        and any(VEHICLES <= entity_ids(sc)
+                                for sc in client.received.get("fleet/foxglove/scene", [])),
+                        120, "states and a scene of every vehicle")
         assert up.wait(300) == 0, ps.log("fleet")
     finally:
         if client is not None:
@@ -65,9 +76,9 @@ def test_a_foxglove_client_watches_a_lockstep_run(tmp_path):
         if r.topic.endswith("/view"):
             st = decode(r.data, State)
             views.setdefault(st.id, set()).add(st.pos)
-    last = client.received["fleet/foxglove/scene"][-1]
+    last = [sc for sc in client.received["fleet/foxglove/scene"] if VEHICLES <= entity_ids(sc)][-1]
     ents = {e.id: e for e in last.entities}
-    assert {"vehicle/0", "vehicle/1", "vehicle/2", "links", "reference", "info"} <= set(ents)
+    assert {"links", "reference", "info"} <= set(ents)
     for i in range(3):
         p = ents[f"vehicle/{i}"].cubes[0].pose.position
         assert (p.x, p.y, p.z) in views[i]
