@@ -86,8 +86,7 @@ def place_process(cpus: set[int] | None, nice: int = 0) -> None:
         raise ValueError(f"--nice must be 0..19, got {nice}")
     if cpus:
         try:
-            os.sched_setaffinity(0, cpus)
-            for tid in _threads():
+            for tid in _threads() or [0]:
                 try:
                     os.sched_setaffinity(tid, cpus)
                 except ProcessLookupError:
@@ -101,7 +100,7 @@ def place_process(cpus: set[int] | None, nice: int = 0) -> None:
 
 
 def _threads() -> list[int]:
-    """This process's threads (none where there is no /proc)."""
+    """This process's threads (none where there is no /proc: then only the caller's)."""
     try:
         return [int(t) for t in os.listdir("/proc/self/task")]
     except OSError:

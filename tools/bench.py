@@ -957,11 +957,12 @@ def _mark(ok: bool) -> str:
 
 
 def _runs(values: list[float] | None, unit: str = "x", digits: int = 1,
-          what: str = "") -> str:
-    """`` (median of 3: 15.2-18.0x)`` for a figure measured several times."""
+          what: str = "", head: str = "median of {n}") -> str:
+    """`` (median of 3: 15.2-18.0x)`` for a figure measured several times (``head``: how
+    the runs are named, e.g. ``{n} pairs`` where the figure shown is not their median)."""
     if not values or len(values) < 2:
         return ""
-    return (f" (median of {len(values)}{' runs, ' + what.strip() if what else ''}: "
+    return (f" ({head.format(n=len(values))}{' runs, ' + what.strip() if what else ''}: "
             f"{min(values):.{digits}f}-{max(values):.{digits}f}{unit})")
 
 
@@ -1058,9 +1059,8 @@ def render(res: dict, rt_s: float) -> str:
         # the pair is the one of median realtime ratio; its lockstep ratio need not be the
         # median of theirs, so that row shows only their range (runs from before the pairs
         # were repeated had one of each)
-        ls_runs = res["secure"].get("ls_ratio_runs") or []
-        ls_range = f" ({len(ls_runs)} pairs: {min(ls_runs):.2f}-{max(ls_runs):.2f})" \
-            if len(ls_runs) > 1 else ""
+        ls_range = _runs(res["secure"].get("ls_ratio_runs"), unit="", digits=2,
+                         head="{n} pairs")
         rows += [
             ("security profile: lockstep N=3 plain / secured (no recorder)",
              f"{pl['lockstep_rtf']:.1f}x / {se['lockstep_rtf']:.1f}x real time: {slow:.2f} "
